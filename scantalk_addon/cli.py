@@ -1,0 +1,215 @@
+"""Command line: `python -m scantalk_addon animate|install-weights|--version`.
+
+Contract (scripts and the CI depend on it):
+* exit 0 on success; exit 2 with ONE line ``error: <message>`` on stderr for every user error
+  (`ScanTalkError`, bad arguments) — never a traceback for those; 130 when interrupted.
+* nothing is written unless the whole run succeeds (formats.py writes atomically).
+* with ``--timings`` the last line on stderr is one JSON object
+  ``{"load", "audio", "operators", "network", "write"}`` in seconds.
+Heavy modules (torch, the pipeline) are imported only when a command needs them, so ``--help``
+and ``--version`` are instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+from .errors import ScanTalkError
+
+#: CLI spelling (lower case) → the pipeline's canonical style name.
+STYLES: dict[str, str] = {"vocaset": "vocaset", "multiface": "multiface", "biwi": "BIWI"}
+
+PROG = "python -m scantalk_addon"
+
+
+def version() -> str:
+    """The extension's version: the package's `__version__`, else blender_manifest.toml, else 'unknown'."""
+    try:
+        from . import __version__  # type: ignore[attr-defined]
+
+        return str(__version__)
+    except ImportError:
+        pass
+    here = Path(__file__).resolve().parent
+    for manifest in (here / "blender_manifest.toml", here.parent / "blender_manifest.toml"):
+        try:
+            for line in manifest.read_text(encoding="utf-8").splitlines():
+                key, _, value = line.partition("=")
+                if key.strip() == "version":
+                    return value.strip().strip("\"'")
+        except OSError:
+            continue
+    return "unknown"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but errors are the one-line `error: ...` + exit 2 of the rest of the CLI."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"error: {message} (see `{self.prog} --help`)\n")
+
+
+def _style(value: str) -> str:
+    key = value.strip().lower()
+    if key not in STYLES:
+        raise argparse.ArgumentTypeError(
+            f"invalid style {value!r}; choose one of: vocaset, multiface, BIWI"
+        )
+    return STYLES[key]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .alignment import ALIGN_MODES
+
+    parser = _Parser(prog=PROG, description="Animate a face mesh from speech with ScanTalk.")
+    parser.add_argument("--version", action="version", version=f"ScanTalk for Blender {version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    an = sub.add_parser(
+        "animate",
+        help="animate a mesh from an audio file",
+        description="Animate MESH (PLY/OBJ/OFF, vertex order kept) from the speech in AUDIO (WAV).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=(
+            "output formats (by --output):\n"
+            "  *.npy   float32 array (frames, vertices, 3) of absolute positions (default)\n"
+            "  *.pc2   PointCache2, for Blender's Mesh Cache modifier\n"
+            "  DIR/    a folder (trailing slash or no suffix) with frame_0000.ply, ... one per frame\n"
+            "the default --output is <mesh stem>_<audio stem>.npy in the current directory.\n"
+            "checkpoint lookup: --checkpoint, else $SCANTALK_CHECKPOINT, else the weights installed\n"
+            "with `install-weights` (in the user cache; $SCANTALK_CACHE_DIR overrides it)."
+        ),
+    )
+    an.add_argument("--mesh", required=True, metavar="MESH", help="neutral face mesh (.ply, .obj, .off)")
+    an.add_argument("--audio", required=True, metavar="AUDIO", help="speech audio (.wav)")
+    an.add_argument("--checkpoint", metavar="CKPT", default=None,
+                    help="ScanTalk checkpoint (.pth.tar); default: $SCANTALK_CHECKPOINT or the installed weights")
+    an.add_argument("--style", type=_style, default="vocaset", metavar="{vocaset,multiface,biwi}",
+                    help="speaking style (dataset) to imitate, case-insensitive; BIWI gives 25 fps, the others 30 fps "
+                         "(default: vocaset)")
+    an.add_argument("--align", type=str.lower, choices=ALIGN_MODES, default="none",
+                    help="space of the mesh: 'none' = already the network's (metres, Y up, facing +Z); "
+                         "'blender' = Blender's Z up, facing -Y (default: none)")
+    an.add_argument("--output", "-o", metavar="OUT", default=None,
+                    help="output file or folder (default: <mesh stem>_<audio stem>.npy in the current directory)")
+    an.add_argument("--timings", action="store_true",
+                    help="print the stage timings as a JSON object on the last line of stderr")
+    an.add_argument("--no-cache", action="store_true",
+                    help="recompute the geometry operators instead of using the on-disk cache")
+
+    iw = sub.add_parser("install-weights", help="validate a checkpoint and install it into the user cache",
+                        description="Validate FILE as a ScanTalk checkpoint and copy it into the weights "
+                                    "folder, where `animate` finds it without --checkpoint.")
+    iw.add_argument("file", metavar="FILE", help="the downloaded .pth.tar checkpoint")
+    return parser
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _one_line(msg: str) -> str:
+    return " ".join(str(msg).split())
+
+
+class _Progress:
+    """Prints a line on stderr each time the pipeline enters a new stage (keeps logs short)."""
+
+    def __init__(self) -> None:
+        self.stage: str | None = None
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        if stage != self.stage:
+            self.stage = stage
+            _say(f"[{max(0.0, min(1.0, float(fraction))) * 100:3.0f}%] {stage}")
+
+
+def _animate(args: argparse.Namespace) -> int:
+    from .formats import check_output_path, write_output
+    from .meshio import load_mesh
+    from .paths import find_checkpoint
+
+    t0 = time.perf_counter()
+    mesh = load_mesh(args.mesh)
+    t_mesh = time.perf_counter() - t0
+    checkpoint = find_checkpoint(args.checkpoint)
+    output = args.output
+    if output is None:
+        output = f"{Path(args.mesh).stem}_{Path(args.audio).stem}.npy"
+    check_output_path(output)  # fail before minutes of compute, not after
+    audio = Path(args.audio)
+    if not audio.is_file():
+        from .errors import AudioError
+
+        raise AudioError(f"audio file not found: {audio}; check the path" if not audio.exists()
+                         else f"audio path is not a file: {audio}; give a .wav file")
+
+    from .pipeline import animate  # lazy: imports torch
+
+    _say(f"mesh {args.mesh}: {len(mesh.vertices)} vertices, {len(mesh.triangles)} triangles; "
+         f"checkpoint {checkpoint}")
+    anim = animate(
+        mesh.vertices,
+        mesh.triangles,
+        str(audio),
+        str(checkpoint),
+        style=args.style,
+        align=args.align,
+        progress=_Progress(),
+        use_cache=not args.no_cache,
+    )
+    for warning in anim.warnings:
+        _say(f"warning: {_one_line(warning)}")
+    t1 = time.perf_counter()
+    written = write_output(output, anim.frames, mesh.triangles)
+    t_write = time.perf_counter() - t1
+    n_frames = int(anim.frames.shape[0])
+    _say(f"wrote {n_frames} frames at {anim.fps} fps ({n_frames / anim.fps:.2f} s, style {args.style}) to {written}")
+    if args.timings:
+        t = anim.timings
+        timings = {
+            "load": round(t_mesh + float(t.get("load", 0.0)), 4),
+            "audio": round(float(t.get("audio", 0.0)), 4),
+            "operators": round(float(t.get("operators", 0.0)), 4),
+            "network": round(float(t.get("network", 0.0)), 4),
+            "write": round(t_write, 4),
+        }
+        _say(json.dumps(timings))
+    return 0
+
+
+def _install_weights(args: argparse.Namespace) -> int:
+    from .paths import install_weights
+
+    dest = install_weights(args.file)
+    _say(f"installed {args.file} as {dest}; `animate` now finds it without --checkpoint")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit status (0 ok, 2 user error, 130 interrupted)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_usage(sys.stderr)
+        _say("error: a command is required: animate or install-weights")
+        return 2
+    try:
+        if args.command == "animate":
+            return _animate(args)
+        return _install_weights(args)
+    except ScanTalkError as exc:
+        _say(f"error: {_one_line(str(exc)) or type(exc).__name__}")
+        return 2
+    except KeyboardInterrupt:
+        _say("error: interrupted; nothing was written")
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,232 @@
+"""Output files, written atomically.
+
+Formats, chosen by the destination:
+
+* ``*.npy``  — float32 array (T, V, 3) of absolute vertex positions.
+* ``*.pc2``  — PointCache2 (Blender's Mesh Cache modifier, 3ds Max, Maya): a 32-byte little-endian
+  header ``b"POINTCACHE2\\0"``, int32 version 1, int32 points, float32 start frame 0.0,
+  float32 sample rate 1.0, int32 samples, then float32 xyz frame-major.
+* a directory (the path ends with a separator, has no suffix, or already is a directory) —
+  ``frame_0000.ply`` … one binary PLY per frame, with the mesh faces when they are given.
+
+Why atomic: a run can fail or be cancelled late (disk full, Ctrl-C), and a half-written cache
+that Blender then loads is worse than no file. Every file is written under a temporary name in
+the destination directory and moved into place with `os.replace`; a new frame directory is
+built under a temporary name and renamed. Into an *existing* directory the frames are first
+all written to a hidden temporary sub-directory and only then moved in (and stale
+``frame_*.ply`` beyond the new frame count removed), so a failure leaves the directory as it was.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import struct
+import tempfile
+from pathlib import Path
+from typing import BinaryIO, Callable
+
+import numpy as np
+
+from .errors import OutputError
+
+PC2_MAGIC = b"POINTCACHE2\0"
+PC2_HEADER = struct.Struct("<12siiffi")  # magic, version, points, start, rate, samples (32 bytes)
+
+#: What `write_output` accepts, for messages and help texts.
+SUPPORTED_OUTPUTS = ".npy, .pc2, or a directory (one PLY per frame)"
+
+_FRAME_RE = re.compile(r"^frame_(\d+)\.ply$")
+
+
+def _check_frames(frames: np.ndarray) -> np.ndarray:
+    arr = np.asarray(frames)
+    if arr.ndim != 3 or arr.shape[2] != 3 or arr.shape[0] < 1 or arr.shape[1] < 1:
+        raise ValueError(f"frames must be a (T, V, 3) array with T, V >= 1, got shape {arr.shape}")
+    return np.ascontiguousarray(arr, dtype="<f4")
+
+
+def is_directory_output(path: str | os.PathLike[str]) -> bool:
+    """True when `path` means "a folder of per-frame PLYs" (see module docstring)."""
+    s = os.fspath(path)
+    if s.endswith(("/", os.sep)) or (os.altsep and s.endswith(os.altsep)):
+        return True
+    p = Path(s)
+    return p.is_dir() or p.suffix == ""
+
+
+def _output_error(path: Path, exc: OSError) -> OutputError:
+    reason = exc.strerror or str(exc)
+    return OutputError(
+        f"cannot write output {path}: {reason}; choose a writable location with enough free space"
+    )
+
+
+def _check_parent(path: Path) -> Path:
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.exists():
+        raise OutputError(f"cannot write output {path}: the folder {parent} does not exist; create it first "
+                          "or choose another --output")
+    if not parent.is_dir():
+        raise OutputError(f"cannot write output {path}: {parent} is not a folder; choose another --output")
+    return parent
+
+
+def _atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> Path:
+    """Write via `write(fileobj)` into a temp file next to `path`, then `os.replace` it into place."""
+    parent = _check_parent(path)
+    if path.is_dir():
+        raise OutputError(f"cannot write output {path}: a folder of that name exists; choose another --output")
+    tmp_name: str | None = None
+    try:
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp_name, path)
+        tmp_name = None
+    except OSError as exc:
+        raise _output_error(path, exc) from exc
+    finally:
+        if tmp_name is not None:
+            try:
+                os.unlink(tmp_name)
+            except OSError:
+                pass
+    return path
+
+
+def write_npy(path: str | os.PathLike[str], frames: np.ndarray) -> Path:
+    """Write (T, V, 3) float32 positions as .npy, atomically."""
+    arr = _check_frames(frames).astype(np.float32, copy=False)
+    return _atomic_write(Path(path), lambda fh: np.save(fh, arr, allow_pickle=False))
+
+
+def write_pc2(path: str | os.PathLike[str], frames: np.ndarray, start: float = 0.0, rate: float = 1.0) -> Path:
+    """Write a PointCache2 file, atomically; `start`/`rate` in frames (Blender reads 0.0 / 1.0 as "every frame")."""
+    arr = _check_frames(frames)
+    header = PC2_HEADER.pack(PC2_MAGIC, 1, arr.shape[1], float(start), float(rate), arr.shape[0])
+
+    def write(fh: BinaryIO) -> None:
+        fh.write(header)
+        fh.write(arr.tobytes(order="C"))
+
+    return _atomic_write(Path(path), write)
+
+
+def read_pc2(path: str | os.PathLike[str]) -> tuple[np.ndarray, float, float]:
+    """Read a PointCache2 file → (frames (T, V, 3) float32, start, rate), checking header and size.
+
+    Used by the Blender add-on to refuse a cache whose vertex count does not match the mesh.
+    """
+    p = Path(path)
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(PC2_HEADER.size)
+            if len(head) < PC2_HEADER.size:
+                raise OutputError(f"{p} is not a PC2 point cache: the file is shorter than the 32-byte header")
+            magic, version, points, start, rate, samples = PC2_HEADER.unpack(head)
+            if magic != PC2_MAGIC:
+                raise OutputError(f"{p} is not a PC2 point cache: it does not start with POINTCACHE2")
+            if version != 1:
+                raise OutputError(f"{p}: unsupported PC2 version {version} (only version 1 exists)")
+            if points < 1 or samples < 1:
+                raise OutputError(f"{p}: PC2 header declares {points} points and {samples} samples; the file is empty or corrupt")
+            expected = points * samples * 12
+            body = fh.read(expected + 1)
+    except FileNotFoundError:
+        raise OutputError(f"PC2 file not found: {p}; check the path") from None
+    except OSError as exc:
+        raise OutputError(f"cannot read {p}: {exc.strerror or exc}") from exc
+    if len(body) != expected:
+        raise OutputError(
+            f"{p}: PC2 header declares {samples} frames of {points} points ({expected} bytes of data) but the "
+            f"file holds {len(body) if len(body) <= expected else 'more than that'} bytes; it is truncated or corrupt"
+        )
+    frames = np.frombuffer(body, dtype="<f4").reshape(samples, points, 3).astype(np.float32)
+    return frames, float(start), float(rate)
+
+
+def _export_ply(fh: BinaryIO, vertices: np.ndarray, faces: np.ndarray | None) -> None:
+    import trimesh  # lazy: only the directory output needs it
+
+    if faces is None or len(faces) == 0:
+        trimesh.PointCloud(vertices).export(fh, file_type="ply", encoding="binary")
+    else:
+        trimesh.Trimesh(vertices, faces, process=False).export(fh, file_type="ply", encoding="binary")
+
+
+def write_ply_frames(path: str | os.PathLike[str], frames: np.ndarray, faces: np.ndarray | None = None) -> Path:
+    """Write one binary PLY per frame (`frame_0000.ply` …) into the folder `path`, atomically.
+
+    Without `faces` the PLYs hold vertices only (point clouds). Vertex order is kept.
+    """
+    arr = _check_frames(frames).astype(np.float32, copy=False)
+    f = None if faces is None else np.asarray(faces, dtype=np.int64)
+    if f is not None and f.size and (f.ndim != 2 or f.shape[1] != 3 or f.min() < 0 or f.max() >= arr.shape[1]):
+        raise ValueError(f"faces must be (F, 3) indices into {arr.shape[1]} vertices")
+    target = Path(os.fspath(path).rstrip("/" + os.sep + (os.altsep or "")) or ".")
+    width = max(4, len(str(arr.shape[0] - 1)))
+    names = [f"frame_{i:0{width}d}.ply" for i in range(arr.shape[0])]
+    existing = target.is_dir()
+    if target.exists() and not existing:
+        raise OutputError(f"cannot write frames into {target}: it is a file, not a folder; choose another --output")
+    parent = target if existing else _check_parent(target)
+    tmp_dir: str | None = None
+    try:
+        tmp_dir = tempfile.mkdtemp(prefix=f".{target.name or 'frames'}.", suffix=".tmp", dir=parent)
+        for name, verts in zip(names, arr):
+            with open(os.path.join(tmp_dir, name), "wb") as fh:
+                _export_ply(fh, verts, f)
+        if not existing:
+            os.replace(tmp_dir, target)
+            tmp_dir = None
+        else:
+            keep = set(names)
+            for name in names:
+                os.replace(os.path.join(tmp_dir, name), target / name)
+            for old in target.iterdir():  # frames of an earlier, longer run would mix with ours
+                if _FRAME_RE.match(old.name) and old.name not in keep and old.is_file():
+                    old.unlink()
+    except OSError as exc:
+        raise _output_error(target, exc) from exc
+    finally:
+        if tmp_dir is not None:
+            shutil.rmtree(tmp_dir, ignore_errors=True)
+    return target
+
+
+def write_output(path: str | os.PathLike[str], frames: np.ndarray, faces: np.ndarray | None = None) -> Path:
+    """Write `frames` (T, V, 3) to `path`, the format chosen by its suffix; returns the path written.
+
+    Unknown suffixes and unwritable destinations raise `OutputError`; nothing partial is left behind.
+    """
+    if is_directory_output(path):
+        return write_ply_frames(path, frames, faces)
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix == ".npy":
+        return write_npy(p, frames)
+    if suffix == ".pc2":
+        return write_pc2(p, frames)
+    raise OutputError(f"unsupported output format {suffix!r} for {p}; supported: {SUPPORTED_OUTPUTS}")
+
+
+def check_output_path(path: str | os.PathLike[str]) -> None:
+    """Fail early (before minutes of compute) if `write_output` could not write `path`."""
+    if is_directory_output(path):
+        target = Path(os.fspath(path).rstrip("/" + os.sep + (os.altsep or "")) or ".")
+        if target.exists() and not target.is_dir():
+            raise OutputError(f"cannot write frames into {target}: it is a file, not a folder; choose another --output")
+        parent = target if target.is_dir() else _check_parent(target)
+    else:
+        p = Path(path)
+        if p.suffix.lower() not in (".npy", ".pc2"):
+            raise OutputError(f"unsupported output format {p.suffix.lower()!r} for {p}; supported: {SUPPORTED_OUTPUTS}")
+        if p.is_dir():
+            raise OutputError(f"cannot write output {p}: a folder of that name exists; choose another --output")
+        parent = _check_parent(p)
+    if not os.access(parent, os.W_OK):
+        raise OutputError(f"cannot write output {path}: the folder {parent} is not writable; choose another --output")
