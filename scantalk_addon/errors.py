@@ -1,0 +1,35 @@
+"""User-facing errors of the engine.
+
+Every problem a user can fix (a bad file, a missing checkpoint) raises a subclass of
+`ScanTalkError` whose message names the problem *and* the fix. The CLI turns these into
+`error: ...` with exit code 2; the Blender operators turn them into `self.report({'ERROR'})`.
+Anything else is a bug and is allowed to propagate with its traceback.
+"""
+
+
+class ScanTalkError(Exception):
+    """A problem with the user's input or setup, with a message that says how to fix it."""
+
+
+class MeshError(ScanTalkError):
+    """The mesh cannot be read or cannot be animated as it is."""
+
+
+class AudioError(ScanTalkError):
+    """The audio file cannot be read or is unusable (e.g. too short)."""
+
+
+class CheckpointError(ScanTalkError):
+    """The checkpoint file is missing, unreadable, unsafe or not a ScanTalk checkpoint."""
+
+
+class WeightsNotFoundError(CheckpointError):
+    """No checkpoint was given and none is installed in the user cache."""
+
+
+class OutputError(ScanTalkError):
+    """The output cannot be written where the user asked."""
+
+
+class CancelledError(ScanTalkError):
+    """The user cancelled the run; nothing was written."""

@@ -1,0 +1,173 @@
+"""The whole animation job: checkpoint, audio, operators, network — with timings, progress, cancel.
+
+Callers (the CLI, the Blender worker, batch scripts) hand over plain arrays in their own vertex
+order and space; this module maps them into the network's space, keeps unreferenced vertices
+out of the operators (they keep zero displacement), and maps the result back.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from .alignment import from_network, to_network
+from .audio import MODEL_RATE, load_audio
+from .diffusion_net import SpectralOperators
+from .errors import AudioError, CancelledError, MeshError
+from .model import ScanTalk, style_fps
+from .opcache import load_or_compute
+
+ProgressFn = Callable[[str, float], None]
+CancelFn = Callable[[], bool]
+
+K_EIG = 128
+MIN_SAMPLES = 400  # HuBERT's conv stack needs 25 ms for a single 50 Hz feature
+
+# Share of the job each stage reports, so a progress bar moves evenly.
+_STAGE_SPAN = {"load": (0.0, 0.10), "audio": (0.10, 0.12), "operators": (0.12, 0.25), "network": (0.25, 1.0)}
+
+
+@dataclass
+class Animation:
+    """Result of one run: absolute positions per frame, in the caller's vertex order and space."""
+
+    frames: np.ndarray  # (T, V, 3) float32
+    fps: int
+    timings: dict[str, float] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+
+_model_cache: dict[tuple[str, int, int], ScanTalk] = {}
+
+
+def load_model(checkpoint_path: str | Path) -> ScanTalk:
+    """Load a checkpoint, reusing the last one loaded in this process if the file is unchanged."""
+    path = Path(checkpoint_path).expanduser().resolve()
+    try:
+        st = path.stat()
+        key = (str(path), st.st_mtime_ns, st.st_size)
+    except OSError:
+        key = None
+    if key is not None and key in _model_cache:
+        return _model_cache[key]
+    model = ScanTalk.from_checkpoint(path)
+    if key is not None:
+        _model_cache.clear()
+        _model_cache[key] = model
+    return model
+
+
+def canonical_style(style: str) -> str:
+    """'vocaset' | 'multiface' | 'BIWI' from any capitalisation."""
+    lowered = style.strip().lower()
+    for name in ("vocaset", "multiface", "BIWI"):
+        if name.lower() == lowered:
+            return name
+    raise ValueError(f"unknown style {style!r}; choose vocaset, multiface or BIWI")
+
+
+class _Reporter:
+    def __init__(self, progress: ProgressFn | None, should_cancel: CancelFn | None) -> None:
+        self.progress = progress
+        self.should_cancel = should_cancel
+
+    def stage(self, name: str, within: float = 0.0) -> None:
+        if self.should_cancel is not None and self.should_cancel():
+            raise CancelledError("cancelled by the user; nothing was written")
+        if self.progress is not None:
+            lo, hi = _STAGE_SPAN[name]
+            self.progress(name, lo + (hi - lo) * within)
+
+
+def _check_arrays(vertices: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    vertices = np.asarray(vertices, dtype=np.float64)
+    triangles = np.asarray(triangles)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
+        raise MeshError(f"expected vertices of shape (V, 3), got {vertices.shape}")
+    if triangles.ndim != 2 or triangles.shape[1] != 3 or len(triangles) == 0:
+        raise MeshError("the mesh has no faces; ScanTalk needs a surface mesh with triangles or polygons")
+    if not np.issubdtype(triangles.dtype, np.integer):
+        raise MeshError("face indices must be integers")
+    if triangles.min() < 0 or triangles.max() >= len(vertices):
+        raise MeshError(f"a face refers to a vertex index outside 0..{len(vertices) - 1}; the mesh file is corrupt")
+    bad = ~np.isfinite(vertices).all(axis=1)
+    if bad.any():
+        raise MeshError(f"{int(bad.sum())} vertices have NaN or infinite coordinates; fix or delete them first")
+    return vertices, triangles.astype(np.int64)
+
+
+def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path, checkpoint_path: str | Path,
+            style: str = "vocaset", align: str = "none", progress: ProgressFn | None = None,
+            should_cancel: CancelFn | None = None, use_cache: bool = True,
+            cache_dir: str | Path | None = None) -> Animation:
+    """Animate a mesh from speech.
+
+    vertices (V, 3) and triangles (F, 3) in the caller's space (`align` says which); returns
+    absolute positions (T, V, 3) float32 in that same space and order.
+    """
+    report = _Reporter(progress, should_cancel)
+    timings: dict[str, float] = {}
+    warnings: list[str] = []
+    vertices, triangles = _check_arrays(vertices, triangles)
+    style = canonical_style(style)
+    fps = style_fps(style)
+
+    report.stage("load")
+    t0 = time.perf_counter()
+    model = load_model(checkpoint_path)
+    timings["load"] = time.perf_counter() - t0
+
+    report.stage("audio")
+    t0 = time.perf_counter()
+    wave = load_audio(audio_path)
+    if wave.shape[0] < MIN_SAMPLES:
+        raise AudioError(
+            f"the audio is too short ({wave.shape[0] / MODEL_RATE:.3f} s) to give one frame; "
+            "use a clip of at least 0.1 s"
+        )
+    timings["audio"] = time.perf_counter() - t0
+
+    report.stage("operators")
+    t0 = time.perf_counter()
+    net_vertices = to_network(vertices, align).astype(np.float32)  # the reference rounds to float32
+    referenced = np.zeros(len(vertices), dtype=bool)
+    referenced[triangles.ravel()] = True
+    if referenced.all():
+        sub_vertices, sub_triangles = net_vertices, triangles
+    else:
+        warnings.append(f"{int((~referenced).sum())} vertices belong to no face; they are left unanimated")
+        new_index = np.cumsum(referenced) - 1
+        sub_vertices, sub_triangles = net_vertices[referenced], new_index[triangles]
+    ops_np, _hit = load_or_compute(sub_vertices, sub_triangles, k=min(K_EIG, len(sub_vertices) - 1),
+                                   cache_dir=cache_dir, use_cache=use_cache)
+    ops = SpectralOperators.from_numpy(ops_np.mass, ops_np.evals, ops_np.evecs, ops_np.grad_x, ops_np.grad_y)
+    timings["operators"] = time.perf_counter() - t0
+
+    report.stage("network")
+    t0 = time.perf_counter()
+    with torch.inference_mode():
+        latent = model.audio_latent(torch.from_numpy(wave), fps)
+        report.stage("network", 0.1)
+        verts_t = torch.from_numpy(sub_vertices)
+
+        def on_chunk(done: int, total: int) -> None:
+            report.stage("network", 0.1 + 0.9 * done / total)
+
+        disp = model.displacements(verts_t, latent, ops, on_chunk=on_chunk).numpy()  # (T, V', 3)
+    timings["network"] = time.perf_counter() - t0
+
+    if referenced.all():
+        frames = disp
+        frames += net_vertices[None]
+    else:
+        frames = np.broadcast_to(net_vertices, (disp.shape[0],) + net_vertices.shape).copy()
+        frames[:, referenced] += disp
+    if align != "none":
+        frames = from_network(frames, align).astype(np.float32)
+    return Animation(frames=np.ascontiguousarray(frames, dtype=np.float32), fps=fps,
+                     timings=timings, warnings=warnings)
