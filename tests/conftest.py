@@ -1,0 +1,45 @@
+"""Shared fixtures: where the read-only test material (../shared next to the repository) lives.
+
+The shared material is required, not optional: a test that silently skipped because the data was
+missing would protect nothing, so these fixtures FAIL with a message saying what is missing.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SHARED_DIR = Path(os.environ.get("SCANTALK_SHARED_DIR", REPO_ROOT.parent / "shared"))
+
+
+def _require_dir(path: Path, what: str) -> Path:
+    if not path.is_dir():
+        pytest.fail(
+            f"{what} not found at {path}: the tests need the shared test material next to the repository "
+            "(or set SCANTALK_SHARED_DIR to its location)",
+            pytrace=False,
+        )
+    return path
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    return REPO_ROOT
+
+
+@pytest.fixture(scope="session")
+def shared_dir() -> Path:
+    return _require_dir(SHARED_DIR, "shared test material")
+
+
+@pytest.fixture(scope="session")
+def oracle_dir(shared_dir: Path) -> Path:
+    return _require_dir(shared_dir / "oracle", "oracle test vectors")
+
+
+@pytest.fixture(scope="session")
+def testdata_dir(shared_dir: Path) -> Path:
+    return _require_dir(shared_dir / "testdata", "real-world test meshes")
