@@ -1,0 +1,105 @@
+"""The real worker (`python -m scantalk_addon.worker JOB.json`) through scantalk_addon.jobs."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from scantalk_addon import jobs
+from scantalk_addon.errors import AudioError, CancelledError, CheckpointError
+from scantalk_addon.formats import read_pc2
+from scantalk_addon.meshio import load_mesh
+
+REPO = Path(__file__).resolve().parents[2]
+ORACLE = REPO.parent / "shared" / "oracle"
+
+
+@pytest.fixture(scope="module")
+def flame():
+    m = load_mesh(ORACLE / "FLAME_sample.ply")
+    return m.vertices.astype(np.float32), m.triangles
+
+
+def _job(tmp_path, flame, **over):
+    v, t = flame
+    spec = {
+        "audio": str(ORACLE / "speech_b_16k.wav"),
+        "checkpoint": str(ORACLE / "scantalk_random.pth.tar"),
+        "style": "vocaset",
+        "align": "none",
+        "cache_dir": str(tmp_path / "opcache"),
+        "threads": 2,
+    }
+    spec.update(over)
+    job = jobs.WorkerJob(spec, workdir=tmp_path / "job")
+    job.stage_arrays(v, t)
+    return job
+
+
+def test_flame_case_matches_the_oracle(tmp_path, flame):
+    job = _job(tmp_path, flame).start()
+    stages = []
+    try:
+        done = job.wait(timeout=600, on_progress=lambda p: stages.append(p.stage))
+        frames, start, rate = read_pc2(done.output)
+    finally:
+        job.cleanup()
+    expected = np.load(ORACLE / "flame_speech_b_expected.npy")
+    assert frames.shape == expected.shape == (done.frames, done.vertices, 3)
+    assert done.fps == 30 and (start, rate) == (0.0, 1.0)
+    d = frames.astype(np.float64) - expected
+    assert np.abs(d).max() <= 1e-5 and np.sqrt((d**2).mean()) <= 1e-6
+    assert {"load", "audio", "operators", "network", "write", "worker_total"} <= set(done.timings)
+    assert stages[0] == "load" and "network" in stages
+    assert not job.dir.exists()
+
+
+def test_user_error_passes_through_verbatim(tmp_path, flame):
+    with _job(tmp_path, flame, audio=str(tmp_path / "missing.wav")).start() as job:
+        with pytest.raises(AudioError) as info:
+            job.wait(timeout=300)
+    assert "missing.wav" in str(info.value)
+
+
+def test_invalid_checkpoint_is_a_checkpoint_error(tmp_path, flame):
+    bad = tmp_path / "bad.pth.tar"
+    bad.write_bytes(b"not a checkpoint at all")
+    with _job(tmp_path, flame, checkpoint=str(bad)).start() as job:
+        with pytest.raises(CheckpointError):
+            job.wait(timeout=300)
+
+
+def test_cancel_file_present_stops_before_any_output(tmp_path, flame):
+    job = _job(tmp_path, flame)
+    Path(job.job["cancel_file"]).touch()
+    job.start()
+    out = Path(job.job["output"])
+    with pytest.raises(CancelledError):
+        job.wait(timeout=300)
+    assert not out.exists()
+    job.cleanup()
+
+
+def test_malformed_job_file_is_exit_2_with_a_json_error(tmp_path):
+    jf = tmp_path / "job.json"
+    jf.write_text(json.dumps({"audio": "x"}))
+    r = subprocess.run([sys.executable, "-m", "scantalk_addon.worker", str(jf)], cwd=REPO,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    msg = json.loads(r.stdout.strip().splitlines()[-1])
+    assert msg["type"] == "error" and msg["kind"] == "JobFileError" and "lacks" in msg["message"]
+
+
+def test_protocol_stdout_carries_only_json(tmp_path):
+    # A library printing to stdout must not break the protocol: the worker moves fd 1 to stderr.
+    code = (
+        "import sys; from scantalk_addon import worker; "
+        "e = worker.Emitter(worker._protocol_stream()); print('noise'); "
+        "import os; os.write(1, b'raw noise\\n'); e.send(type='done')"
+    )
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.stdout.strip().splitlines() == ['{"type": "done"}']
+    assert "noise" in r.stderr and "raw noise" in r.stderr
