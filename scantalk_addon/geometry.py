@@ -11,11 +11,12 @@ matrices and (V, K) / (E, ·) arrays are built, never a dense V×V one.
 Shapes: V vertices, F faces, E directed edges, K eigenpairs.
 
 Deliberate deviations from the reference, all on inputs where the reference itself misbehaves:
-- Faces of exactly zero area (a repeated index, or three collinear / coincident points) are left
-  out of the Laplacian. Their cotangent weights are 0/1e-10 or |e|²/1e-10: either nothing or a
-  huge spurious coupling that wrecks the eigensolve. They add nothing to the mass or the normals
-  anyway (zero area, zero normal). Their edges are still gradient edges, as in the reference,
-  whose edge list is the sparsity pattern of a Laplacian built from every face.
+- Degenerate faces (a repeated index, coincident points, or three points collinear up to float32
+  rounding: see `nondegenerate_faces`) are left out of the Laplacian, mass and normals. Their
+  cotangent weights are 0/1e-10, |e|²/1e-10 or ~|e|/h: either nothing or a huge spurious
+  coupling that wrecks the eigensolve; their area and normal are (nearly) zero anyway. Their
+  edges are still gradient edges, as in the reference, whose edge list is the sparsity pattern
+  of a Laplacian built from every face.
 - A vertex whose normal sum is zero (unreferenced, only in degenerate faces, or cancelling
   normals) gets the normalised area-weighted normal, else +Z. The reference wiggles the mesh with
   a seeded RNG and finally draws a random normal; the gradient features are invariant to the
@@ -319,10 +320,28 @@ def gradient_matrices(
 # the whole thing
 
 
+#: A face is degenerate when its height is below this many float32 ulps of its coordinates.
+_DEGENERATE_ULPS = 4.0
+
+
 def nondegenerate_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F',) indices of the faces with nonzero area (exactly zero ‖cross‖ is degenerate)."""
-    cr = _face_cross(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64))
-    return np.flatnonzero(np.linalg.norm(cr, axis=1) > 0)
+    """(F',) indices of the faces that are not degenerate.
+
+    Degenerate = zero area, or collinear up to the float32 rounding of the positions: height
+    (‖cross‖ / longest edge) ≤ 4 float32 ulps of the face's largest coordinate. Rounding
+    moves a point by ≤ ½ ulp per coordinate, so three collinear points rounded to float32 land
+    below that; real triangles (even slivers of a million-vertex head) are orders of magnitude
+    taller. The reference keeps such faces and gets cotangents of ~|e|/h (≫ 1e4) from them.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    p = v[f]  # (F, 3, 3)
+    cross_norm = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    longest = np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2).max(axis=1)
+    scale = np.abs(p).max(axis=(1, 2))
+    tiny = _DEGENERATE_ULPS * float(np.finfo(np.float32).eps) * scale
+    ok = (cross_norm > 0) & (cross_norm > tiny * longest)
+    return np.flatnonzero(ok)
 
 
 def compute_operators(vertices: np.ndarray, faces: np.ndarray, k: int = 128) -> Operators:
