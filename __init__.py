@@ -1,0 +1,20 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""ScanTalk for Blender: animate any 3D face mesh from speech.
+
+Registration only: no I/O, no subprocess, no torch here. The network runs in a child
+process (`scantalk_addon.worker`) started by the operators.
+"""
+
+from . import operators, ui
+
+
+def register() -> None:
+    ui.register_properties()
+    operators.register()
+    ui.register_panels()
+
+
+def unregister() -> None:
+    ui.unregister_panels()
+    operators.unregister()
+    ui.unregister_properties()

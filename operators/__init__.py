@@ -1,0 +1,27 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""bpy operators: thin; they gather inputs, call the engine's worker, write results."""
+
+import bpy
+
+from ..scantalk_addon import jobs
+from . import animate, request, results
+
+CLASSES = animate.CLASSES
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+
+
+def unregister() -> None:
+    run = animate.active_run()
+    if run is not None:
+        run.abort(None)
+    jobs.kill_all()  # never leave a worker running behind a disabled add-on
+    request.set_busy(None)
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)
+
+
+__all__ = ["animate", "request", "results", "register", "unregister"]

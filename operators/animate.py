@@ -1,0 +1,382 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Operators: Animate from Audio, Cancel, Clear, Check.
+
+`scantalk.animate_from_audio` gathers the inputs (request.py), runs the worker process
+(scantalk_addon.jobs) and, only when it succeeded, writes the result (results.py). In the UI,
+invoke() starts the worker and a 0.1 s modal timer polls it; under --background and from
+scripts, execute() runs the same `Run` and blocks. `Run.finish()` is the one place that cleans
+up, whatever happened.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Any, Callable
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
+
+from ..scantalk_addon import jobs, timing
+from ..scantalk_addon.errors import CancelledError, ScanTalkError
+from ..scantalk_addon.formats import read_pc2
+from ..ui.properties import ALIGN_ITEMS, OUTPUT_ITEMS, STYLE_ITEMS
+from . import request, results
+
+Report = Callable[[set, str], None]
+
+
+def _console(line: str) -> None:
+    print(f"[ScanTalk worker] {line}", file=sys.stderr)
+
+
+def _redraw(context: bpy.types.Context) -> None:
+    wm = context.window_manager
+    for window in getattr(wm, "windows", ()):
+        for area in window.screen.areas:
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+
+
+class Run:
+    """One animate request in flight: worker process + job state + applying the result."""
+
+    def __init__(self, req: request.Request, report: Report) -> None:
+        self.req = req
+        self.report = report
+        self.t_click = time.perf_counter()
+        self.job = jobs.WorkerJob(
+            {
+                "audio": req.audio_path,
+                "checkpoint": req.checkpoint_path,
+                "style": req.style,
+                "align": req.align,
+                "cache_dir": req.cache_dir,
+                "threads": req.threads,
+            },
+            stderr_sink=_console,
+        )
+        self._last_printed = ("", -1)
+        self.status: set[str] | None = None
+
+    # -- life cycle ----------------------------------------------------------------------
+
+    def start(self, context: bpy.types.Context) -> None:
+        try:
+            self.job.stage_arrays(self.req.vertices, self.req.triangles)
+            self.job.start()
+        except BaseException:
+            self.job.cleanup()
+            raise
+        request.set_busy(self.req.object_name)
+        st = context.window_manager.scantalk_job
+        st.running, st.object_name, st.stage, st.progress = True, self.req.object_name, "starting", 0.0
+        st.cancel_requested, st.message = False, ""
+
+    def cancel(self) -> None:
+        self.job.cancel()
+
+    def tick(self, context: bpy.types.Context) -> set[str] | None:
+        """Poll the worker; None while it runs, else {'FINISHED'} or {'CANCELLED'} (all cleaned up)."""
+        st = context.window_manager.scantalk_job
+        if st.cancel_requested and not self.job._cancel_requested:
+            self.job.cancel()
+            st.stage = "cancelling"
+        self.job.events()
+        if not self.job.finished:
+            if not st.cancel_requested:
+                st.stage = self.job.stage
+            st.progress = self.job.fraction
+            self._print_progress()
+            return None
+        return self.finish(context)
+
+    def _print_progress(self) -> None:
+        if not bpy.app.background:
+            return
+        pct = int(self.job.fraction * 10) * 10
+        if (self.job.stage, pct) != self._last_printed:
+            self._last_printed = (self.job.stage, pct)
+            print(f"ScanTalk: {jobs.STAGE_LABELS.get(self.job.stage, self.job.stage)} {pct}%")
+
+    def finish(self, context: bpy.types.Context) -> set[str]:
+        """Apply the result when there is one, report, clean up. Called exactly once."""
+        st = context.window_manager.scantalk_job
+        try:
+            if self.job.error is not None:
+                raise self.job.error
+            assert self.job.result is not None
+            self._apply(context, self.job.result)
+            self.status = {"FINISHED"}
+        except CancelledError as exc:
+            self.report({"WARNING"}, f"ScanTalk: {exc}")
+            st.message = str(exc)
+            self.status = {"CANCELLED"}
+        except ScanTalkError as exc:
+            self.report({"ERROR"}, f"ScanTalk: {exc}")
+            st.message = str(exc)
+            self.status = {"CANCELLED"}
+        finally:
+            self.job.cleanup()
+            request.set_busy(None)
+            st.running, st.cancel_requested, st.stage, st.progress = False, False, "", 0.0
+        return self.status
+
+    def abort(self, context: bpy.types.Context | None) -> None:
+        """Stop now without applying (file closed, add-on disabled)."""
+        self.job.cleanup()
+        request.set_busy(None)
+        if context is not None:
+            st = context.window_manager.scantalk_job
+            st.running, st.cancel_requested, st.stage, st.progress = False, False, "", 0.0
+
+    # -- applying the result (main thread) ------------------------------------------------
+
+    def _apply(self, context: bpy.types.Context, done: jobs.Done) -> None:
+        t0 = time.perf_counter()
+        req = self.req
+        ob = results.check_still_fits(bpy.data.objects.get(req.object_name), req.object_name, len(req.vertices))
+        scene = bpy.data.scenes.get(req.scene_name) or context.scene
+        if done.vertices != len(req.vertices):
+            raise ScanTalkError(f"the worker returned {done.vertices} vertices for a mesh of {len(req.vertices)}")
+        sfps = timing.scene_rate(scene.render.fps, scene.render.fps_base)
+        warnings = list(done.warnings)
+        old_mismatch = results.cache_mismatch(ob)
+        if old_mismatch:
+            warnings.append("the previous ScanTalk cache did not fit the mesh any more; it was replaced")
+
+        if req.output == "MESH_CACHE":
+            dest, mod_path, warn = results.cache_destination(ob)
+            results.install_cache_file(done.output, dest)  # before touching the object: may fail
+            if warn:
+                warnings.append(warn)
+            results.clear_result(ob)
+            results.write_mesh_cache(ob, mod_path, timing.mesh_cache_timing(req.frame_start, sfps, done.fps))
+            ob.scantalk.result_cache_path = mod_path
+        else:
+            frames, _start, _rate = read_pc2(done.output)
+            kt = timing.shape_key_keyframes(done.frames, req.frame_start, sfps, done.fps)
+            results.clear_result(ob)
+            try:
+                results.write_shape_keys(ob, frames, kt)
+            except BaseException:
+                results.clear_result(ob)
+                raise
+        s = ob.scantalk
+        s.result_output = req.output
+        s.result_vertex_count = done.vertices
+
+        end = timing.extended_frame_end(scene.frame_end, done.frames, req.frame_start, sfps, done.fps)
+        if end != scene.frame_end:
+            scene.frame_end = end
+        if req.add_sound_strip:
+            length = timing.last_scene_frame(done.frames, req.frame_start, sfps, done.fps) - req.frame_start + 1
+            try:
+                results.add_sound_strip(scene, ob, req.audio_path, req.frame_start, length)
+            except RuntimeError as exc:  # e.g. a Blender build without audio support
+                warnings.append(f"no sound strip was added: {exc}")
+
+        t_write = time.perf_counter() - t0
+        engine = sum(v for k, v in done.timings.items() if k in ("load", "audio", "operators", "network", "write"))
+        s.last_frames = done.frames
+        s.last_fps = done.fps
+        s.last_seconds = done.frames / done.fps
+        s.last_frame_start = req.frame_start
+        s.last_frame_end = timing.last_scene_frame(done.frames, req.frame_start, sfps, done.fps)
+        s.last_engine_s = engine
+        s.last_write_s = t_write
+        s.last_total_s = time.perf_counter() - self.t_click
+        ob.data.update()
+        for w in warnings:
+            self.report({"WARNING"}, f"ScanTalk: {w}")
+        what = "shape keys" if req.output == "SHAPE_KEYS" else "Mesh Cache"
+        self.report(
+            {"INFO"},
+            f"ScanTalk: animated '{ob.name}': {done.frames} frames ({s.last_seconds:.2f} s at {done.fps} fps) as {what}, "
+            f"frames {req.frame_start}-{s.last_frame_end}; engine {engine:.1f} s, Blender {t_write:.2f} s, "
+            f"total {s.last_total_s:.1f} s",
+        )
+
+
+_RUN: dict[str, Run] = {}  # the one running modal Run, for Cancel and unregister
+
+
+def active_run() -> Run | None:
+    return _RUN.get("run")
+
+
+class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
+    """Animate the active mesh from speech with the ScanTalk network (runs in a separate process)"""
+
+    bl_idname = "scantalk.animate_from_audio"
+    bl_label = "Animate from Audio"
+    bl_options = {"REGISTER", "UNDO"}
+
+    audio_path: StringProperty(name="Audio", description="Speech WAV (empty: the object's ScanTalk setting)",
+                               subtype="FILE_PATH")
+    checkpoint_path: StringProperty(name="Checkpoint", description="Checkpoint (empty: the add-on preference)",
+                                    subtype="FILE_PATH")
+    style: EnumProperty(name="Style", items=STYLE_ITEMS, default="VOCASET")
+    output: EnumProperty(name="Output", items=OUTPUT_ITEMS, default="SHAPE_KEYS")
+    align: EnumProperty(name="Alignment", items=ALIGN_ITEMS, default="NONE")
+    frame_start: IntProperty(name="Frame Start", description="Scene frame of the first output frame "
+                             "(not set: the object's setting, by default the scene start)", default=1)
+    add_sound_strip: BoolProperty(name="Add Sound Strip", default=True)
+
+    _run: Run | None = None
+    _timer: Any = None
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        # In the sidebar the button runs on the object's settings, so check those too there;
+        # scripts pass properties that poll() cannot see, execute() checks them.
+        in_panel = context.region is not None and context.region.type == "UI" and \
+            context.area is not None and context.area.type == "VIEW_3D"
+        reason = request.disabled_reason(context, settings_too=in_panel)
+        if reason:
+            cls.poll_message_set(reason)
+            return False
+        return True
+
+    def _given(self) -> dict[str, Any]:
+        props = self.properties
+        return {name: getattr(self, name) for name in request.PUBLIC_PROPERTIES if props.is_property_set(name)}
+
+    def _prepare(self, context: bpy.types.Context) -> Run | None:
+        try:
+            req = request.gather(context, self._given())
+            run = Run(req, self.report)
+            run.start(context)
+        except ScanTalkError as exc:
+            self.report({"ERROR"}, f"ScanTalk: {exc}")
+            return None
+        return run
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        run = self._prepare(context)
+        if run is None:
+            return {"CANCELLED"}
+        try:
+            while (status := run.tick(context)) is None:
+                time.sleep(0.05)
+        except BaseException:  # KeyboardInterrupt in a terminal: stop the worker, leave the object
+            run.abort(context)
+            raise
+        return status
+
+    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        if bpy.app.background:
+            return self.execute(context)
+        run = self._prepare(context)
+        if run is None:
+            return {"CANCELLED"}
+        self._run = run
+        _RUN["run"] = run
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.modal_handler_add(self)
+        _redraw(context)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        run = self._run
+        if run is None:
+            return {"CANCELLED"}
+        if event.type == "ESC" and event.value == "PRESS":
+            context.window_manager.scantalk_job.cancel_requested = True
+            return {"RUNNING_MODAL"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        status = run.tick(context)
+        _redraw(context)
+        if status is None:
+            return {"RUNNING_MODAL"}
+        self._end(context)
+        return status
+
+    def cancel(self, context: bpy.types.Context) -> None:
+        # Blender calls this when the modal operator is torn down (file load, window closed).
+        if self._run is not None:
+            self._run.abort(context)
+        self._end(context)
+
+    def _end(self, context: bpy.types.Context) -> None:
+        if self._timer is not None:
+            context.window_manager.event_timer_remove(self._timer)
+            self._timer = None
+        self._run = None
+        _RUN.pop("run", None)
+
+
+class SCANTALK_OT_cancel(bpy.types.Operator):
+    """Stop the running ScanTalk job; the object is left as it was"""
+
+    bl_idname = "scantalk.cancel"
+    bl_label = "Cancel"
+    bl_options = {"INTERNAL"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        if request.busy_object() is None:
+            cls.poll_message_set("No ScanTalk job is running")
+            return False
+        return True
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        context.window_manager.scantalk_job.cancel_requested = True
+        self.report({"INFO"}, "ScanTalk: cancelling")
+        return {"FINISHED"}
+
+
+class SCANTALK_OT_clear(bpy.types.Operator):
+    """Remove the ScanTalk result (its shape keys and F-curves, Mesh Cache modifier, sound strip) from the active object"""
+
+    bl_idname = "scantalk.clear"
+    bl_label = "Clear ScanTalk Result"
+    bl_options = {"REGISTER", "UNDO"}
+
+    delete_cache_file: BoolProperty(name="Delete Cache File", description="Also delete the PC2 file", default=False)
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        reason = request.object_reason(context)
+        if reason is None and not results.has_result(context.active_object):
+            reason = f"'{context.active_object.name}' has no ScanTalk result"
+        if reason:
+            cls.poll_message_set(reason)
+            return False
+        return True
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        ob = context.active_object
+        removed = results.clear_result(ob, delete_cache_file=self.delete_cache_file)
+        ob.data.update()
+        self.report({"INFO"}, f"ScanTalk: removed {', '.join(removed) if removed else 'nothing'} from '{ob.name}'")
+        return {"FINISHED"}
+
+
+class SCANTALK_OT_check(bpy.types.Operator):
+    """Check that the active object's ScanTalk Mesh Cache still fits its mesh"""
+
+    bl_idname = "scantalk.check"
+    bl_label = "Check ScanTalk Cache"
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        ob = context.active_object
+        if ob is None or ob.type != "MESH":
+            cls.poll_message_set("No active mesh object")
+            return False
+        return True
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        ob = context.active_object
+        problem = results.cache_mismatch(ob)
+        if problem:
+            self.report({"ERROR"}, f"ScanTalk: {problem}")
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"ScanTalk: '{ob.name}' is fine")
+        return {"FINISHED"}
+
+
+CLASSES = (SCANTALK_OT_animate_from_audio, SCANTALK_OT_cancel, SCANTALK_OT_clear, SCANTALK_OT_check)

@@ -1,0 +1,209 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Gather and check everything an Animate from Audio run needs, before anything is changed.
+
+`gather()` reads Blender data on the main thread and returns a plain `Request` (numpy arrays,
+absolute paths); every refusal is a ScanTalkError whose message names the problem and the fix.
+`disabled_reason()` is the cheap subset used by `poll()` and the panel.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import bpy
+import numpy as np
+
+from ..scantalk_addon.errors import AudioError, CheckpointError, MeshError, ScanTalkError
+from ..scantalk_addon.paths import find_checkpoint
+from ..ui.properties import ADDON_ID, preferences
+
+#: Operator properties that form the public scripting contract.
+PUBLIC_PROPERTIES = ("audio_path", "checkpoint_path", "style", "output", "align", "frame_start", "add_sound_strip")
+
+_busy: dict[str, str] = {}  # "object": name of the object being animated (one job at a time)
+
+
+def set_busy(object_name: str | None) -> None:
+    if object_name is None:
+        _busy.clear()
+    else:
+        _busy["object"] = object_name
+
+
+def busy_object() -> str | None:
+    return _busy.get("object")
+
+
+@dataclass
+class Request:
+    object_name: str
+    audio_path: str
+    checkpoint_path: str
+    style: str  # engine spelling: vocaset | multiface | biwi
+    align: str  # none | blender
+    output: str  # SHAPE_KEYS | MESH_CACHE
+    frame_start: int
+    add_sound_strip: bool
+    threads: int
+    cache_dir: str | None
+    vertices: np.ndarray  # (V, 3) float32, object local space (the Basis when there are shape keys)
+    triangles: np.ndarray  # (F, 3) int64 from mesh.loop_triangles
+    scene_name: str
+
+
+# ----------------------------------------------------------------------------- reasons
+
+
+def object_reason(context: bpy.types.Context) -> str | None:
+    """Why the active object cannot be animated, or None."""
+    ob = context.active_object
+    if ob is None:
+        return "No active object: click the face mesh to make it active"
+    if ob.type != "MESH":
+        return f"The active object '{ob.name}' is a {ob.type.lower()}, not a mesh: ScanTalk animates mesh objects"
+    if ob.mode == "EDIT":
+        return "Leave Edit Mode first: ScanTalk reads the mesh as it is in Object Mode"
+    if ob.library is not None or ob.data.library is not None:
+        return f"'{ob.name}' is linked from a library: make it local to animate it"
+    if busy_object() is not None:
+        return f"ScanTalk is already animating '{busy_object()}': wait for it or press Cancel"
+    return None
+
+
+def configured_checkpoint(explicit: str = "", context: bpy.types.Context | None = None) -> str:
+    """The checkpoint path to use (explicit, then preference, then $SCANTALK_CHECKPOINT and
+    installed weights); raises CheckpointError / WeightsNotFoundError with where to get it."""
+    if explicit:
+        return str(find_checkpoint(bpy.path.abspath(explicit)))
+    prefs = preferences(context)
+    if prefs is not None and prefs.checkpoint_path:
+        return str(find_checkpoint(bpy.path.abspath(prefs.checkpoint_path)))
+    return str(find_checkpoint(None))
+
+
+def disabled_reason(context: bpy.types.Context, settings_too: bool = True) -> str | None:
+    """Why the Animate from Audio button is disabled, or None.
+
+    With `settings_too`, also the object's audio and the checkpoint configuration (the panel's
+    button, which runs on those); a script passing `audio_path=` / `checkpoint_path=` is checked
+    in execute() instead, with the same messages.
+    """
+    reason = object_reason(context)
+    if reason or not settings_too:
+        return reason
+    if not context.active_object.scantalk.audio_path:
+        return "No audio chosen: pick a WAV file for this object"
+    try:
+        configured_checkpoint("", context)
+    except ScanTalkError:
+        return "No checkpoint configured: set it in the add-on preferences (Edit > Preferences > Add-ons > ScanTalk)"
+    return None
+
+
+# ----------------------------------------------------------------------------- gather
+
+
+def _cache_dir() -> str | None:
+    try:
+        return bpy.utils.extension_path_user(ADDON_ID, path="cache", create=True)
+    except (ValueError, AttributeError):  # not installed as an extension (dev load): engine default
+        return None
+
+
+def _threads(context: bpy.types.Context) -> int:
+    prefs = preferences(context)
+    n = int(prefs.threads) if prefs is not None else 0
+    if n > 0:
+        return n
+    cores = os.cpu_count() or 1
+    return cores if bpy.app.background else max(1, cores - 1)
+
+
+def _audio(path: str) -> str:
+    if not path:
+        raise AudioError("no audio chosen: pick a WAV file in the ScanTalk panel (or pass audio_path=)")
+    p = bpy.path.abspath(path)
+    if not os.path.exists(p):
+        raise AudioError(f"audio file not found: {p}; check the path")
+    if not os.path.isfile(p):
+        raise AudioError(f"the audio path is not a file: {p}; choose a WAV file")
+    try:
+        with open(p, "rb"):
+            pass
+    except OSError as exc:
+        raise AudioError(f"cannot read the audio file {p}: {exc.strerror or exc}; check its permissions") from exc
+    return os.path.abspath(p)
+
+
+def mesh_arrays(ob: bpy.types.Object) -> tuple[np.ndarray, np.ndarray]:
+    """(V, 3) float32 rest positions (the reference shape key when there is one) and (F, 3) triangles."""
+    me = ob.data
+    n = len(me.vertices)
+    co = np.empty(n * 3, dtype=np.float32)
+    key = me.shape_keys
+    if key is not None and key.reference_key is not None:
+        key.reference_key.data.foreach_get("co", co)
+    else:
+        me.vertices.foreach_get("co", co)
+    me.calc_loop_triangles()
+    tris = np.empty(len(me.loop_triangles) * 3, dtype=np.int32)
+    me.loop_triangles.foreach_get("vertices", tris)
+    return co.reshape(n, 3), tris.reshape(-1, 3).astype(np.int64)
+
+
+def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
+    """Build a Request from the operator properties that were set (`given`) and the object's
+    settings for the rest; raises ScanTalkError for any bad input, changing nothing."""
+    reason = object_reason(context)
+    if reason:
+        raise MeshError(reason)
+    ob = context.active_object
+    scene = context.scene
+    s = ob.scantalk
+    me = ob.data
+    if len(me.polygons) == 0:
+        raise MeshError(f"the mesh '{ob.name}' has no faces: ScanTalk needs a surface, not loose vertices or edges")
+    audio = _audio(given.get("audio_path") or s.audio_path)
+    checkpoint = configured_checkpoint(given.get("checkpoint_path", ""), context)
+
+    output = given.get("output") or s.output
+    if output == "DEFAULT":
+        prefs = preferences(context)
+        output = prefs.default_output if prefs is not None else "SHAPE_KEYS"
+    if output not in ("SHAPE_KEYS", "MESH_CACHE"):
+        raise ScanTalkError(f"unknown output {output!r}: use 'SHAPE_KEYS' or 'MESH_CACHE'")
+    key = me.shape_keys
+    if output == "SHAPE_KEYS" and key is not None and not key.use_relative:
+        raise MeshError(
+            f"'{ob.name}' uses absolute shape keys (Relative is off), which cannot hold ScanTalk's relative keys: "
+            "turn Relative on, or use Output: Mesh Cache"
+        )
+    if "frame_start" in given:
+        frame_start = int(given["frame_start"])
+    else:
+        frame_start = int(scene.frame_start if s.use_scene_start else s.frame_start)
+    style = str(given.get("style") or s.style)
+    align = str(given.get("align") or s.align)
+    vertices, triangles = mesh_arrays(ob)
+    if len(triangles) == 0:
+        raise MeshError(f"the mesh '{ob.name}' has no faces with area to triangulate")
+    return Request(
+        object_name=ob.name,
+        audio_path=audio,
+        checkpoint_path=checkpoint,
+        style=style.lower(),
+        align=align.lower(),
+        output=output,
+        frame_start=frame_start,
+        add_sound_strip=bool(given.get("add_sound_strip", s.add_sound_strip)),
+        threads=_threads(context),
+        cache_dir=_cache_dir(),
+        vertices=vertices,
+        triangles=triangles,
+        scene_name=scene.name,
+    )
+
+
+__all__ = ["CheckpointError", "PUBLIC_PROPERTIES", "Request", "disabled_reason", "gather", "object_reason"]

@@ -1,0 +1,129 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Settings: add-on preferences (user-wide), per-object settings, transient job state.
+
+* `ScanTalkPreferences` (AddonPreferences): checkpoint, CPU threads, default output.
+* `Object.scantalk` (ScanTalkObjectSettings): the artist's choices for that character, plus the
+  bookkeeping of the ScanTalk result on it (what to replace on re-run and remove on Clear).
+* `WindowManager.scantalk_job` (ScanTalkJobState): progress of the running job; not saved.
+"""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+
+from ..scantalk_addon.paths import OFFICIAL_CHECKPOINT_NAMES, WEIGHTS_URL
+
+#: The extension's module name, e.g. "bl_ext.user_default.scantalk".
+ADDON_ID = __package__.rpartition(".")[0]
+
+STYLE_ITEMS = [
+    ("VOCASET", "VOCASET", "Speaking style learnt on VOCASET (30 fps)"),
+    ("MULTIFACE", "Multiface", "Speaking style learnt on Multiface (30 fps)"),
+    ("BIWI", "BIWI", "Speaking style learnt on BIWI (25 fps)"),
+]
+OUTPUT_ITEMS = [
+    ("SHAPE_KEYS", "Shape Keys", "One relative shape key per output frame, values keyed; self-contained .blend"),
+    ("MESH_CACHE", "Mesh Cache", "A PC2 file next to the .blend read by a Mesh Cache modifier; small .blend, fast playback"),
+]
+OBJECT_OUTPUT_ITEMS = [("DEFAULT", "Default", "Use the default output from the add-on preferences")] + OUTPUT_ITEMS
+ALIGN_ITEMS = [
+    ("NONE", "None", "The object's local coordinates are already in the network's space (Y up, +Z forward, metres)"),
+    ("BLENDER", "Blender", "Local coordinates are Blender's Z up, -Y forward, metres; mapped to the network's space and back"),
+]
+
+_PATH_OPTIONS = {"PATH_SUPPORTS_BLEND_RELATIVE"}
+
+
+class ScanTalkPreferences(bpy.types.AddonPreferences):
+    bl_idname = ADDON_ID
+
+    checkpoint_path: StringProperty(
+        name="Checkpoint",
+        description="The official ScanTalk checkpoint (.pth.tar) used when the operator gets none",
+        subtype="FILE_PATH",
+    )
+    threads: IntProperty(
+        name="CPU Threads",
+        description="Threads for the network (0 = all cores but one in the UI, all cores in background)",
+        default=0,
+        min=0,
+        max=256,
+    )
+    default_output: EnumProperty(name="Default Output", items=OUTPUT_ITEMS, default="SHAPE_KEYS")
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        layout.prop(self, "checkpoint_path")
+        col = layout.column(align=True)
+        col.label(text="Official weights (CC BY-NC 4.0): the authors' Google Drive, linked from", icon="INFO")
+        col.label(text=f"{WEIGHTS_URL}  -  file {OFFICIAL_CHECKPOINT_NAMES[0]}")
+        layout.prop(self, "threads")
+        layout.prop(self, "default_output")
+
+
+class ScanTalkObjectSettings(bpy.types.PropertyGroup):
+    audio_path: StringProperty(name="Audio", description="Speech to animate from (WAV)", subtype="FILE_PATH",
+                               options=_PATH_OPTIONS)
+    style: EnumProperty(name="Style", items=STYLE_ITEMS, default="VOCASET")
+    output: EnumProperty(name="Output", items=OBJECT_OUTPUT_ITEMS, default="DEFAULT")
+    align: EnumProperty(name="Alignment", items=ALIGN_ITEMS, default="NONE")
+    use_scene_start: BoolProperty(name="Use Scene Start", description="Start at the scene's first frame",
+                                  default=True)
+    frame_start: IntProperty(name="Frame Start", description="Scene frame of the first output frame", default=1)
+    add_sound_strip: BoolProperty(name="Add Sound Strip", description="Add the audio to the Sequencer at the start frame",
+                                  default=True)
+
+    # --- the ScanTalk result on this object (written by the operators, read by Clear/re-run) ---
+    result_output: StringProperty(name="Result Output", description="'SHAPE_KEYS', 'MESH_CACHE' or empty")
+    result_key_count: IntProperty(name="Result Keys")
+    result_created_basis: BoolProperty(name="Result Created Basis")
+    result_action: StringProperty(name="Result Action", description="Action that holds ScanTalk's F-curves")
+    result_action_owned: BoolProperty(name="Result Action Owned", description="ScanTalk created that action")
+    result_cache_path: StringProperty(name="Result Cache", subtype="FILE_PATH", options=_PATH_OPTIONS)
+    result_vertex_count: IntProperty(name="Result Vertex Count")
+    result_strip: StringProperty(name="Result Strip", description="Name of ScanTalk's sound strip")
+    result_strip_scene: StringProperty(name="Result Strip Scene")
+
+    # --- summary of the last run, for the panel ---
+    last_frames: IntProperty(name="Frames")
+    last_fps: IntProperty(name="Model FPS")
+    last_seconds: FloatProperty(name="Seconds")
+    last_frame_start: IntProperty(name="First Frame")
+    last_frame_end: IntProperty(name="Last Frame")
+    last_engine_s: FloatProperty(name="Engine Seconds")
+    last_write_s: FloatProperty(name="Blender Write Seconds")
+    last_total_s: FloatProperty(name="Total Seconds")
+
+
+class ScanTalkJobState(bpy.types.PropertyGroup):
+    running: BoolProperty(name="Running")
+    object_name: StringProperty(name="Object")
+    stage: StringProperty(name="Stage")
+    progress: FloatProperty(name="Progress", min=0.0, max=1.0, subtype="FACTOR")
+    cancel_requested: BoolProperty(name="Cancel Requested")
+    message: StringProperty(name="Last Message")
+
+
+CLASSES = (ScanTalkPreferences, ScanTalkObjectSettings, ScanTalkJobState)
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Object.scantalk = PointerProperty(type=ScanTalkObjectSettings)
+    bpy.types.WindowManager.scantalk_job = PointerProperty(type=ScanTalkJobState)
+
+
+def unregister() -> None:
+    del bpy.types.WindowManager.scantalk_job
+    del bpy.types.Object.scantalk
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)
+
+
+def preferences(context: bpy.types.Context | None = None) -> ScanTalkPreferences | None:
+    """The add-on preferences, or None when the module was loaded without being enabled."""
+    ctx = context or bpy.context
+    addon = ctx.preferences.addons.get(ADDON_ID)
+    return addon.preferences if addon is not None else None
