@@ -26,13 +26,15 @@ class SpectralOperators:
     """One mesh's operators as float32 tensors, in the layout the network consumes.
 
     phi (V, K) eigenbasis; phi_t_mass (K, V) = (mass ⊙ phi)ᵀ, the projection onto the basis;
-    evals (K,); grad (2V, V) sparse CSR: rows [0, V) are gradX, rows [V, 2V) gradY.
+    evals (K,); grad (2V, V) float32 scipy CSR: rows [0, V) are gradX, rows [V, 2V) gradY.
+    The gradients stay in scipy: its CSR × dense product is ~4× faster on CPU than
+    `torch.sparse.mm` for these shapes (measured on the FLAME head, 2 cores).
     """
 
     phi: torch.Tensor
     phi_t_mass: torch.Tensor
     evals: torch.Tensor
-    grad: torch.Tensor
+    grad: scipy.sparse.csr_matrix
 
     @property
     def n_vertices(self) -> int:
@@ -45,14 +47,8 @@ class SpectralOperators:
         phi = torch.from_numpy(np.ascontiguousarray(evecs, dtype=np.float32))
         mass32 = torch.from_numpy(np.asarray(mass, dtype=np.float32))
         phi_t_mass = (phi * mass32[:, None]).t().contiguous()
-        stacked = scipy.sparse.vstack([grad_x, grad_y]).tocsr().astype(np.float32)
-        stacked.sort_indices()
-        grad = torch.sparse_csr_tensor(
-            torch.from_numpy(stacked.indptr.astype(np.int64)),
-            torch.from_numpy(stacked.indices.astype(np.int64)),
-            torch.from_numpy(stacked.data),
-            size=stacked.shape,
-        )
+        grad = scipy.sparse.vstack([grad_x, grad_y]).tocsr().astype(np.float32)
+        grad.sort_indices()
         return cls(phi=phi, phi_t_mass=phi_t_mass,
                    evals=torch.from_numpy(np.asarray(evals, dtype=np.float32)), grad=grad)
 
@@ -62,7 +58,7 @@ class SpectralOperators:
 
     def gradients(self, x: torch.Tensor) -> torch.Tensor:
         """(V, M) → (2V, M): [gradX·x; gradY·x]."""
-        return torch.sparse.mm(self.grad, x)
+        return torch.from_numpy(self.grad @ x.contiguous().numpy())
 
 
 class _Block:
@@ -98,39 +94,45 @@ class _Block:
         spec.mul_(coef[:, None, :])
         return torch.mm(ops.phi, spec.view(-1, n * c)).view(v, n, c)
 
-    def tail(self, x: torch.Tensor, x_diff: torch.Tensor, grads: torch.Tensor,
-             mlp_x: torch.Tensor | None = None) -> torch.Tensor:
-        """Gradient features, MLP and residual; everything after the diffusion.
+    def tail(self, x: torch.Tensor, x_diff: torch.Tensor, gx: torch.Tensor, gy: torch.Tensor,
+             hidden: torch.Tensor | None = None) -> None:
+        """Gradient features, MLP and residual for one tile of rows: x += MLP(cat[x, x_diff, g]).
 
-        x, x_diff: (V, N, C); grads: (2V, N, C) = [gradX·x_diff; gradY·x_diff];
-        mlp_x: optional precomputed (V, N, C) = x·W1xᵀ + b1 (the block-0 fast path).
+        Every argument is an (R, C) block of rows of the (V·N, C) views; `hidden`, if given, is the
+        precomputed first-layer term x·W1xᵀ + b1 (the block-0 fast path) and is overwritten.
+        Working tile by tile keeps every intermediate in the L2 cache: over whole (V, N, C)
+        tensors the block is memory-bound.
         """
-        v, n, c = x.shape
-        rows = v * n
-        gx = grads[:v].reshape(rows, c)
-        gy = grads[v:].reshape(rows, c)
+        c = self.width
         rotated = torch.mm(gx, self.rot_x)
         rotated.addmm_(gy, self.rot_y)
         features = gx * rotated[:, :c]
         features.addcmul_(gy, rotated[:, c:])
         features.tanh_()
-        if mlp_x is None:
-            hidden = torch.addmm(self.b1, x.view(rows, c), self.w1_x)
-        else:
-            hidden = mlp_x.reshape(rows, c)
-        hidden.addmm_(x_diff.reshape(rows, c), self.w1_diff)
+        if hidden is None:
+            hidden = torch.addmm(self.b1, x, self.w1_x)
+        hidden.addmm_(x_diff, self.w1_diff)
         hidden.addmm_(features, self.w1_grad)
         hidden.relu_()
         hidden = torch.addmm(self.b2, hidden, self.w2).relu_()
-        out = torch.addmm(self.b3, hidden, self.w3)
-        out.add_(x.view(rows, c))
-        return out.view(v, n, c)
+        x.addmm_(hidden, self.w3)
+        x.add_(self.b3)
 
     def forward(self, x: torch.Tensor, ops: SpectralOperators, coef: torch.Tensor) -> torch.Tensor:
+        """(V, N, C) → (V, N, C), updating `x` in place (it is not needed afterwards)."""
         v, n, c = x.shape
         x_diff = self.diffuse(x, ops, coef)
         grads = ops.gradients(x_diff.view(v, n * c)).view(2 * v, n, c)
-        return self.tail(x, x_diff, grads)
+        for v0, v1 in _tiles(v, n):
+            self.tail(x[v0:v1].view(-1, c), x_diff[v0:v1].view(-1, c),
+                      grads[v0:v1].view(-1, c), grads[v + v0:v + v1].view(-1, c))
+        return x
+
+
+def _tiles(n_vertices: int, n_frames: int, rows: int = 8192) -> list[tuple[int, int]]:
+    """Vertex ranges whose (vertices × frames) rows fit in a cache-sized tile."""
+    step = max(1, rows // max(1, n_frames))
+    return [(v0, min(v0 + step, n_vertices)) for v0 in range(0, n_vertices, step)]
 
 
 class DiffusionNet:
@@ -200,16 +202,20 @@ class FrameDecoder:
     def decode(self, latent: torch.Tensor) -> torch.Tensor:
         """(N, h) audio latents → (V, N, C_out) displacements."""
         q = torch.mm(latent, self.w_frame)  # (N, C)
-        b0 = self.net.blocks[0]
         qb = q[None, :, :]
-        x = self.p[:, None, :] + qb
-        x_diff = torch.addcmul(self.diff_p[:, None, :], self.diff_q[:, None, :], qb)
-        grads = torch.addcmul(self.grad_p[:, None, :], self.grad_q[:, None, :], qb)
-        mlp_x = self.mlp_p[:, None, :] + torch.mm(q, b0.w1_x)[None, :, :]
-        x = b0.tail(x, x_diff, grads, mlp_x=mlp_x)
+        mlp_q = torch.mm(q, self.net.blocks[0].w1_x)[None, :, :]  # (1, N, C)
+        b0 = self.net.blocks[0]
+        v, n, c = self.n_vertices, q.shape[0], self.width
+        x = torch.empty((v, n, c))
+        for v0, v1 in _tiles(v, n):
+            xt = torch.add(self.p[v0:v1, None, :], qb, out=x[v0:v1])
+            x_diff = torch.addcmul(self.diff_p[v0:v1, None, :], self.diff_q[v0:v1, None, :], qb)
+            gx = torch.addcmul(self.grad_p[v0:v1, None, :], self.grad_q[v0:v1, None, :], qb)
+            gy = torch.addcmul(self.grad_p[v + v0:v + v1, None, :], self.grad_q[v + v0:v + v1, None, :], qb)
+            hidden = torch.add(self.mlp_p[v0:v1, None, :], mlp_q)
+            b0.tail(xt.view(-1, c), x_diff.view(-1, c), gx.view(-1, c), gy.view(-1, c), hidden.view(-1, c))
         for block, coef in zip(self.net.blocks[1:], self.coefs[1:]):
             x = block.forward(x, self.ops, coef)
-        v, n, c = x.shape
         return torch.addmm(self.net.last_b, x.view(v * n, c), self.net.last_w).view(v, n, -1)
 
 
