@@ -1,0 +1,151 @@
+"""Blender integration tests: the BUILT extension zip, installed for real into the bpy module.
+
+Every scenario runs in its own subprocess of the bpy interpreter chosen with
+`--bpy-python PATH` or `$SCANTALK_BPY_PYTHON` (default: the repository's .venv, bpy 5.0.1):
+
+    .venv/bin/python tools/build_extension.py                                   # dist/scantalk-*-linux_x64.zip
+    .venv/bin/python -m pytest tests/blender                                    # bpy 5.0.1
+    .venv/bin/python -m pytest tests/blender --bpy-python .venv-bpy42/bin/python  # bpy 4.2 LTS
+
+The zip is installed once per session (torch's wheel is extracted then) into a session temp
+BLENDER_USER_RESOURCES, which every scenario process reuses. A missing interpreter or zip FAILS
+the tests; nothing is skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import wave
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+SHARED = REPO.parent / "shared"
+ORACLE = SHARED / "oracle"
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    group = parser.getgroup("scantalk-blender")
+    group.addoption("--bpy-python", default=None,
+                    help="python interpreter with the bpy module (default: $SCANTALK_BPY_PYTHON or .venv/bin/python)")
+    group.addoption("--extension-zip", default=None,
+                    help="built extension zip (default: $SCANTALK_EXTENSION_ZIP or the newest dist/scantalk-*-linux_x64.zip)")
+
+
+def _option(config: pytest.Config, name: str, env: str):
+    try:
+        value = config.getoption(name)
+    except ValueError:  # option not registered (conftest not loaded at start-up)
+        value = None
+    return value or os.environ.get(env)
+
+
+@pytest.fixture(scope="session")
+def bpy_python(pytestconfig: pytest.Config) -> str:
+    py = _option(pytestconfig, "--bpy-python", "SCANTALK_BPY_PYTHON") or str(REPO / ".venv" / "bin" / "python")
+    if not Path(py).is_file():
+        pytest.fail(f"bpy interpreter not found: {py} (create it, see docs/blender.md, or pass --bpy-python)",
+                    pytrace=False)
+    r = subprocess.run([py, "-c", "import importlib.util,sys; sys.exit(importlib.util.find_spec('bpy') is None)"],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.fail(f"{py} has no bpy module: {r.stderr.strip()}", pytrace=False)
+    return py
+
+
+@pytest.fixture(scope="session")
+def extension_zip(pytestconfig: pytest.Config) -> str:
+    z = _option(pytestconfig, "--extension-zip", "SCANTALK_EXTENSION_ZIP")
+    if z is None:
+        found = sorted((REPO / "dist").glob("scantalk-*-linux_x64.zip"), key=lambda p: p.stat().st_mtime)
+        if not found:
+            pytest.fail("no built extension in dist/: run `.venv/bin/python tools/build_extension.py` first",
+                        pytrace=False)
+        z = str(found[-1])
+    if not Path(z).is_file():
+        pytest.fail(f"extension zip not found: {z}", pytrace=False)
+    return z
+
+
+@pytest.fixture(scope="session")
+def oracle() -> dict:
+    files = {"flame_ply": ORACLE / "FLAME_sample.ply", "audio": ORACLE / "speech_b_16k.wav",
+             "checkpoint": ORACLE / "scantalk_random.pth.tar", "expected": ORACLE / "flame_speech_b_expected.npy"}
+    missing = [str(p) for p in files.values() if not p.is_file()]
+    if missing:
+        pytest.fail(f"oracle files missing: {missing}", pytrace=False)
+    return {k: str(v) for k, v in files.items()}
+
+
+@pytest.fixture(scope="session")
+def session_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("scantalk-blender")
+
+
+@pytest.fixture(scope="session")
+def short_audio(session_dir: Path, oracle: dict) -> str:
+    """The first 0.7 s of the oracle speech: for tests that need a run but not the oracle."""
+    out = session_dir / "short.wav"
+    with wave.open(oracle["audio"], "rb") as src:
+        params = src.getparams()
+        data = src.readframes(int(params.framerate * 0.7))
+    with wave.open(str(out), "wb") as dst:
+        dst.setparams(params)
+        dst.writeframes(data)
+    return str(out)
+
+
+class Blender:
+    """Runs scenarios (tests/blender/scenarios.py) in fresh bpy processes sharing one install."""
+
+    def __init__(self, python: str, user_resources: Path, work: Path) -> None:
+        self.python = python
+        self.user_resources = user_resources
+        self.work = work
+        self.calls = 0
+
+    def env(self) -> dict[str, str]:
+        env = dict(os.environ)
+        env["BLENDER_USER_RESOURCES"] = str(self.user_resources)
+        env["SCANTALK_CACHE_DIR"] = str(self.work / "engine-cache")  # no real user cache, no installed weights
+        env.pop("SCANTALK_CHECKPOINT", None)
+        env["PYTHONNOUSERSITE"] = "1"
+        return env
+
+    def run(self, scenario: str, timeout: float = 900, **params) -> dict:
+        self.calls += 1
+        tmp = self.work / f"{scenario}-{self.calls}"
+        tmp.mkdir(parents=True, exist_ok=True)
+        params.setdefault("tmp", str(tmp))
+        pfile = tmp / "params.json"
+        pfile.write_text(json.dumps(params))
+        r = subprocess.run([self.python, str(HERE / "driver.py"), scenario, str(pfile)], cwd=tmp, env=self.env(),
+                           capture_output=True, text=True, timeout=timeout)
+        result = None
+        for line in r.stdout.splitlines():
+            if line.startswith("SCANTALK_RESULT "):
+                result = json.loads(line[len("SCANTALK_RESULT "):])
+        if r.returncode != 0 or result is None:
+            pytest.fail(f"scenario {scenario!r} failed (exit {r.returncode}) under {self.python}\n"
+                        f"--- stdout ---\n{r.stdout[-6000:]}\n--- stderr ---\n{r.stderr[-6000:]}", pytrace=False)
+        return result
+
+
+@pytest.fixture(scope="session")
+def blender(bpy_python: str, extension_zip: str, session_dir: Path) -> Blender:
+    b = Blender(bpy_python, session_dir / "userres", session_dir)
+    info = b.run("install", zip=extension_zip, timeout=900)
+    assert info["installed"] and not info["torch_loaded"]
+    b.version = tuple(info["version"])
+    print(f"\n[scantalk] bpy {b.version} from {bpy_python}; installed {extension_zip}", file=sys.stderr)
+    return b
+
+
+@pytest.fixture
+def params(oracle: dict, short_audio: str) -> dict:
+    return dict(oracle, short_audio=short_audio)

@@ -1,0 +1,538 @@
+"""Scenarios that run INSIDE the bpy module (a subprocess started by the tests), one per call of
+`driver.py NAME PARAMS_JSON`. Each asserts what it can see in Blender and returns a JSON-able
+dict for the pytest side. BLENDER_USER_RESOURCES is set by the parent before bpy is imported.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import bpy  # noqa: I001  (bpy first: it puts addon_utils on sys.path)
+import addon_utils
+import numpy as np
+
+ADDON = "bl_ext.user_default.scantalk"
+TOL_MAX, TOL_RMS = 1e-5, 1e-6
+MODEL_FPS = 30
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def enable_addon() -> None:
+    try:
+        bpy.ops.scantalk.animate_from_audio.get_rna_type()
+        return  # already registered
+    except KeyError:
+        pass
+    addon_utils.enable(ADDON, default_set=True)
+    bpy.ops.scantalk.animate_from_audio.get_rna_type()  # KeyError if not registered
+
+
+def addon_module(name: str):
+    import importlib
+
+    return importlib.import_module(f"{ADDON}.{name}")
+
+
+def read_ply(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """Binary little-endian PLY with float x,y,z and uchar/int triangle lists (the oracle's)."""
+    data = Path(path).read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].decode("ascii").splitlines()
+    nv = int(next(ln.split()[2] for ln in header if ln.startswith("element vertex")))
+    nf = int(next(ln.split()[2] for ln in header if ln.startswith("element face")))
+    v = np.frombuffer(data, dtype="<f4", count=nv * 3, offset=end).reshape(nv, 3)
+    f = np.frombuffer(data, dtype=np.dtype([("n", "u1"), ("i", "<i4", 3)]), count=nf, offset=end + nv * 12)
+    assert (f["n"] == 3).all()
+    return v.copy(), f["i"].astype(np.int64)
+
+
+def make_mesh_object(name: str, verts: np.ndarray, tris: np.ndarray) -> bpy.types.Object:
+    me = bpy.data.meshes.new(name)
+    me.vertices.add(len(verts))
+    me.vertices.foreach_set("co", verts.astype(np.float32).ravel())
+    me.loops.add(tris.size)
+    me.loops.foreach_set("vertex_index", tris.astype(np.int32).ravel())
+    me.polygons.add(len(tris))
+    me.polygons.foreach_set("loop_start", np.arange(0, tris.size, 3, dtype=np.int32))
+    me.polygons.foreach_set("loop_total", np.full(len(tris), 3, dtype=np.int32))
+    me.update()
+    me.validate(verbose=False)
+    ob = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def flame(p: dict, name: str = "Face") -> bpy.types.Object:
+    v, t = read_ply(p["flame_ply"])
+    ob = make_mesh_object(name, v, t)
+    activate(ob)
+    return ob
+
+
+def activate(ob) -> None:
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    bpy.context.view_layer.objects.active = ob
+    if ob is not None:
+        ob.select_set(True)
+
+
+def fresh_scene(fps: int = 30) -> bpy.types.Scene:
+    bpy.ops.wm.read_homefile(use_empty=True)
+    enable_addon()  # read_homefile keeps extensions registered; make sure
+    sc = bpy.context.scene
+    sc.render.fps, sc.render.fps_base = fps, 1.0
+    sc.frame_start, sc.frame_end = 1, 10
+    return sc
+
+
+def evaluated(ob, frame: float) -> np.ndarray:
+    sc = bpy.context.scene
+    whole = int(np.floor(frame))
+    sc.frame_set(whole, subframe=float(frame - whole))
+    dg = bpy.context.evaluated_depsgraph_get()
+    me = ob.evaluated_get(dg).data
+    out = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", out)
+    return out.reshape(-1, 3)
+
+
+def expected_at(oracle: np.ndarray, frame: float, frame_start: float, scene_fps: float) -> np.ndarray:
+    """Independent of the add-on: model frame m = (f - start) * 30 / scene_fps, lerp, clamp."""
+    m = (frame - frame_start) * MODEL_FPS / scene_fps
+    m = min(max(m, 0.0), oracle.shape[0] - 1)
+    lo = int(np.floor(m))
+    hi = min(lo + 1, oracle.shape[0] - 1)
+    a = m - lo
+    return (1 - a) * oracle[lo].astype(np.float64) + a * oracle[hi].astype(np.float64)
+
+
+def compare(ob, oracle, frames, frame_start, scene_fps) -> list[dict]:
+    rows = []
+    for f in frames:
+        d = evaluated(ob, f).astype(np.float64) - expected_at(oracle, f, frame_start, scene_fps)
+        rows.append({"frame": f, "max": float(np.abs(d).max()), "rms": float(np.sqrt((d**2).mean()))})
+    bad = [r for r in rows if not (r["max"] <= TOL_MAX and r["rms"] <= TOL_RMS)]
+    assert not bad, f"evaluated mesh differs from the oracle: {bad}"
+    return rows
+
+
+def strips(scene):
+    se = scene.sequence_editor
+    if se is None:
+        return []
+    return list(se.strips_all if hasattr(se, "strips_all") else se.sequences_all)
+
+
+def action_fcurves(id_data) -> dict[str, list]:
+    ad = id_data.animation_data if id_data is not None else None
+    if ad is None or ad.action is None:
+        return {}
+    act = ad.action
+    if hasattr(act, "fcurve_ensure_for_datablock"):
+        from bpy_extras import anim_utils
+
+        bag = anim_utils.action_get_channelbag_for_slot(act, ad.action_slot)
+        coll = bag.fcurves if bag is not None else []
+    else:
+        coll = act.fcurves
+    out = {}
+    for fc in coll:
+        co = np.empty(len(fc.keyframe_points) * 2, np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        out[fc.data_path] = co.round(5).tolist()
+    return out
+
+
+def snapshot(ob=None) -> dict:
+    """Everything a failed run must leave as it was (object, its data, the scene)."""
+    sc = bpy.context.scene
+    snap = {
+        "objects": sorted(o.name for o in bpy.data.objects),
+        "actions": sorted(a.name for a in bpy.data.actions),
+        "scene": [sc.frame_start, sc.frame_end, sc.render.fps, sc.render.fps_base],
+        "strips": sorted((s.name, s.channel, s.frame_final_start) for s in strips(sc)),
+        "sounds": sorted(s.name for s in bpy.data.sounds),
+    }
+    if ob is not None and ob.type == "MESH":
+        me = ob.data
+        co = np.empty(len(me.vertices) * 3, np.float32)
+        me.vertices.foreach_get("co", co)
+        keys = []
+        if me.shape_keys is not None:
+            for kb in me.shape_keys.key_blocks:
+                kco = np.empty(len(kb.data) * 3, np.float32)
+                kb.data.foreach_get("co", kco)
+                keys.append((kb.name, round(kb.value, 6), kb.relative_key.name, hashlib.sha1(kco.tobytes()).hexdigest()))
+        snap.update({
+            "verts": hashlib.sha1(co.tobytes()).hexdigest(),
+            "nverts": len(me.vertices),
+            "keys": keys,
+            "key_fcurves": action_fcurves(me.shape_keys),
+            "modifiers": [(m.name, m.type) for m in ob.modifiers],
+            "settings_result": ob.scantalk.result_output,
+        })
+    return snap
+
+
+def animate(p: dict, **props) -> None:
+    args = {"audio_path": p["audio"], "checkpoint_path": p["checkpoint"], "style": "VOCASET", "align": "NONE"}
+    args.update(props)
+    args = {k: v for k, v in args.items() if v is not None}
+    bpy.ops.scantalk.animate_from_audio(**args)
+
+
+def expect_refusal(fn, fragment: str) -> str:
+    try:
+        fn()
+    except RuntimeError as exc:
+        msg = str(exc)
+        assert fragment.lower() in msg.lower(), f"expected {fragment!r} in {msg!r}"
+        return msg
+    raise AssertionError(f"expected a refusal mentioning {fragment!r}, the call succeeded")
+
+
+def no_job_left() -> None:
+    jobs = addon_module("scantalk_addon.jobs")
+    assert jobs.active_jobs() == [], jobs.active_jobs()
+    assert addon_module("operators.request").busy_object() is None
+
+
+def job_dirs_left() -> list[str]:
+    import tempfile
+
+    return sorted(str(p) for p in Path(tempfile.gettempdir()).glob("scantalk-job-*"))
+
+
+# ----------------------------------------------------------------------------- scenarios
+
+
+def s_registered(p: dict) -> dict:
+    enable_addon()
+    assert "torch" not in sys.modules, "enabling the add-on imported torch"
+    mod = sys.modules[ADDON]
+    ops = {}
+    for op in ("animate_from_audio", "clear", "cancel", "check"):
+        getattr(bpy.ops.scantalk, op).get_rna_type()
+        ops[op] = True
+    assert "SCANTALK_PT_animate" in dir(bpy.types)
+    prefs = bpy.context.preferences.addons[ADDON].preferences
+    for name in ("checkpoint_path", "threads", "default_output"):
+        assert hasattr(prefs, name)
+    props = bpy.ops.scantalk.animate_from_audio.get_rna_type().properties
+    public = {"audio_path", "checkpoint_path", "style", "output", "align", "frame_start", "add_sound_strip"}
+    assert public <= {pr.identifier for pr in props}
+    assert {e.identifier for e in props["style"].enum_items} == {"VOCASET", "MULTIFACE", "BIWI"}
+    assert {e.identifier for e in props["output"].enum_items} == {"SHAPE_KEYS", "MESH_CACHE"}
+    assert {e.identifier for e in props["align"].enum_items} == {"NONE", "BLENDER"}
+    # poll messages (the sidebar variant also looks at the object's audio and the checkpoint)
+    sc = fresh_scene()
+    req = addon_module("operators.request")
+    activate(None)
+    assert "No active object" in req.disabled_reason(bpy.context)
+    ob = flame(p)
+    reason = req.disabled_reason(bpy.context)
+    assert reason.startswith("No audio chosen"), reason
+    ob.scantalk.audio_path = p["audio"]
+    reason = req.disabled_reason(bpy.context)
+    assert reason.startswith("No checkpoint configured"), reason
+    prefs = bpy.context.preferences.addons[ADDON].preferences
+    prefs.checkpoint_path = p["checkpoint"]
+    assert req.disabled_reason(bpy.context) is None
+    prefs.checkpoint_path = ""
+    addon_utils.disable(ADDON, default_set=True)
+    try:
+        bpy.ops.scantalk.animate_from_audio.get_rna_type()
+        raise AssertionError("operator still registered after disabling")
+    except KeyError:
+        pass
+    enable_addon()
+    return {"module": mod.__name__, "ops": ops, "torch_loaded": "torch" in sys.modules, "scene": sc.name}
+
+
+def s_oracle(p: dict) -> dict:
+    """The FLAME case through the operator; the evaluated mesh against the oracle."""
+    fps, output, fs = p["fps"], p["output"], p.get("frame_start")
+    sc = fresh_scene(fps)
+    if output == "MESH_CACHE" and p.get("save_blend"):
+        bpy.ops.wm.save_as_mainfile(filepath=p["save_blend"])
+    ob = flame(p)
+    oracle = np.load(p["expected"])
+    T = oracle.shape[0]
+    before_fps = (sc.render.fps, sc.render.fps_base)
+    t0 = time.perf_counter()
+    animate(p, output=output, frame_start=fs)
+    t_click = time.perf_counter() - t0
+    start = sc.frame_start if fs is None else fs
+    assert (sc.render.fps, sc.render.fps_base) == before_fps, "the scene frame rate changed"
+    step = fps / MODEL_FPS
+    last = start + (T - 1) * step
+    assert sc.frame_end == int(np.ceil(last - 1e-6)), (sc.frame_end, last)
+    frames = sorted({start, start + 1, start + 2, int(start + 30 * step), int(start + 57 * step), int(np.floor(last)),
+                     int(np.ceil(last - 1e-6)), start + int(40 * step) + 0.5})
+    rows = compare(ob, oracle, frames, start, fps)
+    s = ob.scantalk
+    info = {"frames": frames, "rows": rows, "t_click": t_click, "engine_s": s.last_engine_s,
+            "write_s": s.last_write_s, "total_s": s.last_total_s, "torch_loaded": "torch" in sys.modules}
+    assert s.result_output == output and s.last_frames == T and s.last_fps == 30
+    if output == "SHAPE_KEYS":
+        key = ob.data.shape_keys
+        ours = [kb for kb in key.key_blocks if kb.name.startswith("ScanTalk_")]
+        assert len(ours) == T and ours[0].name == "ScanTalk_0000" and ours[-1].name == f"ScanTalk_{T - 1:04d}"
+        assert all(kb.relative_key == key.reference_key for kb in ours)
+        assert key.reference_key.name == "Basis"
+        fcs = action_fcurves(key)
+        assert len(fcs) == T
+        info["key_names"] = [ours[0].name, ours[-1].name]
+    else:
+        mod = ob.modifiers[0]
+        assert mod.name == "ScanTalk" and mod.type == "MESH_CACHE"
+        assert (mod.cache_format, mod.time_mode, mod.play_mode, mod.interpolation) == ("PC2", "FRAME", "SCENE", "LINEAR")
+        assert abs(mod.frame_scale - MODEL_FPS / fps) < 1e-6 and abs(mod.frame_start - start * MODEL_FPS / fps) < 1e-5
+        # The note's rule, verified: sample index = frame_scale * scene_frame - frame_start
+        info["mod"] = {"frame_start": mod.frame_start, "frame_scale": mod.frame_scale, "filepath": mod.filepath}
+        if p.get("save_blend"):
+            assert mod.filepath == "//scantalk/Face.pc2", mod.filepath
+            assert Path(p["save_blend"]).parent.joinpath("scantalk", "Face.pc2").is_file()
+        assert ob.data.shape_keys is None
+    sound = [st for st in strips(sc) if st.type == "SOUND"]
+    if bpy.app.build_options.audaspace:
+        assert len(sound) == 1 and sound[0].frame_final_start == start and sound[0].get("scantalk_owned") == "Face"
+        assert sound[0].channel == 1
+        info["strip"] = [sound[0].name, sound[0].channel, sound[0].frame_final_start, sound[0].frame_final_end]
+    else:
+        assert sound == []
+        info["strip"] = None
+    assert "torch" not in sys.modules, "torch was imported into Blender's process"
+    no_job_left()
+    return info
+
+
+def _artist_setup(p: dict):
+    """A face the artist has already worked on: a shape key with its own animation, a modifier."""
+    ob = flame(p)
+    ob.shape_key_add(name="Basis", from_mix=False)
+    smile = ob.shape_key_add(name="Smile", from_mix=False)
+    co = np.empty(len(smile.data) * 3, np.float32)
+    smile.data.foreach_get("co", co)
+    smile.data.foreach_set("co", co + 0.001)
+    key = ob.data.shape_keys
+    smile.value = 0.0
+    smile.keyframe_insert("value", frame=1)
+    smile.keyframe_insert("value", frame=20)
+    artist_action = key.animation_data.action.name
+    mod = ob.modifiers.new("ArtistSmooth", "SMOOTH")
+    mod.factor = 0.0  # keeps positions, so the oracle still applies after it
+    return ob, artist_action
+
+
+def s_rerun_and_clear(p: dict) -> dict:
+    sc = fresh_scene(30)
+    ob, artist_action = _artist_setup(p)
+    initial = snapshot(ob)
+    n_strips0 = len(strips(sc))
+
+    animate(p, audio_path=p["short_audio"], output="SHAPE_KEYS")
+    key = ob.data.shape_keys
+    names = [kb.name for kb in key.key_blocks]
+    ours = [n for n in names if n.startswith("ScanTalk_")]
+    assert names[:2] == ["Basis", "Smile"] and len(ours) >= 1
+    fcs = action_fcurves(key)
+    assert key.animation_data.action.name == artist_action, "the artist's action was replaced"
+    assert 'key_blocks["Smile"].value' in fcs and fcs['key_blocks["Smile"].value'] == initial["key_fcurves"]['key_blocks["Smile"].value']
+    assert sum(1 for k in fcs if k.startswith('key_blocks["ScanTalk_')) == len(ours)
+    assert [m.name for m in ob.modifiers] == ["ArtistSmooth"]
+    after_sk = snapshot(ob)
+    assert [k for k in after_sk["keys"] if not k[0].startswith("ScanTalk_")] == initial["keys"]
+
+    # Re-run as Mesh Cache: the shape keys and their curves go, the artist's stay.
+    animate(p, audio_path=p["short_audio"], output="MESH_CACHE")
+    snap = snapshot(ob)
+    assert [k[0] for k in snap["keys"]] == ["Basis", "Smile"], snap["keys"]
+    assert snap["key_fcurves"] == initial["key_fcurves"]
+    assert snap["modifiers"] == [("ScanTalk", "MESH_CACHE"), ("ArtistSmooth", "SMOOTH")]
+    n_sound_1 = len([s for s in strips(sc) if s.type == "SOUND"])
+
+    # Again: still exactly one modifier and one strip.
+    animate(p, audio_path=p["short_audio"], output="MESH_CACHE")
+    snap2 = snapshot(ob)
+    assert snap2["modifiers"] == snap["modifiers"]
+    assert len([s for s in strips(sc) if s.type == "SOUND"]) == n_sound_1 == (1 if bpy.app.build_options.audaspace else 0)
+
+    # Clear restores the artist's object (frame_end stays extended: it is never shortened).
+    bpy.ops.scantalk.clear()
+    cleared = snapshot(ob)
+    for k in ("keys", "key_fcurves", "modifiers", "verts", "objects", "actions"):
+        assert cleared[k] == initial[k], (k, cleared[k], initial[k])
+    assert len(strips(sc)) == n_strips0 and cleared["sounds"] == initial["sounds"]
+    rest = np.empty(len(ob.data.vertices) * 3, np.float32)
+    ob.data.vertices.foreach_get("co", rest)
+    assert np.abs(evaluated(ob, 5) - rest.reshape(-1, 3)).max() < 1e-6
+    expect_refusal(lambda: bpy.ops.scantalk.clear(), "has no ScanTalk result")
+
+    # Clear on a plain object that got a Basis from ScanTalk removes that Basis too.
+    plain = flame(p, "Plain")
+    animate(p, audio_path=p["short_audio"], output="SHAPE_KEYS")
+    assert plain.data.shape_keys is not None
+    bpy.ops.scantalk.clear()
+    assert plain.data.shape_keys is None and plain.animation_data is None
+    assert not [a for a in bpy.data.actions if a.name.startswith("ScanTalk_")]
+    no_job_left()
+    return {"keys_after_sk": len(ours), "modifiers": snap["modifiers"]}
+
+
+def s_bad_inputs(p: dict) -> dict:
+    sc = fresh_scene(30)
+    msgs = {}
+    ob = flame(p)
+    empty = bpy.data.objects.new("Empty", None)
+    sc.collection.objects.link(empty)
+    loose = make_mesh_object("Loose", np.random.default_rng(0).normal(size=(20, 3)), np.zeros((0, 3), np.int64))
+    base = snapshot(ob)
+
+    def refused(name, fragment, fn, target=None):
+        before = snapshot(target)
+        msgs[name] = expect_refusal(fn, fragment)
+        after = snapshot(target)
+        assert after == before, (name, before, after)
+        no_job_left()
+
+    activate(None)
+    refused("no_active_object", "No active object", lambda: animate(p))
+    activate(empty)
+    refused("non_mesh", "not a mesh", lambda: animate(p))
+    activate(loose)
+    refused("no_faces", "has no faces", lambda: animate(p), loose)
+    activate(ob)
+    refused("missing_audio", "audio file not found", lambda: animate(p, audio_path=p["tmp"] + "/nope.wav"), ob)
+    refused("no_audio", "no audio chosen", lambda: animate(p, audio_path=""), ob)
+    bad_wav = Path(p["tmp"]) / "not_audio.wav"
+    bad_wav.write_bytes(b"this is not a wav file at all" * 10)
+    refused("unreadable_audio", "", lambda: animate(p, audio_path=str(bad_wav)), ob)
+    refused("no_checkpoint", "Google Drive", lambda: animate(p, checkpoint_path=None), ob)
+    refused("missing_checkpoint", "checkpoint not found", lambda: animate(p, checkpoint_path=p["tmp"] + "/none.pth.tar"), ob)
+    bad_ckpt = Path(p["tmp"]) / "bad.pth.tar"
+    bad_ckpt.write_bytes(b"\x80\x04garbage" * 100)
+    refused("invalid_checkpoint", "checkpoint", lambda: animate(p, checkpoint_path=str(bad_ckpt)), ob)
+    assert snapshot(ob) == base
+    assert "AudioError" not in msgs["unreadable_audio"] and "Traceback" not in msgs["unreadable_audio"]
+
+    # Vertex count changed after a Mesh Cache was written: detected and explained.
+    animate(p, audio_path=p["short_audio"], output="MESH_CACHE")
+    bpy.ops.scantalk.check()  # fine now
+    results = addon_module("operators.results")
+    assert results.cache_mismatch(ob) is None
+    import bmesh
+
+    bm = bmesh.new()
+    bm.from_mesh(ob.data)
+    bm.verts.ensure_lookup_table()
+    bmesh.ops.delete(bm, geom=[bm.verts[i] for i in range(10)], context="VERTS")
+    bm.to_mesh(ob.data)
+    bm.free()
+    ob.data.update()
+    before = snapshot(ob)
+    msgs["vertex_count_changed"] = expect_refusal(lambda: bpy.ops.scantalk.check(), "ScanTalk cache has 5023")
+    assert results.cache_mismatch(ob).startswith("The mesh now has 5013 vertices")
+    assert snapshot(ob) == before
+    return {"messages": msgs, "job_dirs_left": job_dirs_left()}
+
+
+def s_killed_and_cancelled(p: dict) -> dict:
+    """Worker killed mid-run (blocking operator) and Cancel mid-run (the UI's cancel path)."""
+    sc = fresh_scene(30)
+    jobs = addon_module("scantalk_addon.jobs")
+    ob = flame(p)
+    before = snapshot(ob)
+    seen = {}
+
+    def killer():
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            for job in jobs.active_jobs():
+                if job.pid and job.stage not in ("starting",):
+                    seen["dir"], seen["stage"] = str(job.dir), job.stage
+                    os.kill(job.pid, signal.SIGKILL)
+                    return
+            time.sleep(0.01)
+
+    th = threading.Thread(target=killer, daemon=True)
+    th.start()
+    msg = expect_refusal(lambda: animate(p), "stopped unexpectedly")
+    th.join(5)
+    assert "SIGKILL" in msg, msg
+    assert snapshot(ob) == before
+    assert not Path(seen["dir"]).exists(), "the killed job's temp files were left behind"
+    no_job_left()
+
+    # Cancel through the operator's machinery, as the sidebar's Cancel button / Esc do it.
+    animate_mod = addon_module("operators.animate")
+    request = addon_module("operators.request")
+    reports = []
+    req = request.gather(bpy.context, {"audio_path": p["audio"], "checkpoint_path": p["checkpoint"]})
+    run = animate_mod.Run(req, lambda kind, text: reports.append((sorted(kind), text)))
+    run.start(bpy.context)
+    assert not bpy.ops.scantalk.animate_from_audio.poll(), "a second job could start"
+    state = bpy.context.window_manager.scantalk_job
+    deadline = time.monotonic() + 120
+    status = None
+    while state.stage in ("starting", "") and time.monotonic() < deadline:
+        assert run.tick(bpy.context) is None
+        time.sleep(0.02)
+    stage_at_cancel = state.stage
+    assert state.running and 0.0 <= state.progress <= 1.0
+    bpy.ops.scantalk.cancel()
+    t0 = time.monotonic()
+    while status is None and time.monotonic() < deadline:
+        status = run.tick(bpy.context)
+        time.sleep(0.02)
+    t_cancel = time.monotonic() - t0
+    assert status == {"CANCELLED"}, status
+    assert any(kind == ["WARNING"] and "cancelled" in text for kind, text in reports), reports
+    assert not run.job.dir.exists()
+    assert snapshot(ob) == before
+    assert not state.running and bpy.ops.scantalk.animate_from_audio.poll()
+    no_job_left()
+    return {"kill_msg": msg, "killed_at": seen["stage"], "cancel_stage": stage_at_cancel,
+            "cancel_s": t_cancel, "reports": reports}
+
+
+def s_make_batch_blend(p: dict) -> dict:
+    fresh_scene(24)
+    flame(p, "FaceA")
+    flame(p, "FaceB")
+    bpy.ops.wm.save_as_mainfile(filepath=p["blend"])
+    return {"saved": p["blend"]}
+
+
+def s_check_batch_blend(p: dict) -> dict:
+    bpy.ops.wm.open_mainfile(filepath=p["blend"])
+    enable_addon()
+    out = {}
+    for name, output in (("FaceA", "MESH_CACHE"), ("FaceB", "SHAPE_KEYS")):
+        ob = bpy.data.objects[name]
+        assert ob.scantalk.result_output == output, (name, ob.scantalk.result_output)
+        if output == "MESH_CACHE":
+            mod = ob.modifiers["ScanTalk"]
+            assert mod.filepath == f"//scantalk/{name}.pc2"
+            assert Path(bpy.path.abspath(mod.filepath)).is_file()
+        else:
+            assert ob.data.shape_keys.key_blocks[1].name == "ScanTalk_0000"
+        rest = np.empty(len(ob.data.vertices) * 3, np.float32)
+        ob.data.vertices.foreach_get("co", rest)
+        moved = float(np.abs(evaluated(ob, 8) - rest.reshape(-1, 3)).max())
+        assert moved > 1e-4, f"{name} does not move at frame 8"
+        out[name] = {"output": output, "moved": moved, "frames": ob.scantalk.last_frames}
+    assert bpy.context.scene.render.fps == 24
+    return out
+
+
+SCENARIOS = {name[2:]: fn for name, fn in globals().items() if name.startswith("s_")}
