@@ -1,0 +1,106 @@
+"""The engine reproduces the official ScanTalk output (../shared/oracle) through the CLI.
+
+Tolerance from oracle/README.md: max |Δ| ≤ 1e-5 m and RMS ≤ 1e-6 m, with operators computed by
+the engine itself from the mesh file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+MAX_TOL = 1e-5
+RMS_TOL = 1e-6
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def _cases() -> list[dict]:
+    meta = Path(os.environ.get("SCANTALK_SHARED_DIR", REPO_ROOT.parent / "shared")) / "oracle" / "meta.json"
+    if not meta.is_file():  # collected before fixtures run: fail loudly in the test instead
+        return [{"name": "missing-oracle"}]
+    return json.loads(meta.read_text())["cases"]
+
+
+def run_cli(args: list[str], cache_dir: Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ, SCANTALK_CACHE_DIR=str(cache_dir))
+    env.pop("SCANTALK_CHECKPOINT", None)
+    return subprocess.run([sys.executable, "-m", "scantalk_addon", *args], cwd=REPO_ROOT, env=env,
+                          capture_output=True, text=True, timeout=600)
+
+
+def timings_of(proc: subprocess.CompletedProcess) -> dict[str, float]:
+    return json.loads(proc.stderr.strip().splitlines()[-1])
+
+
+def assert_close(actual: np.ndarray, expected: np.ndarray) -> None:
+    assert actual.shape == expected.shape
+    diff = actual.astype(np.float64) - expected.astype(np.float64)
+    max_err = float(np.abs(diff).max())
+    rms = float(np.sqrt(np.mean(diff**2)))
+    assert max_err <= MAX_TOL and rms <= RMS_TOL, f"max |Δ| {max_err:.3g} m, RMS {rms:.3g} m"
+
+
+@pytest.mark.parametrize("case", _cases(), ids=lambda c: c["name"])
+def test_cli_output_matches_the_official_reference(case: dict, oracle_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out.npy"
+    proc = run_cli(["animate", "--mesh", str(oracle_dir / case["mesh"]), "--audio", str(oracle_dir / case["audio"]),
+                    "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--style", case["style"],
+                    "--align", "none", "--output", str(out), "--timings"], tmp_path / "cache")
+    assert proc.returncode == 0, proc.stderr
+    frames = np.load(out)
+    assert frames.dtype == np.float32
+    assert frames.shape == (case["frames"], case["vertices"], 3)
+    assert_close(frames, np.load(oracle_dir / f"{case['name']}_expected.npy"))
+    assert set(timings_of(proc)) == {"load", "audio", "operators", "network", "write"}
+
+
+def test_second_run_on_the_same_mesh_hits_the_operator_cache(oracle_dir: Path, tmp_path: Path) -> None:
+    args = ["animate", "--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", str(oracle_dir / "speech_a_16k.wav"),
+            "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--style", "BIWI", "--timings"]
+    first = run_cli([*args, "--output", str(tmp_path / "a.npy")], tmp_path / "cache")
+    second = run_cli([*args, "--output", str(tmp_path / "b.npy")], tmp_path / "cache")
+    assert first.returncode == 0 and second.returncode == 0, first.stderr + second.stderr
+    assert timings_of(second)["operators"] <= 0.05 < timings_of(first)["operators"]
+    np.testing.assert_array_equal(np.load(tmp_path / "a.npy"), np.load(tmp_path / "b.npy"))
+    assert any((tmp_path / "cache").rglob("*.npz"))
+
+
+def test_no_cache_flag_leaves_the_cache_empty(oracle_dir: Path, tmp_path: Path) -> None:
+    proc = run_cli(["animate", "--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio",
+                    str(oracle_dir / "speech_a_16k.wav"), "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"),
+                    "--no-cache", "--output", str(tmp_path / "a.npy")], tmp_path / "cache")
+    assert proc.returncode == 0, proc.stderr
+    assert not any((tmp_path / "cache").rglob("*.npz"))
+
+
+def test_shuffled_vertex_order_permutes_the_output_the_same_way(oracle_dir: Path, tmp_path: Path) -> None:
+    mesh = trimesh.load(oracle_dir / "flame_decimated.ply", process=False)
+    perm = np.random.default_rng(7).permutation(len(mesh.vertices))
+    inverse = np.argsort(perm)
+    shuffled = trimesh.Trimesh(np.asarray(mesh.vertices)[perm], inverse[np.asarray(mesh.faces)], process=False)
+    shuffled.export(tmp_path / "shuffled.ply")
+    proc = run_cli(["animate", "--mesh", str(tmp_path / "shuffled.ply"), "--audio", str(oracle_dir / "speech_a_16k.wav"),
+                    "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--style", "biwi",
+                    "--output", str(tmp_path / "out.npy")], tmp_path / "cache")
+    assert proc.returncode == 0, proc.stderr
+    expected = np.load(oracle_dir / "decimated_speech_a_expected.npy")[:, perm]
+    assert_close(np.load(tmp_path / "out.npy"), expected)
+
+
+def test_pc2_output_holds_the_same_frames_as_npy(oracle_dir: Path, tmp_path: Path) -> None:
+    from scantalk_addon.formats import read_pc2
+
+    common = ["animate", "--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", str(oracle_dir / "speech_a_16k.wav"),
+              "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--style", "BIWI"]
+    assert run_cli([*common, "--output", str(tmp_path / "a.pc2")], tmp_path / "cache").returncode == 0
+    frames, start, rate = read_pc2(tmp_path / "a.pc2")
+    assert (start, rate) == (0.0, 1.0)
+    assert_close(frames, np.load(oracle_dir / "decimated_speech_a_expected.npy"))
