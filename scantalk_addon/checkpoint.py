@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import pickle
 import re
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,7 +63,7 @@ def _read(path: Path) -> object:
         raise CheckpointError(
             f"{path} is truncated or corrupt ({_first_line(exc)}); download it again"
         ) from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError) as exc:
+    except Exception as exc:  # torch raises RuntimeError, EOFError, KeyError, IndexError... for garbage
         raise CheckpointError(
             f"{path} is not a readable PyTorch checkpoint, or it is truncated "
             f"({_first_line(exc)}); download it again"
@@ -73,7 +72,7 @@ def _read(path: Path) -> object:
 
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
-    return text[0][:200] if text else type(exc).__name__
+    return f"{type(exc).__name__}: {text[0][:200]}" if text else type(exc).__name__
 
 
 def _state_dict_of(obj: object, path: Path) -> dict[str, torch.Tensor]:
