@@ -351,6 +351,8 @@ def compute_operators(vertices: np.ndarray, faces: np.ndarray, k: int = 128) -> 
     faces (F, 3) integer triangles. Returns K = min(k, V) eigenpairs. Raises MeshError for
     unusable input (no faces, bad indices, non-finite positions, no face with nonzero area).
     """
+    if int(k) < 0:
+        raise ValueError(f"k must be >= 0, got {k}")
     v, f = _prepare(vertices, faces)
     good = f[nondegenerate_faces(v, f)]
     if good.shape[0] == 0:

@@ -409,3 +409,16 @@ def test_operators_have_the_documented_types_and_shapes(flame, flame_ops):
 def test_unusable_meshes_raise_mesh_error(vertices, faces, match):
     with pytest.raises(MeshError, match=match):
         compute_operators(vertices, faces)
+
+
+def test_edges_with_zero_cotan_weight_are_still_gradient_edges():
+    # On an unjittered unit grid the diagonals face two right angles: cotan weight exactly 0.
+    v, f, interior = _grid(n=5, jitter=0.0)
+    lap = geometry.cotan_laplacian(v, f)
+    centre = 12  # grid point (2, 2); its diagonal neighbour across faces (a, b, c), (a, c, d)
+    diagonal = 18  # grid point (3, 3)
+    assert interior[centre] and lap[centre, diagonal] == 0.0
+    ops = compute_operators(v, f, k=4)
+    assert ops.grad_x[centre, diagonal] != 0.0 and ops.grad_y[centre, diagonal] != 0.0
+    tails, tips = geometry.mesh_edges(f, len(v))
+    assert np.sum(tails == centre) == 6  # 4 axis neighbours + 2 diagonals
