@@ -1,0 +1,172 @@
+"""WAV file -> the waveform HuBERT expects (spec section 2, steps 1-2).
+
+The network was trained on 16 kHz mono audio normalised over the whole clip, so every input is
+brought to exactly that: mixed to mono (mean over channels), resampled with a polyphase filter
+(`scipy.signal.resample_poly`; the reference used librosa's resampler, any good one is fine), then
+``x = (x - mean) / sqrt(var + 1e-7)`` with the population variance computed in float64.
+
+Only WAV is read, through `scipy.io.wavfile` (PCM 8/16/24/32/64-bit, float32/64, WAVE_FORMAT_EXTENSIBLE,
+any channel count), so the extension needs no audio codec wheels. Anything else raises `AudioError`
+with a message that says how to convert the file.
+
+Deciding whether a clip is *too short* for the network is the pipeline's job (it depends on the frame
+count); here only a clip with no samples at all is refused.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+import warnings
+from pathlib import Path
+
+import numpy as np
+import scipy.io.wavfile
+import scipy.signal
+
+from .errors import AudioError
+
+__all__ = ["MODEL_RATE", "load_audio", "read_wav", "to_model_input"]
+
+#: Sample rate (Hz) of the waveform the network consumes.
+MODEL_RATE: int = 16000
+
+# Added to the variance before the square root, as the reference's feature extractor does.
+_NORM_EPS = 1e-7
+
+_CONVERT_HINT = "convert it to WAV, e.g. ffmpeg -i in.{ext} out.wav"
+
+
+def _sniff_format(head: bytes) -> str | None:
+    """Name a common non-WAV container from its first bytes, so the error message can be specific."""
+    if head.startswith(b"ID3") or (len(head) >= 2 and head[0] == 0xFF and (head[1] & 0xE0) == 0xE0):
+        return "mp3"
+    if head.startswith(b"fLaC"):
+        return "flac"
+    if head.startswith(b"OggS"):
+        return "ogg"
+    if head[4:8] == b"ftyp":
+        return "m4a"
+    if head.startswith(b"FORM") and head[8:12] in (b"AIFF", b"AIFC"):
+        return "aiff"
+    return None
+
+
+def _not_wav_error(path: Path, head: bytes, exc: Exception) -> AudioError:
+    detail = str(exc).strip() or type(exc).__name__
+    if head[:4] in (b"RIFF", b"RIFX", b"RF64") and head[8:12] == b"WAVE":
+        if isinstance(exc, ValueError) and "format" in detail.lower():
+            return AudioError(
+                f"{path} is a WAV file with an unsupported codec ({detail.split('. ')[0]}); "
+                "re-encode it as PCM, e.g. ffmpeg -i in.wav -c:a pcm_s16le out.wav"
+            )
+        return AudioError(
+            f"{path} is not a readable WAV file: its header is truncated or corrupt ({detail}); "
+            "re-export it, or rewrite it with e.g. ffmpeg -i in.wav -c:a pcm_s16le out.wav"
+        )
+    fmt = _sniff_format(head)
+    if fmt is not None:
+        return AudioError(
+            f"{path} is not a WAV file (it looks like {fmt.upper()} data); "
+            + _CONVERT_HINT.format(ext=fmt)
+        )
+    return AudioError(
+        f"{path} is not a readable WAV file (no RIFF/WAVE header); " + _CONVERT_HINT.format(ext="mp3")
+    )
+
+
+def _to_float64(data: np.ndarray) -> np.ndarray:
+    """Integer PCM -> float64 in [-1, 1); float data is passed through as float64.
+
+    scipy returns 24-bit PCM left-aligned in int32, so dividing by 2**31 is right for it too.
+    """
+    kind = data.dtype.kind
+    if kind == "f":
+        return data.astype(np.float64, copy=False)
+    if kind == "u":  # only 8-bit PCM is unsigned (offset binary, centre 128)
+        bits = data.dtype.itemsize * 8
+        offset = float(1 << (bits - 1))
+        return (data.astype(np.float64) - offset) / offset
+    if kind == "i":
+        bits = data.dtype.itemsize * 8
+        return data.astype(np.float64) / float(1 << (bits - 1))
+    raise AudioError(f"unsupported WAV sample type {data.dtype}; re-export the audio as 16-bit PCM WAV")
+
+
+def read_wav(path: str | os.PathLike[str]) -> tuple[int, np.ndarray]:
+    """Read a WAV file as ``(rate, samples)``: samples float64 (N, C), ints scaled to [-1, 1).
+
+    Raises `AudioError` (naming the problem and the fix) for a missing path, a directory, a file that
+    is not WAV or is corrupt, a file with no samples, and NaN/inf samples.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise AudioError(f"audio file not found: {p}; check the path (a WAV file is expected)")
+    if p.is_dir():
+        raise AudioError(f"{p} is a folder, not an audio file; choose a .wav file inside it")
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(16)
+    except OSError as exc:
+        raise AudioError(f"cannot open audio file {p}: {exc.strerror or exc}; check that it is readable") from exc
+    if not head:
+        raise AudioError(f"{p} is an empty file (0 bytes); re-export the audio as a WAV file")
+
+    try:
+        with warnings.catch_warnings():
+            # Unknown chunks (LIST, bext, ...) and a data chunk cut short by an interrupted
+            # recording are tolerated: scipy warns and returns what is there.
+            warnings.simplefilter("ignore", scipy.io.wavfile.WavFileWarning)
+            rate, data = scipy.io.wavfile.read(p, mmap=False)
+    except (ValueError, struct.error, EOFError, IndexError, OverflowError) as exc:
+        raise _not_wav_error(p, head, exc) from exc
+    except OSError as exc:
+        raise AudioError(f"cannot read audio file {p}: {exc.strerror or exc}; check that it is readable") from exc
+
+    if rate <= 0:
+        raise AudioError(f"{p} declares an invalid sample rate ({rate} Hz); re-export it as a 16 kHz WAV")
+    if data.ndim == 1:
+        data = data[:, None]
+    if data.shape[0] == 0 or data.shape[1] == 0:
+        raise AudioError(f"{p} contains no audio samples; record or export the speech again")
+    samples = _to_float64(data)
+    if not np.isfinite(samples).all():
+        raise AudioError(
+            f"{p} contains NaN or infinite samples (a corrupt float WAV); re-export it, e.g. as 16-bit PCM"
+        )
+    return int(rate), samples
+
+
+def to_model_input(data: np.ndarray, rate: int) -> np.ndarray:
+    """Samples at `rate` Hz, (N,) or (N, C) -> float32 (M,) mono 16 kHz, normalised over the clip.
+
+    Mono is the mean over channels; resampling uses the gcd-reduced ratio 16000/rate (skipped at
+    16 kHz). Silence comes out as all zeros (the epsilon keeps the division finite).
+    """
+    x = np.asarray(data, dtype=np.float64)
+    if x.ndim == 2:
+        x = x.mean(axis=1) if x.shape[1] > 1 else x[:, 0]
+    elif x.ndim != 1:
+        raise ValueError(f"expected samples of shape (N,) or (N, C), got {x.shape}")
+    if x.shape[0] == 0:
+        raise AudioError("the audio contains no samples; record or export the speech again")
+    rate = int(rate)
+    if rate <= 0:
+        raise AudioError(f"invalid sample rate {rate} Hz; re-export the audio as a 16 kHz WAV")
+    if rate != MODEL_RATE:
+        g = math.gcd(MODEL_RATE, rate)
+        x = scipy.signal.resample_poly(x, MODEL_RATE // g, rate // g)
+    mean = x.mean()
+    var = x.var()  # population variance (ddof=0), as the reference
+    out = (x - mean) / np.sqrt(var + _NORM_EPS)
+    return out.astype(np.float32)
+
+
+def load_audio(path: str | os.PathLike[str]) -> np.ndarray:
+    """WAV file -> float32 (N,) mono 16 kHz waveform, normalised: what HuBERT consumes.
+
+    Raises `AudioError` for anything the user must fix (see `read_wav`).
+    """
+    rate, data = read_wav(path)
+    return to_model_input(data, rate)

@@ -1,0 +1,379 @@
+"""HuBERT audio encoder at inference (spec section 3: the post-LayerNorm hubert-base-ls960 variant).
+
+Why our own module instead of `transformers.HubertModel`: transformers would add transformers,
+tokenizers, huggingface-hub and safetensors wheels (tens of MB, several platform-specific) to every
+Blender install, for about a hundred lines of tensor code. The checkpoint stores HuBERT under
+``audio_encoder.*`` with transformers' key names, so this module reads those keys directly.
+
+The file stores no config: every size (conv layers, widths and kernels, hidden size, layer count,
+FFN width, positional kernel and groups, heads = hidden / 64) is inferred from tensor shapes, and
+any missing, unexpected or misshapen key raises `CheckpointError` naming it.
+
+Order of use (as in the reference, which interpolates *before* the transformer)::
+
+    feats = hubert.extract_features(wave)            # (T50, C) at 50 Hz
+    n = frame_count(feats.shape[0], fps)             # output frames
+    hidden = hubert.encode(resample_features(feats, n))   # (n, 768)
+
+Everything is float32 and inference only (no dropout, no masking, no autograd).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .errors import AudioError, CheckpointError
+
+__all__ = ["Hubert", "frame_count", "resample_features", "FEATURE_RATE"]
+
+#: Frame rate (Hz) of the conv feature extractor's output for 16 kHz input (total stride 320).
+FEATURE_RATE: int = 50
+
+# Strides are not visible in the weights; HuBERT's 7-layer extractor always uses these.
+_STRIDES_7 = (5, 2, 2, 2, 2, 2, 2)
+_HEAD_DIM = 64
+_EPS = 1e-5
+
+_POS = "encoder.pos_conv_embed.conv."
+_POS_STYLES = (  # (g key, v key): old torch weight_norm, then torch.nn.utils.parametrizations
+    (_POS + "weight_g", _POS + "weight_v"),
+    (_POS + "parametrizations.weight.original0", _POS + "parametrizations.weight.original1"),
+)
+_IGNORED = ("masked_spec_embed",)  # used only for SpecAugment during training
+
+
+def frame_count(t50: int, fps: int) -> int:
+    """Number of output frames for `t50` feature frames at 50 Hz: ``int(t50 / 50 * fps)``.
+
+    Written exactly as the reference computes it (float seconds, then truncation), so frame counts
+    agree with the published model's even where rounding would differ.
+    """
+    seq_len = t50 / float(FEATURE_RATE)
+    return int(seq_len * fps)
+
+
+def resample_features(features: Tensor, n_frames: int) -> Tensor:
+    """Linear interpolation along time with ``align_corners=True``: (T50, C) -> (n_frames, C), same dtype.
+
+    First and last frames are kept exactly; this is the reference's step from 50 Hz to the animation
+    frame rate, done between the conv extractor and the feature projection.
+    """
+    if features.ndim != 2:
+        raise ValueError(f"features must have shape (T, C), got {tuple(features.shape)}")
+    if n_frames < 1:
+        raise ValueError(f"n_frames must be >= 1, got {n_frames}")
+    out = F.interpolate(features.t().unsqueeze(0), size=int(n_frames), mode="linear", align_corners=True)
+    return out[0].t()
+
+
+class _Shapes:
+    """Collects expected keys and shapes, then reports every problem at once."""
+
+    def __init__(self, sd: Mapping[str, Tensor], prefix: str) -> None:
+        self.sd = sd
+        self.prefix = prefix
+        self.used: set[str] = set()
+
+    def has(self, key: str) -> bool:
+        return key in self.sd
+
+    def get(self, key: str, shape: tuple[int, ...] | None = None, ndim: int | None = None) -> Tensor:
+        full = self.prefix + key
+        if key not in self.sd:
+            raise CheckpointError(
+                f"checkpoint is missing {full}; it is not a complete ScanTalk/HuBERT checkpoint "
+                "(re-download it)"
+            )
+        t = self.sd[key]
+        self.used.add(key)
+        if not isinstance(t, Tensor) or not t.is_floating_point():
+            kind = t.dtype if isinstance(t, Tensor) else type(t).__name__
+            raise CheckpointError(f"{full} is {kind}, not a floating-point tensor; the checkpoint is corrupt")
+        if ndim is not None and t.ndim != ndim:
+            raise CheckpointError(
+                f"{full} has shape {tuple(t.shape)} but a {ndim}-D tensor was expected; "
+                "the checkpoint is not a HuBERT ScanTalk checkpoint"
+            )
+        if shape is not None and tuple(t.shape) != tuple(shape):
+            raise CheckpointError(
+                f"{full} has shape {tuple(t.shape)} but {tuple(shape)} was expected; "
+                "the checkpoint is corrupt or from another model"
+            )
+        return t.detach().to(torch.float32)
+
+    def check_unused(self) -> None:
+        extra = sorted(k for k in self.sd if k not in self.used and k not in _IGNORED)
+        if extra:
+            shown = ", ".join(self.prefix + k for k in extra[:5])
+            more = f" (and {len(extra) - 5} more)" if len(extra) > 5 else ""
+            raise CheckpointError(
+                f"unexpected HuBERT keys in the checkpoint: {shown}{more}; "
+                "it is not the HuBERT variant ScanTalk uses"
+            )
+
+
+def _count(sd: Mapping[str, Tensor], pattern: str) -> int:
+    """Number of consecutive indices i = 0, 1, ... for which pattern.format(i) is a key."""
+    n = 0
+    while pattern.format(n) in sd:
+        n += 1
+    return n
+
+
+class Hubert(nn.Module):
+    """HuBERT (post-LN) with weights taken from a state dict; see the module docstring.
+
+    Build it with `Hubert.from_state_dict`. Parameters do not require grad; all methods run
+    under `torch.no_grad()` and are safe inside `torch.inference_mode()`.
+    """
+
+    def __init__(
+        self,
+        conv_weights: Sequence[Tensor],
+        conv_strides: Sequence[int],
+        conv0_norm: tuple[Tensor, Tensor],
+        proj_norm: tuple[Tensor, Tensor],
+        proj: tuple[Tensor, Tensor],
+        pos_weight: Tensor,
+        pos_bias: Tensor,
+        pos_groups: int,
+        enc_norm: tuple[Tensor, Tensor],
+        layers: Sequence[dict[str, Tensor]],
+        num_heads: int,
+    ) -> None:
+        super().__init__()
+
+        def param(t: Tensor) -> nn.Parameter:
+            return nn.Parameter(t.contiguous(), requires_grad=False)
+
+        self.conv_weights = nn.ParameterList([param(w) for w in conv_weights])
+        self.conv_strides = tuple(int(s) for s in conv_strides)
+        self.conv0_norm_weight, self.conv0_norm_bias = param(conv0_norm[0]), param(conv0_norm[1])
+        self.proj_norm_weight, self.proj_norm_bias = param(proj_norm[0]), param(proj_norm[1])
+        self.proj_weight, self.proj_bias = param(proj[0]), param(proj[1])
+        self.pos_weight, self.pos_bias = param(pos_weight), param(pos_bias)
+        self.pos_groups = int(pos_groups)
+        self.enc_norm_weight, self.enc_norm_bias = param(enc_norm[0]), param(enc_norm[1])
+        self.layers = nn.ModuleList()
+        for lw in layers:
+            m = nn.Module()
+            for name, t in lw.items():
+                setattr(m, name, param(t))
+            self.layers.append(m)
+        self.num_heads = int(num_heads)
+        self.hidden_size = int(proj[0].shape[0])
+        self.conv_dim = int(conv_weights[-1].shape[0])
+        self.receptive_field = self._receptive_field()
+
+    # ----------------------------------------------------------------------------------- loading
+    @classmethod
+    def from_state_dict(
+        cls,
+        sd: Mapping[str, Tensor],
+        prefix: str = "audio_encoder.",
+        conv_strides: Sequence[int] | None = None,
+    ) -> Hubert:
+        """Build from the ``{prefix}*`` keys of a ScanTalk (or HubertModel) state dict.
+
+        All sizes come from tensor shapes. `conv_strides` is only needed for a conv stack that is
+        not HuBERT's usual 7 layers (strides cannot be read from weights). The weight-normalised
+        positional kernel is computed once here. Raises `CheckpointError` on a missing, unexpected
+        or misshapen key.
+        """
+        sub = {k[len(prefix):]: v for k, v in sd.items() if k.startswith(prefix)}
+        if not sub:
+            raise CheckpointError(
+                f"the checkpoint has no '{prefix}*' keys (no HuBERT audio encoder); "
+                "use an official ScanTalk checkpoint"
+            )
+        s = _Shapes(sub, prefix)
+
+        # Conv feature extractor.
+        n_conv = _count(sub, "feature_extractor.conv_layers.{}.conv.weight")
+        if n_conv == 0:
+            s.get("feature_extractor.conv_layers.0.conv.weight")  # raises "missing"
+        if conv_strides is None:
+            if n_conv != len(_STRIDES_7):
+                raise CheckpointError(
+                    f"the HuBERT conv feature extractor has {n_conv} layers but 7 were expected; "
+                    "this is not the HuBERT variant ScanTalk uses"
+                )
+            conv_strides = _STRIDES_7
+        elif len(conv_strides) != n_conv:
+            raise ValueError(f"conv_strides has {len(conv_strides)} entries for {n_conv} conv layers")
+        conv_ws = []
+        c_in = 1
+        for i in range(n_conv):
+            key = f"feature_extractor.conv_layers.{i}.conv.weight"
+            w = s.get(key, ndim=3)
+            w = s.get(key, shape=(w.shape[0], c_in, w.shape[2]))
+            conv_ws.append(w)
+            c_in = w.shape[0]
+        c0 = conv_ws[0].shape[0]
+        conv0_norm = (
+            s.get("feature_extractor.conv_layers.0.layer_norm.weight", shape=(c0,)),
+            s.get("feature_extractor.conv_layers.0.layer_norm.bias", shape=(c0,)),
+        )
+        c = c_in
+
+        # Feature projection.
+        proj_norm = (
+            s.get("feature_projection.layer_norm.weight", shape=(c,)),
+            s.get("feature_projection.layer_norm.bias", shape=(c,)),
+        )
+        pw = s.get("feature_projection.projection.weight", ndim=2)
+        d = pw.shape[0]
+        proj = (
+            s.get("feature_projection.projection.weight", shape=(d, c)),
+            s.get("feature_projection.projection.bias", shape=(d,)),
+        )
+        if d % _HEAD_DIM != 0:
+            raise CheckpointError(
+                f"{prefix}feature_projection.projection.weight gives hidden size {d}, "
+                f"not a multiple of the head size {_HEAD_DIM}; not a HuBERT checkpoint"
+            )
+        heads = d // _HEAD_DIM
+
+        # Positional convolution (weight norm over dim 2, either key style).
+        style = next((st for st in _POS_STYLES if st[1] in sub), _POS_STYLES[0])
+        g_key, v_key = style
+        v = s.get(v_key, ndim=3)
+        k_pos = v.shape[2]
+        if v.shape[1] == 0 or d % v.shape[1] != 0:
+            raise CheckpointError(
+                f"{prefix}{v_key} has shape {tuple(v.shape)}: its second size must divide {d}; "
+                "the checkpoint is corrupt"
+            )
+        groups = d // v.shape[1]
+        v = s.get(v_key, shape=(d, d // groups, k_pos))
+        g = s.get(g_key, shape=(1, 1, k_pos))
+        pos_bias = s.get(_POS + "bias", shape=(d,))
+        # In float64: a float32 norm over 36k strided elements is off by ~6e-6 relative.
+        v64 = v.double()
+        pos_weight = (v64 * (g.double() / v64.norm(dim=(0, 1), keepdim=True))).float()
+
+        enc_norm = (s.get("encoder.layer_norm.weight", shape=(d,)), s.get("encoder.layer_norm.bias", shape=(d,)))
+
+        # Transformer layers.
+        n_layers = _count(sub, "encoder.layers.{}.attention.q_proj.weight")
+        if n_layers == 0:
+            s.get("encoder.layers.0.attention.q_proj.weight")  # raises "missing"
+        ffn = s.get("encoder.layers.0.feed_forward.intermediate_dense.weight", ndim=2).shape[0]
+        layers = []
+        for i in range(n_layers):
+            p = f"encoder.layers.{i}."
+            q_w = s.get(p + "attention.q_proj.weight", shape=(d, d))
+            k_w = s.get(p + "attention.k_proj.weight", shape=(d, d))
+            v_w = s.get(p + "attention.v_proj.weight", shape=(d, d))
+            q_b = s.get(p + "attention.q_proj.bias", shape=(d,))
+            k_b = s.get(p + "attention.k_proj.bias", shape=(d,))
+            v_b = s.get(p + "attention.v_proj.bias", shape=(d,))
+            layers.append(
+                {
+                    # q, k, v fused into one matmul; the head_dim**-0.5 scale is applied by SDPA.
+                    "qkv_weight": torch.cat([q_w, k_w, v_w], 0),
+                    "qkv_bias": torch.cat([q_b, k_b, v_b], 0),
+                    "out_weight": s.get(p + "attention.out_proj.weight", shape=(d, d)),
+                    "out_bias": s.get(p + "attention.out_proj.bias", shape=(d,)),
+                    "ln1_weight": s.get(p + "layer_norm.weight", shape=(d,)),
+                    "ln1_bias": s.get(p + "layer_norm.bias", shape=(d,)),
+                    "ff1_weight": s.get(p + "feed_forward.intermediate_dense.weight", shape=(ffn, d)),
+                    "ff1_bias": s.get(p + "feed_forward.intermediate_dense.bias", shape=(ffn,)),
+                    "ff2_weight": s.get(p + "feed_forward.output_dense.weight", shape=(d, ffn)),
+                    "ff2_bias": s.get(p + "feed_forward.output_dense.bias", shape=(d,)),
+                    "ln2_weight": s.get(p + "final_layer_norm.weight", shape=(d,)),
+                    "ln2_bias": s.get(p + "final_layer_norm.bias", shape=(d,)),
+                }
+            )
+        s.check_unused()
+        return cls(
+            conv_ws, conv_strides, conv0_norm, proj_norm, proj, pos_weight, pos_bias, groups,
+            enc_norm, layers, heads,
+        )
+
+    # ----------------------------------------------------------------------------- properties
+    @property
+    def num_layers(self) -> int:
+        return len(self.layers)
+
+    @property
+    def pos_kernel(self) -> int:
+        return int(self.pos_weight.shape[2])
+
+    @property
+    def ffn_size(self) -> int:
+        return int(self.layers[0].ff1_weight.shape[0]) if len(self.layers) else 0
+
+    def _receptive_field(self) -> int:
+        """Fewest input samples that give one feature frame (400 for HuBERT: 25 ms at 16 kHz)."""
+        n = 1
+        for w, st in zip(reversed(list(self.conv_weights)), reversed(self.conv_strides)):
+            n = (n - 1) * st + w.shape[2]
+        return n
+
+    # ------------------------------------------------------------------------------- forward
+    @torch.no_grad()
+    def extract_features(self, wave: Tensor) -> Tensor:
+        """Conv feature extractor: float32 waveform (N,) at 16 kHz -> features (T50, C) float32.
+
+        T50 = number of 50 Hz frames (for 7 layers: floor((N - 400) / 320) + 1). The result may be
+        a transposed (non-contiguous) view; `resample_features` and `encode` accept it as is.
+        """
+        x = torch.as_tensor(wave, dtype=torch.float32)
+        if x.ndim != 1:
+            raise ValueError(f"wave must have shape (N,), got {tuple(x.shape)}")
+        if x.shape[0] < self.receptive_field:
+            raise AudioError(
+                f"the audio is too short for HuBERT: {x.shape[0]} samples at 16 kHz, at least "
+                f"{self.receptive_field} needed; use a longer clip"
+            )
+        x = x.view(1, 1, -1)
+        for i, (w, st) in enumerate(zip(self.conv_weights, self.conv_strides)):
+            x = F.conv1d(x, w, stride=st)
+            if i == 0:
+                # GroupNorm with one group per channel: each channel normalised over time.
+                x = F.group_norm(x, x.shape[1], self.conv0_norm_weight, self.conv0_norm_bias, _EPS)
+            x = F.gelu(x)
+        return x[0].t()
+
+    @torch.no_grad()
+    def encode(self, features: Tensor) -> Tensor:
+        """Feature projection + transformer: features (T, C) float32 -> hidden states (T, 768) float32.
+
+        T is whatever frame count the caller chose (the pipeline passes features already
+        interpolated to the animation frame rate). Attention is over the whole clip, no mask.
+        """
+        x = torch.as_tensor(features, dtype=torch.float32)
+        if x.ndim != 2 or x.shape[1] != self.conv_dim:
+            raise ValueError(f"features must have shape (T, {self.conv_dim}), got {tuple(x.shape)}")
+        t, d, h = x.shape[0], self.hidden_size, self.num_heads
+
+        x = F.layer_norm(x, (self.conv_dim,), self.proj_norm_weight, self.proj_norm_bias, _EPS)
+        x = F.linear(x, self.proj_weight, self.proj_bias)  # (T, D)
+
+        k = self.pos_kernel
+        pos = F.conv1d(x.t().unsqueeze(0), self.pos_weight, self.pos_bias, padding=k // 2, groups=self.pos_groups)
+        if k % 2 == 0:
+            pos = pos[:, :, :-1]  # "same" length for an even kernel: drop the last frame
+        pos = F.gelu(pos)[0].t()  # (T, D)
+        x = F.layer_norm(x + pos, (d,), self.enc_norm_weight, self.enc_norm_bias, _EPS)
+
+        for lw in self.layers:
+            qkv = F.linear(x, lw.qkv_weight, lw.qkv_bias).view(t, 3, h, d // h).permute(1, 2, 0, 3)
+            att = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2])  # (H, T, hd)
+            att = F.linear(att.transpose(0, 1).reshape(t, d), lw.out_weight, lw.out_bias)
+            x = F.layer_norm(att.add_(x), (d,), lw.ln1_weight, lw.ln1_bias, _EPS)
+            ff = F.linear(F.gelu(F.linear(x, lw.ff1_weight, lw.ff1_bias)), lw.ff2_weight, lw.ff2_bias)
+            x = F.layer_norm(ff.add_(x), (d,), lw.ln2_weight, lw.ln2_bias, _EPS)
+        return x
+
+    def forward(self, wave: Tensor, fps: int | None = None) -> Tensor:
+        """Waveform (N,) -> hidden states (T, 768); with `fps`, interpolated to that frame rate first."""
+        feats = self.extract_features(wave)
+        if fps is not None:
+            feats = resample_features(feats, frame_count(feats.shape[0], fps))
+        return self.encode(feats)
