@@ -75,6 +75,39 @@ def _check(vertices: np.ndarray) -> np.ndarray:
     return arr
 
 
+#: Plausible size of a head in the network's space (FLAME: ~0.2 m wide, ~0.32 m tall).
+HEAD_EXTENT_M: tuple[float, float] = (0.05, 0.6)
+
+
+def space_warnings(vertices: np.ndarray, mode: str = "none") -> list[str]:
+    """Warnings when a mesh, once mapped with `mode`, does not look like a head in network space.
+
+    The network does no normalisation, so a mesh in centimetres or far from the origin animates
+    as noise; a warning (not an error: the user may know better) says what to fix.
+    """
+    net = to_network(np.asarray(vertices, dtype=np.float64).reshape(-1, 3), mode)
+    finite = net[np.isfinite(net).all(axis=1)]
+    if len(finite) == 0:
+        return []
+    lo, hi = finite.min(axis=0), finite.max(axis=0)
+    extent = float((hi - lo).max())
+    out: list[str] = []
+    if not HEAD_EXTENT_M[0] <= extent <= HEAD_EXTENT_M[1]:
+        out.append(
+            f"the mesh is {extent:.3g} units across; ScanTalk expects a head in metres (about 0.2 m wide, "
+            "like FLAME), so the animation will look wrong: scale the mesh (centimetres: x 0.01, "
+            "millimetres: x 0.001) before animating"
+        )
+    centre = 0.5 * (lo + hi)
+    distance = float(np.linalg.norm(centre))
+    if distance > 0.25 and distance > extent:
+        out.append(
+            f"the mesh's centre is {distance:.3g} units from the origin; ScanTalk expects the head near the "
+            "origin (like FLAME): move it there before animating"
+        )
+    return out
+
+
 def to_network(vertices: np.ndarray, mode: str = "none") -> np.ndarray:
     """Caller's space → network space; (V, 3) or (T, V, 3); returns a new array, dtype kept."""
     fwd, _ = _lookup(mode)

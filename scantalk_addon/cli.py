@@ -130,6 +130,7 @@ class _Progress:
 
 
 def _animate(args: argparse.Namespace) -> int:
+    from .alignment import space_warnings
     from .formats import check_output_path, write_output
     from .meshio import load_mesh
     from .paths import find_checkpoint
@@ -153,6 +154,8 @@ def _animate(args: argparse.Namespace) -> int:
 
     _say(f"mesh {args.mesh}: {len(mesh.vertices)} vertices, {len(mesh.triangles)} triangles; "
          f"checkpoint {checkpoint}")
+    for warning in space_warnings(mesh.vertices, args.align):
+        _say(f"warning: {warning}")
     anim = animate(
         mesh.vertices,
         mesh.triangles,
@@ -193,6 +196,10 @@ def _install_weights(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status (0 ok, 2 user error, 130 interrupted)."""
+    try:  # a non-ASCII path in a message must not crash a cp1252 console
+        sys.stderr.reconfigure(errors="backslashreplace")  # type: ignore[union-attr]
+    except (AttributeError, ValueError):
+        pass
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:

@@ -63,3 +63,18 @@ def test_invalid_mode_lists_the_valid_ones():
 def test_wrong_shape_is_refused():
     with pytest.raises(ScanTalkError, match=r"\(V, 3\)"):
         to_network(np.zeros((4, 2)), "none")
+
+
+def test_space_warnings_flag_centimetres_and_far_away_meshes(testdata_dir, oracle_dir):
+    from scantalk_addon.alignment import space_warnings
+    from scantalk_addon.meshio import load_mesh
+
+    assert space_warnings(load_mesh(oracle_dir / "FLAME_sample.ply").vertices) == []
+    cm = load_mesh(testdata_dir / "igl_face.obj").vertices  # centimetres, standing height
+    warnings = space_warnings(cm)
+    assert any("metres" in w and "0.01" in w for w in warnings)
+    assert any("origin" in w for w in space_warnings(cm * 0.01))  # metres now, but 1.65 m up
+    flame = load_mesh(oracle_dir / "FLAME_sample.ply").vertices
+    assert any("origin" in w for w in space_warnings(flame + [0.0, 0.0, 1.0]))
+    # the check happens in network space: a Blender-space FLAME is fine with mode 'blender'
+    assert space_warnings(from_network(flame, "blender"), "blender") == []

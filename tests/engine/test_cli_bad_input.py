@@ -9,7 +9,6 @@ keep each run to a few seconds. SCANTALK_CACHE_DIR points at a tmp dir (never th
 from __future__ import annotations
 
 import os
-import struct
 import subprocess
 import sys
 import wave
@@ -335,3 +334,18 @@ def test_blender_alignment_maps_back_to_the_callers_space(inputs, cache_dir, tmp
     blender_mesh = write_ply(tmp_path / "blender.ply", from_network(mesh.vertices, "blender"), mesh.triangles)
     bl, _ = _run_ok(inputs, cache_dir, tmp_path / "bl.npy", blender_mesh, "audio", "oracle_ckpt", "--align", "blender")
     np.testing.assert_allclose(bl, from_network(net, "blender"), atol=1e-6)
+
+
+def test_install_weights_then_animate_finds_them_without_checkpoint(inputs, tmp_path):
+    cache = tmp_path / "cache"
+    proc = run_cli(["install-weights", str(inputs["oracle_ckpt"])], cache)
+    assert proc.returncode == 0, proc.stderr
+    assert (cache / "weights" / "scantalk_random.pth.tar").read_bytes() == inputs["oracle_ckpt"].read_bytes()
+    out = tmp_path / "frames"  # no suffix: one PLY per frame
+    proc = run_cli(animate_args(inputs, out, "mesh", "audio", None), cache)
+    assert proc.returncode == 0, proc.stderr
+    assert str(cache / "weights" / "scantalk_random.pth.tar") in proc.stderr
+    names = sorted(os.listdir(out))
+    assert names[0] == "frame_0000.ply" and len(names) == 29
+    first = trimesh.load(str(out / names[0]), process=False)
+    assert len(first.vertices) == 642 and len(first.faces) == 1280
