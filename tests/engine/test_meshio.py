@@ -137,3 +137,11 @@ def test_bundled_samples_are_head_sized_in_network_space(repo_root):
         assert abs(v[:, 0].mean()) < 0.01, name
         # the face looks along +Z: the frontmost point is near FLAME's nose tip (z ~ 0.075)
         assert 0.06 < v[:, 2].max() < 0.09, name
+
+
+def test_off_keeps_vertex_order(tmp_path):
+    (tmp_path / "m.off").write_text("OFF\n5 2 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n7 7 7\n4 0 1 2 3\n3 1 2 3\n")
+    mesh = load_mesh(tmp_path / "m.off")
+    np.testing.assert_array_equal(mesh.vertices[4], [7, 7, 7])
+    assert mesh.vertices.shape == (5, 3) and mesh.triangles.shape == (3, 3)
+    assert mesh.referenced.tolist() == [True, True, True, True, False]
