@@ -263,6 +263,7 @@ def s_oracle(p: dict) -> dict:
     fps, output, fs = p["fps"], p["output"], p.get("frame_start")
     sc = fresh_scene(fps)
     if output == "MESH_CACHE" and p.get("save_blend"):
+        os.makedirs(os.path.dirname(p["save_blend"]), exist_ok=True)
         bpy.ops.wm.save_as_mainfile(filepath=p["save_blend"])
     ob = flame(p)
     oracle = np.load(p["expected"])

@@ -1,0 +1,41 @@
+"""Headless batch: tools/batch_animate.py in a bpy subprocess on a saved .blend with two faces."""
+
+import json
+import subprocess
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_batch_animate_many_pairs(blender, params, session_dir):
+    work = session_dir / "batch"
+    work.mkdir(exist_ok=True)
+    src = work / "faces.blend"
+    blender.run("make_batch_blend", blend=str(src), **params)
+    jobs = work / "jobs.csv"
+    jobs.write_text(f"# object,audio,output\nFaceB,{params['short_audio']},SHAPE_KEYS\n")
+    out = work / "out" / "animated.blend"
+    out.parent.mkdir(exist_ok=True)
+    cmd = [blender.python, str(REPO / "tools" / "batch_animate.py"), "--blend", str(src),
+           "--pair", "FaceA", params["short_audio"], "--pair", "NoSuchFace", params["short_audio"],
+           "--jobs", str(jobs), "--output", "MESH_CACHE", "--checkpoint", params["checkpoint"],
+           "--save-as", str(out)]
+    r = subprocess.run(cmd, cwd=work, env=blender.env(), capture_output=True, text=True, timeout=900)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("SCANTALK_BATCH ")]
+    assert lines, r.stdout[-4000:] + r.stderr[-4000:]
+    summary = json.loads(lines[-1][len("SCANTALK_BATCH "):])
+    assert r.returncode == 1, "one pair names a missing object: the batch must say so in its exit code"
+    by = {rec["object"]: rec for rec in summary["results"]}
+    assert by["FaceA"]["ok"] and by["FaceA"]["output"] == "MESH_CACHE", by["FaceA"]
+    assert by["FaceB"]["ok"] and by["FaceB"]["output"] == "SHAPE_KEYS", by["FaceB"]
+    assert not by["NoSuchFace"]["ok"] and "no object named" in by["NoSuchFace"]["error"]
+    assert (out.parent / "scantalk" / "FaceA.pc2").is_file()
+    info = blender.run("check_batch_blend", blend=str(out), **params)
+    assert info["FaceA"]["moved"] > 1e-4 and info["FaceB"]["moved"] > 1e-4
+
+
+def test_batch_bad_arguments_exit_2(blender):
+    r = subprocess.run([blender.python, str(REPO / "tools" / "batch_animate.py")], env=blender.env(),
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "nothing to do" in r.stderr
