@@ -28,6 +28,12 @@ Deliberate deviations from the reference, all on inputs where the reference itse
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import functools
+import glob
+import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -153,6 +159,44 @@ def vertex_mass(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 # eigenbasis
 
 
+@functools.lru_cache(maxsize=1)
+def _scipy_openblas() -> ctypes.CDLL | None:
+    """SciPy's bundled OpenBLAS (the one ARPACK calls), or None where there is none (e.g. macOS
+    Accelerate builds) or it cannot be opened. Opening an already-loaded library returns it."""
+    libs_dir = os.path.dirname(os.path.abspath(scipy.__file__)) + ".libs"
+    for path in sorted(glob.glob(os.path.join(libs_dir, "libscipy_openblas*"))):
+        try:
+            lib = ctypes.CDLL(path)
+            get, set_ = lib.scipy_openblas_get_num_threads, lib.scipy_openblas_set_num_threads
+        except (OSError, AttributeError):
+            continue
+        get.restype, get.argtypes = ctypes.c_int, []
+        set_.restype, set_.argtypes = None, [ctypes.c_int]
+        return lib
+    return None
+
+
+@contextlib.contextmanager
+def _single_threaded_blas() -> Iterator[None]:
+    """Run ARPACK with one BLAS thread.
+
+    ARPACK's work is small level-2 BLAS calls (dgemv on V×ncv). Multi-threaded OpenBLAS gains at
+    most ~1.5× on an idle machine, but when the cores are busy (Blender, other jobs) its
+    spin-waiting threads made FLAME's eigensolve 5-10× slower (measured: 0.8 s → 7 s on 2 cores).
+    A no-op where SciPy's OpenBLAS cannot be found.
+    """
+    lib = _scipy_openblas()
+    if lib is None:
+        yield
+        return
+    old = lib.scipy_openblas_get_num_threads()
+    lib.scipy_openblas_set_num_threads(1)
+    try:
+        yield
+    finally:
+        lib.scipy_openblas_set_num_threads(max(1, old))
+
+
 def _v0(n: int) -> np.ndarray:
     """Fixed ARPACK start vector: a deterministic solve (ARPACK's default start is random)."""
     return np.random.default_rng(_V0_SEED).uniform(-1.0, 1.0, n)
@@ -163,9 +207,10 @@ def _eig_once(a: scipy.sparse.csc_matrix, mass: np.ndarray, k: int) -> tuple[np.
     if n <= _DENSE_MAX_V or k >= n - 1:
         w, phi = scipy.linalg.eigh(a.toarray(), np.diag(mass), subset_by_index=[0, min(k, n) - 1])
         return w, phi
-    return scipy.sparse.linalg.eigsh(
-        a, k=k, M=scipy.sparse.diags(mass), sigma=EIG_EPS, v0=_v0(n)
-    )
+    with _single_threaded_blas():
+        return scipy.sparse.linalg.eigsh(
+            a, k=k, M=scipy.sparse.diags(mass), sigma=EIG_EPS, v0=_v0(n)
+        )
 
 
 def laplacian_eigenbasis(

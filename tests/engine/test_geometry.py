@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.sparse
+import scipy.sparse.linalg
 import trimesh
 
 from scantalk_addon import geometry
@@ -422,3 +423,26 @@ def test_edges_with_zero_cotan_weight_are_still_gradient_edges():
     assert ops.grad_x[centre, diagonal] != 0.0 and ops.grad_y[centre, diagonal] != 0.0
     tails, tips = geometry.mesh_edges(f, len(v))
     assert np.sum(tails == centre) == 6  # 4 axis neighbours + 2 diagonals
+
+
+def test_eigensolve_runs_with_one_blas_thread_and_restores_the_setting(monkeypatch):
+    # Multi-threaded OpenBLAS made ARPACK 5-10x slower on busy cores; see _single_threaded_blas.
+    lib = geometry._scipy_openblas()
+    if lib is None:  # SciPy without a bundled OpenBLAS (macOS Accelerate): nothing to limit
+        import sys
+
+        assert sys.platform == "darwin"
+        return
+    before = lib.scipy_openblas_get_num_threads()
+    seen = []
+    real = scipy.sparse.linalg.eigsh
+
+    def spy(*args, **kwargs):
+        seen.append(lib.scipy_openblas_get_num_threads())
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(scipy.sparse.linalg, "eigsh", spy)
+    v, f = _sphere(4)
+    compute_operators(v, f, k=8)
+    assert seen == [1]
+    assert lib.scipy_openblas_get_num_threads() == before
