@@ -32,7 +32,8 @@ ALIGN_ITEMS = [
     ("BLENDER", "Blender", "Local coordinates are Blender's Z up, -Y forward, metres; mapped to the network's space and back"),
 ]
 
-_PATH_OPTIONS = {"PATH_SUPPORTS_BLEND_RELATIVE"}
+# Verified in 5.0.1, refused by 4.2.23 ("enum identifier ... not found"); only used where known to exist.
+_PATH_OPTIONS = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (5, 0, 0) else set()
 
 
 class ScanTalkPreferences(bpy.types.AddonPreferences):
