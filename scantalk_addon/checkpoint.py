@@ -70,22 +70,24 @@ def _read(path: Path) -> object:
         ) from None
 
 
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
 def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
+    text = _ANSI.sub("", str(exc)).strip().splitlines()
     return f"{type(exc).__name__}: {text[0][:200]}" if text else type(exc).__name__
 
 
 def _state_dict_of(obj: object, path: Path) -> dict[str, torch.Tensor]:
     if isinstance(obj, dict) and "autoencoder_state_dict" in obj:
         obj = obj["autoencoder_state_dict"]
-    if not isinstance(obj, dict) or not obj:
+    state = {k: v for k, v in obj.items() if isinstance(v, torch.Tensor)} if isinstance(obj, dict) else {}
+    if not state or len(state) != len(obj):
+        found = sorted(map(str, obj))[:5] if isinstance(obj, dict) else type(obj).__name__
         raise CheckpointError(
-            f"{path} is not a ScanTalk checkpoint: expected a dict with 'autoencoder_state_dict'; "
-            f"{_WEIGHTS_HINT}"
+            f"{path} is not a ScanTalk checkpoint: expected a dict with 'autoencoder_state_dict' "
+            f"(found {found}); {_WEIGHTS_HINT}"
         )
-    state = {k: v for k, v in obj.items() if isinstance(v, torch.Tensor)}
-    if len(state) != len(obj):
-        raise CheckpointError(f"{path} is not a ScanTalk checkpoint: its state dict holds non-tensors")
     if all(k.startswith("module.") for k in state):  # saved from nn.DataParallel
         state = {k[len("module."):]: v for k, v in state.items()}
     missing = [g for g in _GROUPS if not any(k.startswith(g) for k in state)]

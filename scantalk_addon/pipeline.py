@@ -29,7 +29,7 @@ K_EIG = 128
 MIN_SAMPLES = 400  # HuBERT's conv stack needs 25 ms for a single 50 Hz feature
 
 # Share of the job each stage reports, so a progress bar moves evenly.
-_STAGE_SPAN = {"load": (0.0, 0.10), "audio": (0.10, 0.12), "operators": (0.12, 0.25), "network": (0.25, 1.0)}
+_STAGE_SPAN = {"audio": (0.0, 0.02), "load": (0.02, 0.12), "operators": (0.12, 0.25), "network": (0.25, 1.0)}
 
 
 @dataclass
@@ -117,11 +117,6 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path,
     style = canonical_style(style)
     fps = style_fps(style)
 
-    report.stage("load")
-    t0 = time.perf_counter()
-    model = load_model(checkpoint_path)
-    timings["load"] = time.perf_counter() - t0
-
     report.stage("audio")
     t0 = time.perf_counter()
     wave = load_audio(audio_path)
@@ -131,6 +126,11 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path,
             "use a clip of at least 0.1 s"
         )
     timings["audio"] = time.perf_counter() - t0
+
+    report.stage("load")
+    t0 = time.perf_counter()
+    model = load_model(checkpoint_path)
+    timings["load"] = time.perf_counter() - t0
 
     report.stage("operators")
     t0 = time.perf_counter()
