@@ -184,6 +184,7 @@ class Run:
         s.last_frame_start = req.frame_start
         s.last_frame_end = timing.last_scene_frame(done.frames, req.frame_start, sfps, done.fps)
         s.last_engine_s = engine
+        s.last_worker_s = done.timings.get("worker_total", engine)
         s.last_write_s = t_write
         s.last_total_s = time.perf_counter() - self.t_click
         ob.data.update()
@@ -193,7 +194,8 @@ class Run:
         self.report(
             {"INFO"},
             f"ScanTalk: animated '{ob.name}': {done.frames} frames ({s.last_seconds:.2f} s at {done.fps} fps) as {what}, "
-            f"frames {req.frame_start}-{s.last_frame_end}; engine {engine:.1f} s, Blender {t_write:.2f} s, "
+            f"frames {req.frame_start}-{s.last_frame_end}; engine {engine:.1f} s (worker process {s.last_worker_s:.1f} s), "
+            f"Blender {t_write:.2f} s, "
             f"total {s.last_total_s:.1f} s",
         )
 

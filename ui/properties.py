@@ -93,6 +93,7 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
     last_frame_start: IntProperty(name="First Frame")
     last_frame_end: IntProperty(name="Last Frame")
     last_engine_s: FloatProperty(name="Engine Seconds")
+    last_worker_s: FloatProperty(name="Worker Seconds", description="Worker process lifetime: start-up, imports, engine")
     last_write_s: FloatProperty(name="Blender Write Seconds")
     last_total_s: FloatProperty(name="Total Seconds")
 

@@ -282,7 +282,7 @@ def s_oracle(p: dict) -> dict:
     rows = compare(ob, oracle, frames, start, fps)
     s = ob.scantalk
     info = {"frames": frames, "rows": rows, "t_click": t_click, "engine_s": s.last_engine_s,
-            "write_s": s.last_write_s, "total_s": s.last_total_s, "torch_loaded": "torch" in sys.modules}
+            "write_s": s.last_write_s, "worker_s": s.last_worker_s, "total_s": s.last_total_s, "torch_loaded": "torch" in sys.modules}
     assert s.result_output == output and s.last_frames == T and s.last_fps == 30
     if output == "SHAPE_KEYS":
         key = ob.data.shape_keys

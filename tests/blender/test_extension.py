@@ -24,7 +24,8 @@ def test_flame_oracle_on_the_evaluated_mesh(blender, params, output, fps, sessio
     assert all(r["max"] <= TOL_MAX and r["rms"] <= TOL_RMS for r in info["rows"]), info["rows"]
     assert info["torch_loaded"] is False
     print(f"\n[scantalk] {output} @ {fps} fps: click->result {info['t_click']:.1f} s "
-          f"(engine {info['engine_s']:.1f} s, Blender write {info['write_s']:.2f} s); worst "
+          f"(engine stages {info['engine_s']:.1f} s, worker process {info['worker_s']:.1f} s, "
+          f"Blender write {info['write_s']:.2f} s); worst "
           f"{max(r['max'] for r in info['rows']):.2e} m; strip {info['strip']}")
 
 
