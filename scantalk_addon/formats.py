@@ -63,13 +63,24 @@ def _output_error(path: Path, exc: OSError) -> OutputError:
     )
 
 
-def _check_parent(path: Path) -> Path:
+def _check_parent(path: Path, create: bool = True) -> Path:
+    """The folder `path` goes in, created (with its parents) when `create` — as `mkdir -p` would.
+
+    With `create=False` (the pre-flight check) nothing is made and the nearest existing ancestor
+    is returned, so its writability can be checked before any work is done.
+    """
     parent = path.parent if str(path.parent) else Path(".")
-    if not parent.exists():
-        raise OutputError(f"cannot write output {path}: the folder {parent} does not exist; create it first "
-                          "or choose another --output")
-    if not parent.is_dir():
-        raise OutputError(f"cannot write output {path}: {parent} is not a folder; choose another --output")
+    existing = parent
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise OutputError(f"cannot write output {path}: {existing} is not a folder; choose another --output")
+    if existing == parent or not create:
+        return existing
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _output_error(path, exc) from None
     return parent
 
 
@@ -220,13 +231,13 @@ def check_output_path(path: str | os.PathLike[str]) -> None:
         target = Path(os.fspath(path).rstrip("/" + os.sep + (os.altsep or "")) or ".")
         if target.exists() and not target.is_dir():
             raise OutputError(f"cannot write frames into {target}: it is a file, not a folder; choose another --output")
-        parent = target if target.is_dir() else _check_parent(target)
+        parent = target if target.is_dir() else _check_parent(target, create=False)
     else:
         p = Path(path)
         if p.suffix.lower() not in (".npy", ".pc2"):
             raise OutputError(f"unsupported output format {p.suffix.lower()!r} for {p}; supported: {SUPPORTED_OUTPUTS}")
         if p.is_dir():
             raise OutputError(f"cannot write output {p}: a folder of that name exists; choose another --output")
-        parent = _check_parent(p)
+        parent = _check_parent(p, create=False)
     if not os.access(parent, os.W_OK):
         raise OutputError(f"cannot write output {path}: the folder {parent} is not writable; choose another --output")

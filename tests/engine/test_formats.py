@@ -80,10 +80,13 @@ def test_unknown_suffix_names_supported_formats(tmp_path):
     assert _listing(tmp_path) == []
 
 
-def test_missing_parent_folder_is_an_output_error(tmp_path):
-    with pytest.raises(OutputError, match="does not exist"):
-        write_output(tmp_path / "no" / "such" / "a.npy", _frames())
+def test_missing_parent_folders_are_created_on_write_but_not_by_the_preflight_check(tmp_path):
+    from scantalk_addon.formats import check_output_path
+
+    check_output_path(tmp_path / "no" / "such" / "a.npy")
     assert _listing(tmp_path) == []
+    write_output(tmp_path / "no" / "such" / "a.npy", _frames())
+    assert np.load(tmp_path / "no" / "such" / "a.npy").shape == _frames().shape
 
 
 def test_parent_that_is_a_file_is_an_output_error(tmp_path):
