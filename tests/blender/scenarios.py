@@ -212,6 +212,46 @@ def job_dirs_left() -> list[str]:
     return sorted(str(p) for p in Path(tempfile.gettempdir()).glob("scantalk-job-*"))
 
 
+class FakeLayout:
+    """Records what a panel's draw() asks for; checks every prop() names a real property."""
+
+    def __init__(self, log: list) -> None:
+        self._log = log
+        self.enabled = True
+        self.alert = False
+
+    def _child(self, *a, **k):
+        return FakeLayout(self._log)
+
+    row = column = box = split = _child
+
+    def prop(self, data, name, **kw):
+        assert name in data.bl_rna.properties, f"draw() shows a missing property {name!r}"
+        self._log.append(("prop", name))
+
+    def label(self, text="", **kw):
+        self._log.append(("label", text))
+
+    def operator(self, idname, **kw):
+        getattr(bpy.ops, idname.split(".")[0]).__getattr__(idname.split(".")[1]).get_rna_type()
+        self._log.append(("operator", idname))
+
+    def progress(self, factor=0.0, text="", **kw):
+        assert 0.0 <= factor <= 1.0
+        self._log.append(("progress", text))
+
+    def separator(self, **kw):
+        pass
+
+
+def draw_panel() -> list:
+    log: list = []
+    panel_cls = getattr(bpy.types, "SCANTALK_PT_animate")
+    fake = type("FakePanel", (), {"layout": FakeLayout(log)})()
+    panel_cls.draw(fake, bpy.context)
+    return log
+
+
 # ----------------------------------------------------------------------------- scenarios
 
 
@@ -247,6 +287,29 @@ def s_registered(p: dict) -> dict:
     prefs = bpy.context.preferences.addons[ADDON].preferences
     prefs.checkpoint_path = p["checkpoint"]
     assert req.disabled_reason(bpy.context) is None
+
+    # The sidebar's draw(), with a recording layout: idle, running, after a run, broken cache.
+    drawn = {"idle": draw_panel()}
+    assert ("operator", "scantalk.animate_from_audio") in drawn["idle"]
+    assert ("prop", "audio_path") in drawn["idle"] and ("prop", "output") in drawn["idle"]
+    req.set_busy(ob.name)
+    st = bpy.context.window_manager.scantalk_job
+    st.running, st.stage, st.progress, st.object_name = True, "network", 0.42, ob.name
+    drawn["running"] = draw_panel()
+    assert ("progress", "Running network: 42%") in drawn["running"], drawn["running"]
+    assert ("operator", "scantalk.cancel") in drawn["running"]
+    req.set_busy(None)
+    st.running = False
+    s = ob.scantalk
+    s.last_frames, s.last_fps, s.last_seconds, s.result_output = 115, 30, 3.83, "SHAPE_KEYS"
+    drawn["summary"] = draw_panel()
+    assert ("label", "115 frames, 3.83 s at 30 fps") in drawn["summary"], drawn["summary"]
+    assert ("operator", "scantalk.clear") in drawn["summary"]
+    activate(None)
+    drawn["no_object"] = draw_panel()
+    assert ("label", "Select a mesh object") in drawn["no_object"]
+    activate(ob)
+    s.last_frames, s.result_output = 0, ""
     prefs.checkpoint_path = ""
     addon_utils.disable(ADDON, default_set=True)
     try:
@@ -443,6 +506,9 @@ def s_bad_inputs(p: dict) -> dict:
     before = snapshot(ob)
     msgs["vertex_count_changed"] = expect_refusal(lambda: bpy.ops.scantalk.check(), "ScanTalk cache has 5023")
     assert results.cache_mismatch(ob).startswith("The mesh now has 5013 vertices")
+    drawn = draw_panel()
+    assert ("operator", "scantalk.check") in drawn and any(
+        kind == "label" and text.startswith("The mesh now has 5013") for kind, text in drawn), drawn
     assert snapshot(ob) == before
     return {"messages": msgs, "job_dirs_left": job_dirs_left()}
 
