@@ -36,6 +36,7 @@ FEATURE_RATE: int = 50
 # Strides are not visible in the weights; HuBERT's 7-layer extractor always uses these.
 _STRIDES_7 = (5, 2, 2, 2, 2, 2, 2)
 _HEAD_DIM = 64
+_Q_SCALE = _HEAD_DIM**-0.5  # 0.125 exactly
 _EPS = 1e-5
 
 _POS = "encoder.pos_conv_embed.conv."
@@ -60,7 +61,8 @@ def resample_features(features: Tensor, n_frames: int) -> Tensor:
     """Linear interpolation along time with ``align_corners=True``: (T50, C) -> (n_frames, C), same dtype.
 
     First and last frames are kept exactly; this is the reference's step from 50 Hz to the animation
-    frame rate, done between the conv extractor and the feature projection.
+    frame rate, done between the conv extractor and the feature projection. The result may be a
+    transposed view; `encode` accepts it as is.
     """
     if features.ndim != 2:
         raise ValueError(f"features must have shape (T, C), got {tuple(features.shape)}")
@@ -71,15 +73,13 @@ def resample_features(features: Tensor, n_frames: int) -> Tensor:
 
 
 class _Shapes:
-    """Collects expected keys and shapes, then reports every problem at once."""
+    """Hands out state-dict tensors by key, checking each one's shape; remembers which were used so
+    that leftover (unexpected) keys can be reported. Raises `CheckpointError` on the first problem."""
 
     def __init__(self, sd: Mapping[str, Tensor], prefix: str) -> None:
         self.sd = sd
         self.prefix = prefix
         self.used: set[str] = set()
-
-    def has(self, key: str) -> bool:
-        return key in self.sd
 
     def get(self, key: str, shape: tuple[int, ...] | None = None, ndim: int | None = None) -> Tensor:
         full = self.prefix + key
@@ -150,8 +150,21 @@ class Hubert(nn.Module):
         def param(t: Tensor) -> nn.Parameter:
             return nn.Parameter(t.contiguous(), requires_grad=False)
 
-        self.conv_weights = nn.ParameterList([param(w) for w in conv_weights])
         self.conv_strides = tuple(int(s) for s in conv_strides)
+        self.conv_kernels = tuple(int(w.shape[2]) for w in conv_weights)
+        # Conv kernels stored as the matrices `extract_features` multiplies by (same values):
+        # layer 0 (C_in = 1) as one (C, k) matrix; a later layer as one (k*C_in, C_out) matrix when
+        # kernel == stride (windows tile the input), else one (C_in, C_out) matrix per kernel tap.
+        self.conv_mats = nn.ModuleList()
+        for i, (w, st) in enumerate(zip(conv_weights, self.conv_strides)):
+            c_out, c_in, k = w.shape
+            if i == 0:
+                mats = [w[:, 0, :]]
+            elif k == st:
+                mats = [w.permute(2, 1, 0).reshape(k * c_in, c_out)]
+            else:
+                mats = [w[:, :, j].t() for j in range(k)]
+            self.conv_mats.append(nn.ParameterList([param(m) for m in mats]))
         self.conv0_norm_weight, self.conv0_norm_bias = param(conv0_norm[0]), param(conv0_norm[1])
         self.proj_norm_weight, self.proj_norm_bias = param(proj_norm[0]), param(proj_norm[1])
         self.proj_weight, self.proj_bias = param(proj[0]), param(proj[1])
@@ -274,9 +287,10 @@ class Hubert(nn.Module):
             v_b = s.get(p + "attention.v_proj.bias", shape=(d,))
             layers.append(
                 {
-                    # q, k, v fused into one matmul; the head_dim**-0.5 scale is applied by SDPA.
-                    "qkv_weight": torch.cat([q_w, k_w, v_w], 0),
-                    "qkv_bias": torch.cat([q_b, k_b, v_b], 0),
+                    # q, k, v fused into one matmul, with q's head_dim**-0.5 folded in: for
+                    # head_dim 64 that is 1/8, a power of two, so the folding is exact.
+                    "qkv_weight": torch.cat([q_w * _Q_SCALE, k_w, v_w], 0),
+                    "qkv_bias": torch.cat([q_b * _Q_SCALE, k_b, v_b], 0),
                     "out_weight": s.get(p + "attention.out_proj.weight", shape=(d, d)),
                     "out_bias": s.get(p + "attention.out_proj.bias", shape=(d,)),
                     "ln1_weight": s.get(p + "layer_norm.weight", shape=(d,)),
@@ -311,8 +325,8 @@ class Hubert(nn.Module):
     def _receptive_field(self) -> int:
         """Fewest input samples that give one feature frame (400 for HuBERT: 25 ms at 16 kHz)."""
         n = 1
-        for w, st in zip(reversed(list(self.conv_weights)), reversed(self.conv_strides)):
-            n = (n - 1) * st + w.shape[2]
+        for k, st in zip(reversed(self.conv_kernels), reversed(self.conv_strides)):
+            n = (n - 1) * st + k
         return n
 
     # ------------------------------------------------------------------------------- forward
@@ -320,10 +334,10 @@ class Hubert(nn.Module):
     def extract_features(self, wave: Tensor) -> Tensor:
         """Conv feature extractor: float32 waveform (N,) at 16 kHz -> features (T50, C) float32.
 
-        T50 = number of 50 Hz frames (for 7 layers: floor((N - 400) / 320) + 1). The result may be
-        a transposed (non-contiguous) view; `resample_features` and `encode` accept it as is.
+        T50 = number of 50 Hz frames (for 7 layers: floor((N - 400) / 320) + 1); the result is
+        contiguous in (T50, C) layout, the layout `encode` works in. A NumPy array is accepted too.
         """
-        x = torch.as_tensor(wave, dtype=torch.float32)
+        x = torch.as_tensor(wave, dtype=torch.float32).contiguous()
         if x.ndim != 1:
             raise ValueError(f"wave must have shape (N,), got {tuple(x.shape)}")
         if x.shape[0] < self.receptive_field:
@@ -331,18 +345,31 @@ class Hubert(nn.Module):
                 f"the audio is too short for HuBERT: {x.shape[0]} samples at 16 kHz, at least "
                 f"{self.receptive_field} needed; use a longer clip"
             )
-        x = x.view(1, 1, -1)
-        for i, (w, st) in enumerate(zip(self.conv_weights, self.conv_strides)):
-            x = F.conv1d(x, w, stride=st)
-            if i == 0:
-                # GroupNorm with one group per channel: each channel normalised over time.
-                x = F.group_norm(x, x.shape[1], self.conv0_norm_weight, self.conv0_norm_bias, _EPS)
-            x = F.gelu(x)
-        return x[0].t()
+        # Convolutions as matrix products (measured 1.2-4x faster than F.conv1d's per-call
+        # kernel/weight reorder on this CPU, most for the short late layers).
+        w0, k0, s0 = self.conv_mats[0][0], self.conv_kernels[0], self.conv_strides[0]
+        t = (x.shape[0] - k0) // s0 + 1
+        frames = x.as_strided((k0, t), (1, s0))  # (k, T): frames[j, t] = x[t * s + j]
+        y = torch.mm(w0, frames)  # (C, T)
+        # GroupNorm with one group per channel: each channel normalised over time.
+        y = F.group_norm(y.unsqueeze(0), y.shape[0], self.conv0_norm_weight, self.conv0_norm_bias, _EPS)
+        y = F.gelu(y[0]).t().contiguous()  # (T, C) from here on
+        for mats, k, st in zip(self.conv_mats[1:], self.conv_kernels[1:], self.conv_strides[1:]):
+            t_in, c_in = y.shape
+            t = (t_in - k) // st + 1
+            if k == st:  # one product over a free reshape of the input
+                y = torch.mm(y[: t * k].reshape(t, k * c_in), mats[0])
+            else:  # sum over kernel taps; y[j::st] is a strided view BLAS reads without a copy
+                out = torch.mm(y[0 : (t - 1) * st + 1 : st], mats[0])
+                for j in range(1, k):
+                    out.addmm_(y[j : j + (t - 1) * st + 1 : st], mats[j])
+                y = out
+            y = F.gelu(y)
+        return y
 
     @torch.no_grad()
     def encode(self, features: Tensor) -> Tensor:
-        """Feature projection + transformer: features (T, C) float32 -> hidden states (T, 768) float32.
+        """Feature projection + transformer: features (T, C) float32 -> hidden states (T, D=768) float32.
 
         T is whatever frame count the caller chose (the pipeline passes features already
         interpolated to the animation frame rate). Attention is over the whole clip, no mask.
@@ -363,8 +390,11 @@ class Hubert(nn.Module):
         x = F.layer_norm(x + pos, (d,), self.enc_norm_weight, self.enc_norm_bias, _EPS)
 
         for lw in self.layers:
+            # Plain batched matmuls: fewer ops than SDPA's CPU math path (which adds masking and
+            # scaling ops), and each op is a thread barrier on a 2-core machine.
             qkv = F.linear(x, lw.qkv_weight, lw.qkv_bias).view(t, 3, h, d // h).permute(1, 2, 0, 3)
-            att = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2])  # (H, T, hd)
+            probs = torch.bmm(qkv[0], qkv[1].transpose(1, 2)).softmax(-1)  # (H, T, T), q pre-scaled
+            att = torch.bmm(probs, qkv[2])  # (H, T, hd)
             att = F.linear(att.transpose(0, 1).reshape(t, d), lw.out_weight, lw.out_bias)
             x = F.layer_norm(att.add_(x), (d,), lw.ln1_weight, lw.ln1_bias, _EPS)
             ff = F.linear(F.gelu(F.linear(x, lw.ff1_weight, lw.ff1_bias)), lw.ff2_weight, lw.ff2_bias)

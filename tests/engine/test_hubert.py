@@ -156,7 +156,7 @@ def test_hubert_base_sizes_are_inferred_from_shapes(base_sd) -> None:
     assert hub.hidden_size == 768 and hub.num_heads == 12
     assert hub.conv_dim == 512 and hub.ffn_size == 3072
     assert hub.pos_kernel == 128 and hub.pos_groups == 16
-    assert [w.shape[2] for w in hub.conv_weights] == [10, 3, 3, 3, 3, 2, 2]
+    assert hub.conv_kernels == (10, 3, 3, 3, 3, 2, 2) and hub.conv_strides == (5, 2, 2, 2, 2, 2, 2)
     assert hub.receptive_field == 400
 
 
@@ -226,10 +226,13 @@ def test_encode_works_under_inference_mode_and_leaves_thread_count_alone(oracle_
     assert torch.get_num_threads() == threads
 
 
-def test_extract_features_accepts_numpy_waveform(oracle_sd) -> None:
+def test_extract_features_accepts_numpy_and_strided_waveforms(oracle_sd) -> None:
     hub = Hubert.from_state_dict(oracle_sd)
-    wave = _wave(0.5, 6)
-    torch.testing.assert_close(hub.extract_features(wave.numpy()), hub.extract_features(wave), rtol=0, atol=0)
+    wave = _wave(1.0, 6)
+    ref = hub.extract_features(wave)
+    torch.testing.assert_close(hub.extract_features(wave.numpy()), ref, rtol=0, atol=0)
+    every_other = wave[1::2]  # a view with stride 2 and a storage offset
+    torch.testing.assert_close(hub.extract_features(every_other), hub.extract_features(every_other.clone()))
 
 
 def test_audio_shorter_than_one_hubert_frame_raises_audio_error(oracle_sd) -> None:
