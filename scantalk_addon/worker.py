@@ -110,10 +110,13 @@ def make_cancel_check(cancel_file: str | None):
 
 def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
     """Run one job; returns the "done" message fields. Raises ScanTalkError on user errors."""
+    t_imports = time.perf_counter()
     import numpy as np
 
     from .formats import write_pc2
-    from .pipeline import animate
+    from .pipeline import animate  # torch, scipy: the bulk of the worker's start-up
+
+    t_imports = time.perf_counter() - t_imports
 
     threads = int(job.get("threads") or 0)
     if threads > 0:
@@ -144,6 +147,7 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
     write_pc2(job["output"], anim.frames)
     timings = dict(anim.timings)
     timings["write"] = time.perf_counter() - t0
+    timings["imports"] = t_imports
     return {
         "frames": int(anim.frames.shape[0]),
         "vertices": int(anim.frames.shape[1]),

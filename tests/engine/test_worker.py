@@ -52,7 +52,7 @@ def test_flame_case_matches_the_oracle(tmp_path, flame):
     assert done.fps == 30 and (start, rate) == (0.0, 1.0)
     d = frames.astype(np.float64) - expected
     assert np.abs(d).max() <= 1e-5 and np.sqrt((d**2).mean()) <= 1e-6
-    assert {"load", "audio", "operators", "network", "write", "worker_total"} <= set(done.timings)
+    assert {"load", "audio", "operators", "network", "write", "imports", "worker_total"} <= set(done.timings)
     assert {"load", "audio", "operators", "network"} <= set(stages) <= set(jobs.STAGE_LABELS)
     assert not job.dir.exists()
 
