@@ -101,8 +101,10 @@ def _max_rel(ours: torch.Tensor, ref: torch.Tensor) -> float:
 @pytest.fixture(scope="module")
 def base_ref():
     """HuBERT-base (the release's size) in transformers, random weights, eval mode."""
-    torch.manual_seed(1234)
-    model = transformers.HubertModel(_config(layers=12, conv=512, ffn=3072, pos_kernel=128)).eval()
+    with torch.device("meta"):  # skip transformers' own (slow) init: _randomise sets every tensor
+        model = transformers.HubertModel(_config(layers=12, conv=512, ffn=3072, pos_kernel=128))
+    model = model.to_empty(device="cpu").eval()
+    assert not list(model.buffers())  # nothing left uninitialised
     _randomise(model, seed=7)
     return model
 
