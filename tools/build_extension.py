@@ -16,8 +16,9 @@
    (`<bpy>/<ver>/scripts/addons_core/bl_pkg/cli/blender_ext.py build --split-platforms`) and
    `validate`s each zip. Prints the zip sizes (also written to <output-dir>/sizes.json).
 
-Only linux-x64 is built here: this machine has the torch CPU wheel for it and no way to fetch and
-test torch for other platforms. The PLATFORMS table says what each would need.
+By default only linux-x64 is built: it is the platform CI runs the zip on. `--platform all` also
+builds windows-x64 and macos-arm64 (torch from PyPI, which is the CPU build there); those zips are
+validated but not run-tested (no such machine here).
 """
 
 from __future__ import annotations
@@ -64,11 +65,21 @@ BINARY = {
 PROVIDED_BY_BLENDER = {"numpy"}
 
 PLATFORMS = {
-    # Blender platform -> (pip --platform tags, environment markers)
+    # Blender platform -> (pip --platform tags, best first; environment markers)
     "linux-x64": (["manylinux_2_28_x86_64", "manylinux_2_17_x86_64", "manylinux2014_x86_64"],
                   {"sys_platform": "linux", "platform_system": "Linux", "platform_machine": "x86_64",
                    "os_name": "posix"}),
+    # PyPI's torch for Windows and macOS is the CPU build. torch 2.13.0 for macOS needs macOS 14+.
+    "windows-x64": (["win_amd64"],
+                    {"sys_platform": "win32", "platform_system": "Windows", "platform_machine": "AMD64",
+                     "os_name": "nt"}),
+    "macos-arm64": (["macosx_12_0_arm64", "macosx_11_0_arm64", "macosx_14_0_arm64"],
+                    {"sys_platform": "darwin", "platform_system": "Darwin", "platform_machine": "arm64",
+                     "os_name": "posix"}),
 }
+#: Built and run-tested in CI (the default). The others are built and validated on request
+#: (`--platform all`) but cannot be run here: no Windows or macOS machine.
+TESTED_PLATFORMS = ["linux-x64"]
 PYTHON = {"python_version": "3.11", "python_full_version": "3.11.9", "implementation_name": "cpython",
           "platform_python_implementation": "CPython"}
 
@@ -104,10 +115,12 @@ def gather_wheels(platforms: list[str], torch_wheel: Path, offline: bool) -> lis
     for plat in platforms:
         tags, _markers = PLATFORMS[plat]
         pip_download([f"{k}=={v}" for k, v in BINARY.items()], WHEELS, tags)
-        if plat == "linux-x64":
+        if plat == "linux-x64":  # PyPI's linux torch is the CUDA build: use the local CPU wheel
             if not torch_wheel.is_file():
                 raise SystemExit(f"torch CPU wheel not found: {torch_wheel} (set --torch-wheel)")
             shutil.copy2(torch_wheel, WHEELS / torch_wheel.name)
+        else:
+            pip_download([f"torch=={TORCH_VERSION}"], WHEELS, tags)
     return sorted(WHEELS.glob("*.whl"))
 
 
@@ -117,19 +130,36 @@ def _metadata(wheel: Path):
         return email.parser.Parser().parsestr(zf.read(name).decode("utf-8"))
 
 
+def wheel_platform(wheel: Path) -> str | None:
+    """The Blender platform of a wheel file name, or None for a pure (any-platform) wheel."""
+    tag = wheel.name[:-4].split("-")[-1]
+    if tag == "any":
+        return None
+    if "linux" in tag and "x86_64" in tag:
+        return "linux-x64"
+    if tag == "win_amd64":
+        return "windows-x64"
+    if tag.startswith("macosx") and "arm64" in tag:
+        return "macos-arm64"
+    raise SystemExit(f"{wheel.name}: platform tag {tag!r} is not one ScanTalk builds for")
+
+
 def check_closure(wheels: list[Path], platforms: list[str]) -> None:
-    """Every requirement of every bundled wheel is bundled (or numpy), for each platform."""
+    """For each platform: every requirement of its wheels is bundled for it (or is Blender's numpy)."""
     from pip._vendor.packaging.requirements import Requirement
     from pip._vendor.packaging.utils import canonicalize_name
     from pip._vendor.packaging.version import Version
 
     meta = {w: _metadata(w) for w in wheels}
-    have = {canonicalize_name(m["Name"]): Version(m["Version"]) for m in meta.values()}
     problems = []
     for plat in platforms:
+        mine = [w for w in wheels if wheel_platform(w) in (None, plat)]
+        have = {canonicalize_name(meta[w]["Name"]): Version(meta[w]["Version"]) for w in mine}
+        if "torch" not in have:
+            problems.append(f"{plat}: no torch wheel")
         env = dict(PYTHON, **PLATFORMS[plat][1], extra="")
-        for w, m in meta.items():
-            for req_s in m.get_all("Requires-Dist") or []:
+        for w in mine:
+            for req_s in meta[w].get_all("Requires-Dist") or []:
                 req = Requirement(req_s)
                 if req.marker is not None and not req.marker.evaluate(env):
                     continue
@@ -140,12 +170,15 @@ def check_closure(wheels: list[Path], platforms: list[str]) -> None:
                             problems.append(f"{w.name} needs {req_s}, Blender ships numpy {blender_numpy}")
                     continue
                 if name not in have:
-                    problems.append(f"{w.name} requires {req_s}, which is not bundled")
+                    problems.append(f"{plat}: {w.name} requires {req_s}, which is not bundled")
                 elif req.specifier and not req.specifier.contains(have[name], prereleases=True):
-                    problems.append(f"{w.name} requires {req_s}, bundled {name} {have[name]}")
+                    problems.append(f"{plat}: {w.name} requires {req_s}, bundled {name} {have[name]}")
+    stray = [w.name for w in wheels if wheel_platform(w) not in (None, *platforms)]
+    if stray:
+        problems.append(f"wheels for platforms not being built: {stray}")
     if problems:
         raise SystemExit("wheel closure check failed:\n  " + "\n  ".join(problems))
-    log(f"closure ok: {len(wheels)} wheels, numpy left to Blender")
+    log(f"closure ok: {len(wheels)} wheels for {', '.join(platforms)}; numpy left to Blender")
 
 
 def write_manifest_wheels(wheels: list[Path], platforms: list[str]) -> None:
@@ -202,13 +235,16 @@ def build(cli: Path, out_dir: Path) -> list[Path]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--platform", action="append", choices=sorted(PLATFORMS), help="default: linux-x64")
+    ap.add_argument("--platform", action="append", choices=sorted(PLATFORMS) + ["all"],
+                    help=f"default: {', '.join(TESTED_PLATFORMS)} (the run-tested ones); 'all' adds Windows and macOS")
     ap.add_argument("--output-dir", default=str(REPO / "dist"))
     ap.add_argument("--torch-wheel", default=os.environ.get("SCANTALK_TORCH_WHEEL", DEFAULT_TORCH_WHEEL))
     ap.add_argument("--bpy-python", default=None, help="interpreter whose bpy provides blender_ext.py")
     ap.add_argument("--offline", action="store_true", help="reuse wheels/ as it is")
     args = ap.parse_args(argv)
-    platforms = args.platform or ["linux-x64"]
+    platforms = args.platform or list(TESTED_PLATFORMS)
+    if "all" in platforms:
+        platforms = list(PLATFORMS)
 
     wheels = gather_wheels(platforms, Path(args.torch_wheel), args.offline)
     check_closure(wheels, platforms)
