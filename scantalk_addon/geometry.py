@@ -202,29 +202,18 @@ def _v0(n: int) -> np.ndarray:
     return np.random.default_rng(_V0_SEED).uniform(-1.0, 1.0, n)
 
 
-def _arpack_ncv(n: int, k: int) -> int:
-    """Lanczos basis size: 1.5·k instead of SciPy's 2·k + 1.
-
-    Same eigenpairs to ~1e-14 (relative), but ~25 % less ARPACK work on FLAME-sized meshes
-    (measured: 0.75 s vs 1.0 s CPU for FLAME, equal at 10k+ vertices).
-    """
-    return int(min(n - 1, max(20, (3 * k) // 2 + 1)))
-
-
 def _eig_once(a: scipy.sparse.csc_matrix, mass: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """One solve. ARPACK keeps SciPy's default basis (ncv = 2k + 1): a smaller one (1.5k) was
+    ~25 % faster on FLAME but 3× slower, or did not converge at all, on meshes with repeated
+    components (two identical spheres: every eigenvalue doubled), like a pair of eyeballs."""
     n = a.shape[0]
     if n <= _DENSE_MAX_V or k >= n - 1:
         w, phi = scipy.linalg.eigh(a.toarray(), np.diag(mass), subset_by_index=[0, min(k, n) - 1])
         return w, phi
-    m = scipy.sparse.diags(mass)
     with _single_threaded_blas():
-        try:
-            return scipy.sparse.linalg.eigsh(
-                a, k=k, M=m, sigma=EIG_EPS, v0=_v0(n), ncv=_arpack_ncv(n, k)
-            )
-        except scipy.sparse.linalg.ArpackNoConvergence:
-            # a tightly clustered spectrum can need the larger default basis
-            return scipy.sparse.linalg.eigsh(a, k=k, M=m, sigma=EIG_EPS, v0=_v0(n))
+        return scipy.sparse.linalg.eigsh(
+            a, k=k, M=scipy.sparse.diags(mass), sigma=EIG_EPS, v0=_v0(n)
+        )
 
 
 def laplacian_eigenbasis(

@@ -176,8 +176,9 @@ def test_two_spheres_give_two_near_zero_eigenvalues():
         assert np.ptp(phi[: len(v1)]) < 1e-6 and np.ptp(phi[len(v1):]) < 1e-6
 
 
-def test_dense_and_arpack_eigen_paths_agree(monkeypatch, decimated):
-    v, f = decimated
+def test_dense_and_arpack_eigen_paths_agree(monkeypatch):
+    v, f = _bumpy_sphere()
+    assert len(v) > geometry._DENSE_MAX_V
     arpack = compute_operators(v, f, k=24)
     monkeypatch.setattr(geometry, "_DENSE_MAX_V", 10**6)
     dense = compute_operators(v, f, k=24)
@@ -446,3 +447,14 @@ def test_eigensolve_runs_with_one_blas_thread_and_restores_the_setting(monkeypat
     compute_operators(v, f, k=8)
     assert seen == [1]
     assert lib.scipy_openblas_get_num_threads() == before
+
+
+def test_two_identical_spheres_with_doubled_spectrum_converge_at_k128():
+    # Repeated components (like a pair of eyeballs) double every eigenvalue; a too-small ARPACK
+    # basis then converges very slowly or not at all.
+    v1, f1 = _sphere(3)  # 642 vertices each: together beyond the dense-solver size
+    ops = compute_operators(np.vstack([v1, v1 + [3.0, 0, 0]]), np.vstack([f1, f1 + len(v1)]), k=128)
+    ev = ops.evals
+    assert ev.shape == (128,) and np.all(np.diff(ev) >= 0)
+    # (float32 rounding of the shifted copy splits each pair by ~1e-8 relative)
+    np.testing.assert_allclose(ev[0::2][:40], ev[1::2][:40], rtol=1e-6, atol=1e-9)
