@@ -50,9 +50,11 @@ EIG_EPS = 1e-8
 NORMAL_DIVIDE_EPS = 1e-6
 GRAD_REG = 1e-5
 
-#: Meshes with at most this many vertices are solved densely (O(V³), < 0.1 s here).
+#: Meshes with at most this many vertices are solved densely (O(V³): ~0.15 s at 600, about what
+#: ARPACK takes there), which also covers k close to or above V.
 _DENSE_MAX_V = 600
-#: Seed of the fixed ARPACK start vector: a deterministic solve, and faster than ARPACK's default.
+#: Seed of the fixed ARPACK start vector, for a deterministic solve. (Measured: no faster than
+#: ARPACK's random start here, 388 operator applications on FLAME either way.)
 _V0_SEED = 0
 #: How many times a failed eigensolve is retried with a larger diagonal shift (as the reference).
 _EIG_RETRIES = 4
