@@ -10,6 +10,7 @@ up, whatever happened.
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from typing import Any, Callable
@@ -185,6 +186,7 @@ class Run:
         s.last_frame_end = timing.last_scene_frame(done.frames, req.frame_start, sfps, done.fps)
         s.last_engine_s = engine
         s.last_worker_s = done.timings.get("worker_total", engine)
+        s.last_timings = json.dumps({k: round(v, 4) for k, v in done.timings.items()})
         s.last_write_s = t_write
         s.last_total_s = time.perf_counter() - self.t_click
         ob.data.update()

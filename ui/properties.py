@@ -96,6 +96,7 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
     last_worker_s: FloatProperty(name="Worker Seconds", description="Worker process lifetime: start-up, imports, engine")
     last_write_s: FloatProperty(name="Blender Write Seconds")
     last_total_s: FloatProperty(name="Total Seconds")
+    last_timings: StringProperty(name="Timings", description="JSON: the worker's seconds per stage")
 
 
 class ScanTalkJobState(bpy.types.PropertyGroup):

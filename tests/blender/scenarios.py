@@ -572,6 +572,24 @@ def s_killed_and_cancelled(p: dict) -> dict:
             "cancel_s": t_cancel, "reports": reports}
 
 
+def s_timing(p: dict) -> dict:
+    """Click-to-result for the FLAME case: cold operator cache, then warm, for both outputs."""
+    import json
+
+    runs = []
+    for label, output in (("cold", "SHAPE_KEYS"), ("warm", "SHAPE_KEYS"), ("warm", "MESH_CACHE")):
+        fresh_scene(30)
+        ob = flame(p)
+        t0 = time.perf_counter()
+        animate(p, output=output)
+        click = time.perf_counter() - t0
+        s = ob.scantalk
+        runs.append({"cache": label, "output": output, "click_to_result_s": round(click, 3),
+                     "worker_process_s": round(s.last_worker_s, 3), "blender_write_s": round(s.last_write_s, 3),
+                     "worker": json.loads(s.last_timings)})
+    return {"runs": runs}
+
+
 def s_make_batch_blend(p: dict) -> dict:
     fresh_scene(24)
     flame(p, "FaceA")

@@ -49,3 +49,15 @@ def test_worker_killed_and_cancel_mid_run(blender, params):
     info = blender.run("killed_and_cancelled", **params)
     assert "SIGKILL" in info["kill_msg"]
     assert info["cancel_s"] < 10
+
+
+def test_click_to_result_timing(blender, params):
+    """Not a speed target: records engine time vs Blender write time for the FLAME case (pytest -s)."""
+    info = blender.run("timing", **params)
+    for r in info["runs"]:
+        w = r["worker"]
+        assert r["blender_write_s"] < 5.0
+        print(f"\n[scantalk] timing {r['output']} ({r['cache']} operator cache): click->result {r['click_to_result_s']:.2f} s"
+              f" = worker process {r['worker_process_s']:.2f} s (imports {w.get('imports', 0):.2f}, load {w['load']:.2f},"
+              f" audio {w['audio']:.2f}, operators {w['operators']:.2f}, network {w['network']:.2f},"
+              f" write {w['write']:.2f}) + Blender write {r['blender_write_s']:.3f} s + the rest")
