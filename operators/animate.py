@@ -227,8 +227,8 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
                              "(not set: the object's setting, by default the scene start)", default=1)
     add_sound_strip: BoolProperty(name="Add Sound Strip", default=True)
 
-    _run: Run | None = None
-    _timer: Any = None
+    _run = None  # the Run of this modal invocation (plain attribute: annotations are properties)
+    _timer = None
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:

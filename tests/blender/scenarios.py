@@ -568,8 +568,35 @@ def s_killed_and_cancelled(p: dict) -> dict:
     assert snapshot(ob) == before
     assert not state.running and bpy.ops.scantalk.animate_from_audio.poll()
     no_job_left()
+
+    # Esc through the operator's own modal(): the bpy module has no event loop (INVOKE runs
+    # execute()), so drive modal() with stand-in events, as Blender would on each timer tick.
+    from types import SimpleNamespace
+
+    op_cls = animate_mod.SCANTALK_OT_animate_from_audio
+    reports2 = []
+    run2 = animate_mod.Run(request.gather(bpy.context, {"audio_path": p["audio"], "checkpoint_path": p["checkpoint"]}),
+                           lambda kind, text: reports2.append((sorted(kind), text)))
+    run2.start(bpy.context)
+    fake = SimpleNamespace(_run=run2, _timer=None)
+    fake._end = lambda ctx: op_cls._end(fake, ctx)
+    timer, esc = SimpleNamespace(type="TIMER", value="NOTHING"), SimpleNamespace(type="ESC", value="PRESS")
+    mouse = SimpleNamespace(type="MOUSEMOVE", value="NOTHING")
+    assert op_cls.modal(fake, bpy.context, mouse) == {"PASS_THROUGH"}
+    assert op_cls.modal(fake, bpy.context, timer) == {"RUNNING_MODAL"}
+    assert op_cls.modal(fake, bpy.context, esc) == {"RUNNING_MODAL"}
+    assert state.cancel_requested
+    status2 = {"RUNNING_MODAL"}
+    deadline = time.monotonic() + 60
+    while status2 == {"RUNNING_MODAL"} and time.monotonic() < deadline:
+        time.sleep(0.1)
+        status2 = op_cls.modal(fake, bpy.context, timer)
+    assert status2 == {"CANCELLED"} and fake._run is None, status2
+    assert any("cancelled" in text for _k, text in reports2), reports2
+    assert snapshot(ob) == before and not run2.job.dir.exists()
+    no_job_left()
     return {"kill_msg": msg, "killed_at": seen["stage"], "cancel_stage": stage_at_cancel,
-            "cancel_s": t_cancel, "reports": reports}
+            "cancel_s": t_cancel, "reports": reports, "esc_reports": reports2}
 
 
 def s_timing(p: dict) -> dict:
