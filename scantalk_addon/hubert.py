@@ -345,15 +345,27 @@ class Hubert(nn.Module):
                 f"the audio is too short for HuBERT: {x.shape[0]} samples at 16 kHz, at least "
                 f"{self.receptive_field} needed; use a longer clip"
             )
-        # Convolutions as matrix products (measured 1.2-4x faster than F.conv1d's per-call
-        # kernel/weight reorder on this CPU, most for the short late layers).
+        # Convolutions as matrix products in (T, C) layout: on 2 cores, as fast as F.conv1d for the
+        # two long early layers and 1.5-4x faster for the short late ones (no per-call reorder).
+        # Layer 0 (one input channel) with its GroupNorm folded in. GroupNorm normalises each output
+        # channel over time; the output is linear in the frames, so its per-channel mean and variance
+        # follow exactly from the frames' mean and k x k covariance (float64, tiny). Folding the
+        # normalisation into the weights gives one product straight into (T, C) layout: no
+        # separate norm pass over the (C, T) activations and no transpose copy afterwards.
         w0, k0, s0 = self.conv_mats[0][0], self.conv_kernels[0], self.conv_strides[0]
         t = (x.shape[0] - k0) // s0 + 1
-        frames = x.as_strided((k0, t), (1, s0))  # (k, T): frames[j, t] = x[t * s + j]
-        y = torch.mm(w0, frames)  # (C, T)
-        # GroupNorm with one group per channel: each channel normalised over time.
-        y = F.group_norm(y.unsqueeze(0), y.shape[0], self.conv0_norm_weight, self.conv0_norm_bias, _EPS)
-        y = F.gelu(y[0]).t().contiguous()  # (T, C) from here on
+        frames = x.as_strided((t, k0), (s0, 1))  # (T, k): frames[t, j] = x[t * s + j]
+        f64 = frames.double()
+        mu = f64.mean(0)
+        centred = f64 - mu
+        cov = centred.t() @ centred / t  # (k, k)
+        w64 = w0.double()  # (C, k)
+        mean = w64 @ mu  # (C,)
+        var = ((w64 @ cov) * w64).sum(1)  # (C,) population variance, as GroupNorm
+        scale = self.conv0_norm_weight.double() / torch.sqrt(var + _EPS)
+        w_fold = (w64 * scale[:, None]).t().float()  # (k, C)
+        b_fold = (self.conv0_norm_bias.double() - mean * scale).float()
+        y = F.gelu(torch.addmm(b_fold, frames, w_fold))  # (T, C) from here on
         for mats, k, st in zip(self.conv_mats[1:], self.conv_kernels[1:], self.conv_strides[1:]):
             t_in, c_in = y.shape
             t = (t_in - k) // st + 1
