@@ -602,7 +602,9 @@ def s_killed_and_cancelled(p: dict) -> dict:
 def s_timing(p: dict) -> dict:
     """Click-to-result for the FLAME case: cold operator cache, then warm, for both outputs."""
     import json
+    import shutil
 
+    shutil.rmtree(bpy.utils.extension_path_user(ADDON, path="cache"), ignore_errors=True)  # really cold
     runs = []
     for label, output in (("cold", "SHAPE_KEYS"), ("warm", "SHAPE_KEYS"), ("warm", "MESH_CACHE")):
         fresh_scene(30)
