@@ -48,6 +48,7 @@ def _option(config: pytest.Config, name: str, env: str):
 @pytest.fixture(scope="session")
 def bpy_python(pytestconfig: pytest.Config) -> str:
     py = _option(pytestconfig, "--bpy-python", "SCANTALK_BPY_PYTHON") or str(REPO / ".venv" / "bin" / "python")
+    py = os.path.abspath(py)  # scenarios run in temp dirs; abspath, not resolve(): keep the venv's symlink
     if not Path(py).is_file():
         pytest.fail(f"bpy interpreter not found: {py} (create it, see docs/blender.md, or pass --bpy-python)",
                     pytrace=False)
@@ -69,7 +70,7 @@ def extension_zip(pytestconfig: pytest.Config) -> str:
         z = str(found[-1])
     if not Path(z).is_file():
         pytest.fail(f"extension zip not found: {z}", pytrace=False)
-    return z
+    return os.path.abspath(z)
 
 
 @pytest.fixture(scope="session")
