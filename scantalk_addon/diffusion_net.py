@@ -11,6 +11,7 @@ Dimension letters: V vertices, K eigenpairs, N frames in a chunk, C channels.
 
 from __future__ import annotations
 
+from concurrent.futures import Executor, as_completed, wait
 from dataclasses import dataclass
 from typing import Callable
 
@@ -219,24 +220,50 @@ class FrameDecoder:
         return torch.addmm(self.net.last_b, x.view(v * n, c), self.net.last_w).view(v, n, -1)
 
 
-def frames_per_chunk(n_vertices: int, width: int, budget: int = 1 << 22) -> int:
-    """How many frames to decode at once so one (V, N, C) activation holds ≤ `budget` floats."""
-    return max(1, budget // max(1, n_vertices * width))
+def frames_per_chunk(n_vertices: int, width: int, n_frames: int, workers: int = 1,
+                     budget: int = 1 << 21) -> int:
+    """Frames decoded per chunk: one (V, N, C) activation holds ≤ `budget` floats (8 MB), and
+    there are a few chunks per worker so that the workers stay evenly loaded."""
+    by_memory = max(1, budget // max(1, n_vertices * width))
+    by_balance = max(4, -(-n_frames // (4 * max(1, workers))))
+    return max(1, min(by_memory, by_balance))
 
 
 def decode_frames(decoder: FrameDecoder, latent: torch.Tensor,
                   on_chunk: Callable[[int, int], None] | None = None,
-                  chunk: int | None = None) -> torch.Tensor:
-    """(T, h) latents → (T, V, C_out) displacements, decoded chunk by chunk."""
+                  chunk: int | None = None, pool: Executor | None = None, workers: int = 1) -> torch.Tensor:
+    """(T, h) latents → (T, V, C_out) displacements, decoded chunk by chunk.
+
+    With `pool` (of `workers` threads), chunks run concurrently (torch releases the GIL);
+    `on_chunk` is called on the calling thread as chunks finish, and an exception it raises
+    (e.g. a cancel) stops the chunks not yet started.
+    """
     t = latent.shape[0]
-    step = chunk or frames_per_chunk(decoder.n_vertices, decoder.width)
-    out: torch.Tensor | None = None
-    for start in range(0, t, step):
-        part = decoder.decode(latent[start:start + step])  # (V, N, C_out)
-        if out is None:
-            out = torch.empty((t, part.shape[0], part.shape[2]), dtype=part.dtype)
-        out[start:start + part.shape[1]] = part.permute(1, 0, 2)
-        if on_chunk is not None:
-            on_chunk(min(start + step, t), t)
-    assert out is not None
+    step = chunk or frames_per_chunk(decoder.n_vertices, decoder.width, t, workers if pool else 1)
+    out = torch.empty((t, decoder.n_vertices, decoder.net.config.c_out))
+
+    def run(start: int) -> int:
+        with torch.inference_mode():
+            part = decoder.decode(latent[start:start + step])  # (V, N, C_out)
+            out[start:start + part.shape[1]] = part.permute(1, 0, 2)
+        return part.shape[1]
+
+    starts = range(0, t, step)
+    done = 0
+    if pool is None:
+        for start in starts:
+            done += run(start)
+            if on_chunk is not None:
+                on_chunk(done, t)
+        return out
+    futures = [pool.submit(run, start) for start in starts]
+    try:
+        for future in as_completed(futures):
+            done += future.result()
+            if on_chunk is not None:
+                on_chunk(done, t)
+    finally:
+        for future in futures:
+            future.cancel()
+        wait(futures)
     return out

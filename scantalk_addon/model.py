@@ -7,6 +7,7 @@ displacement_t = decoder(cat[f, a_t]); output = vertices + displacement. The dec
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from pathlib import Path
 from typing import Callable
 
@@ -76,7 +77,8 @@ class ScanTalk:
     @torch.inference_mode()
     def displacements(self, vertices: torch.Tensor, latent: torch.Tensor, ops: SpectralOperators,
                       on_chunk: Callable[[int, int], None] | None = None,
-                      chunk: int | None = None) -> torch.Tensor:
+                      chunk: int | None = None, pool: Executor | None = None,
+                      workers: int = 1) -> torch.Tensor:
         """(V, 3) neutral positions, (T, h) latents → (T, V, 3) float32 displacements."""
         decoder = FrameDecoder(self.decoder, self.vertex_features(vertices, ops), ops)
-        return decode_frames(decoder, latent, on_chunk=on_chunk, chunk=chunk)
+        return decode_frames(decoder, latent, on_chunk=on_chunk, chunk=chunk, pool=pool, workers=workers)

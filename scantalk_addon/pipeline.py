@@ -7,7 +7,10 @@ out of the operators (they keep zero displacement), and maps the result back.
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -40,6 +43,23 @@ class Animation:
     fps: int
     timings: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+
+
+@contextlib.contextmanager
+def _single_threaded_torch() -> Iterator[None]:
+    """Run torch ops one thread each while our own threads provide the parallelism.
+
+    Two OpenMP threads per op on two cores collapse when anything else wants a core (measured on
+    the FLAME decoder: 0.8 s idle, 6–9 s with one busy core; a single thread: 1.4 s either way).
+    Independent chunks on independent threads have no barriers to wait at, so they degrade
+    gracefully, and HuBERT can run beside the operator computation.
+    """
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
 
 
 _model_cache: dict[tuple[str, int, int], ScanTalk] = {}
@@ -104,11 +124,12 @@ def _check_arrays(vertices: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarr
 def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path, checkpoint_path: str | Path,
             style: str = "vocaset", align: str = "none", progress: ProgressFn | None = None,
             should_cancel: CancelFn | None = None, use_cache: bool = True,
-            cache_dir: str | Path | None = None) -> Animation:
+            cache_dir: str | Path | None = None, threads: int | None = None) -> Animation:
     """Animate a mesh from speech.
 
     vertices (V, 3) and triangles (F, 3) in the caller's space (`align` says which); returns
-    absolute positions (T, V, 3) float32 in that same space and order.
+    absolute positions (T, V, 3) float32 in that same space and order. `threads` (default:
+    torch's thread count) is how many frame chunks are decoded at once.
     """
     report = _Reporter(progress, should_cancel)
     timings: dict[str, float] = {}
@@ -133,7 +154,6 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path,
     timings["load"] = time.perf_counter() - t0
 
     report.stage("operators")
-    t0 = time.perf_counter()
     net_vertices = to_network(vertices, align).astype(np.float32)  # the reference rounds to float32
     referenced = np.zeros(len(vertices), dtype=bool)
     referenced[triangles.ravel()] = True
@@ -143,23 +163,28 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path,
         warnings.append(f"{int((~referenced).sum())} vertices belong to no face; they are left unanimated")
         new_index = np.cumsum(referenced) - 1
         sub_vertices, sub_triangles = net_vertices[referenced], new_index[triangles]
-    ops_np, _hit = load_or_compute(sub_vertices, sub_triangles, k=min(K_EIG, len(sub_vertices) - 1),
-                                   cache_dir=cache_dir, use_cache=use_cache)
-    ops = SpectralOperators.from_numpy(ops_np.mass, ops_np.evals, ops_np.evecs, ops_np.grad_x, ops_np.grad_y)
-    timings["operators"] = time.perf_counter() - t0
 
-    report.stage("network")
-    t0 = time.perf_counter()
-    with torch.inference_mode():
-        latent = model.audio_latent(torch.from_numpy(wave), fps)
+    workers = max(1, int(threads or torch.get_num_threads()))
+    with _single_threaded_torch(), ThreadPoolExecutor(max_workers=workers) as pool:
+        # HuBERT runs on a pool thread while this thread computes the mesh operators.
+        t0 = time.perf_counter()
+        latent_future = pool.submit(model.audio_latent, torch.from_numpy(wave), fps)
+        ops_np, _hit = load_or_compute(sub_vertices, sub_triangles, k=min(K_EIG, len(sub_vertices) - 1),
+                                       cache_dir=cache_dir, use_cache=use_cache)
+        ops = SpectralOperators.from_numpy(ops_np.mass, ops_np.evals, ops_np.evecs, ops_np.grad_x, ops_np.grad_y)
+        timings["operators"] = time.perf_counter() - t0
+        report.stage("network")
+        latent = latent_future.result()  # re-raises HuBERT's error (e.g. audio too short)
         report.stage("network", 0.1)
-        verts_t = torch.from_numpy(sub_vertices)
 
         def on_chunk(done: int, total: int) -> None:
             report.stage("network", 0.1 + 0.9 * done / total)
 
-        disp = model.displacements(verts_t, latent, ops, on_chunk=on_chunk).numpy()  # (T, V', 3)
-    timings["network"] = time.perf_counter() - t0
+        disp = model.displacements(torch.from_numpy(sub_vertices), latent, ops, on_chunk=on_chunk,
+                                   pool=pool, workers=workers).numpy()  # (T, V', 3)
+    # HuBERT overlapped the operators: "network" is the time the network added beyond them, so
+    # operators + network is the wall time of the two stages together.
+    timings["network"] = time.perf_counter() - t0 - timings["operators"]
 
     if referenced.all():
         frames = disp
