@@ -100,3 +100,46 @@ def test_row_tiles_cover_every_vertex_exactly_once() -> None:
             assert v1 > v0
             covered[v0:v1] += 1
         assert (covered == 1).all()
+
+
+def _small_decoder(setup):
+    vertices, ops, weights = setup
+    so = SpectralOperators.from_numpy(ops.mass, ops.evals, ops.evecs, ops.grad_x, ops.grad_y)
+    torch.manual_seed(1)
+    features = torch.randn(len(vertices), weights.latent)
+    return FrameDecoder(DiffusionNet(weights.group("decoder."), weights.decoder), features, so), weights
+
+
+def test_decoding_on_a_thread_pool_gives_bit_identical_frames(setup) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    decoder, weights = _small_decoder(setup)
+    latent = torch.randn(23, weights.latent)
+    serial = decode_frames(decoder, latent, chunk=4)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        pooled = decode_frames(decoder, latent, chunk=4, pool=pool, workers=2)
+    assert torch.equal(serial, pooled)
+
+
+def test_an_exception_from_the_progress_callback_stops_the_remaining_chunks(setup) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    decoder, weights = _small_decoder(setup)
+    calls = []
+
+    def cancel(done: int, total: int) -> None:
+        calls.append(done)
+        raise KeyboardInterrupt
+
+    with ThreadPoolExecutor(max_workers=1) as pool, pytest.raises(KeyboardInterrupt):
+        decode_frames(decoder, torch.randn(40, weights.latent), chunk=2, pool=pool, workers=1,
+                      on_chunk=cancel)
+    assert len(calls) == 1
+
+
+def test_chunks_respect_the_memory_budget_and_balance_the_workers() -> None:
+    from scantalk_addon.diffusion_net import frames_per_chunk
+
+    assert frames_per_chunk(100_000, 32, 150, workers=2) == 1  # 100k vertices: one frame at a time
+    step = frames_per_chunk(5023, 32, 115, workers=2)
+    assert step * 5023 * 32 <= 1 << 21 and -(-115 // step) >= 8
