@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 import scipy.io.wavfile
-import scipy.signal
 
 from .errors import AudioError
 
@@ -156,6 +155,8 @@ def to_model_input(data: np.ndarray, rate: int) -> np.ndarray:
         raise AudioError(f"invalid sample rate {rate} Hz; re-export the audio as a 16 kHz WAV")
     if rate != MODEL_RATE:
         g = math.gcd(MODEL_RATE, rate)
+        import scipy.signal  # ~0.9 s to import: only when the clip is not at 16 kHz already
+
         x = scipy.signal.resample_poly(x, MODEL_RATE // g, rate // g)
     mean = x.mean()
     var = x.var()  # population variance (ddof=0), as the reference
