@@ -56,6 +56,10 @@ _DENSE_MAX_V = 600
 #: Seed of the fixed ARPACK start vector, for a deterministic solve. (Measured: no faster than
 #: ARPACK's random start here, 388 operator applications on FLAME either way.)
 _V0_SEED = 0
+#: ARPACK's convergence tolerance. Its default (0, machine precision) costs ~25 % more Lanczos
+#: restarts for nothing the float32 network can see: measured on FLAME, 1e-12 gives the same
+#: eigenvalues to 5e-15 (relative) and the same eigenspaces to 2e-12 (0.63 s vs 0.83 s).
+_EIG_TOL = 1e-12
 #: How many times a failed eigensolve is retried with a larger diagonal shift (as the reference).
 _EIG_RETRIES = 4
 
@@ -214,7 +218,7 @@ def _eig_once(a: scipy.sparse.csc_matrix, mass: np.ndarray, k: int) -> tuple[np.
         return w, phi
     with _single_threaded_blas():
         return scipy.sparse.linalg.eigsh(
-            a, k=k, M=scipy.sparse.diags(mass), sigma=EIG_EPS, v0=_v0(n)
+            a, k=k, M=scipy.sparse.diags(mass), sigma=EIG_EPS, v0=_v0(n), tol=_EIG_TOL
         )
 
 
