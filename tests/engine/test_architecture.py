@@ -1,0 +1,64 @@
+"""House rules that keep the engine usable outside Blender and Blender free of torch.
+
+1. `scantalk_addon/` never imports bpy (or any Blender-only module), not even inside a function.
+2. What `operators/` and `ui/` import from the engine does not pull in torch, scipy or trimesh,
+   so enabling the add-on stays instant and the network only ever runs in the worker process.
+"""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+ENGINE = REPO / "scantalk_addon"
+BLENDER_ONLY = {"bpy", "bpy_extras", "bmesh", "mathutils", "gpu", "aud", "bl_ui", "addon_utils"}
+HEAVY = ("torch", "scipy", "trimesh", "igl")
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Top-level names of every import statement in a file, wherever it sits."""
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names |= {alias.name.split(".")[0] for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+def engine_modules_used_by_the_addon() -> set[str]:
+    """`scantalk_addon.X` modules that operators/, ui/ and the root __init__ import."""
+    used: set[str] = set()
+    files = [REPO / "__init__.py", *(REPO / "operators").rglob("*.py"), *(REPO / "ui").rglob("*.py")]
+    for path in files:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and "scantalk_addon" in node.module:
+                tail = node.module.split("scantalk_addon", 1)[1].strip(".")
+                used |= {tail} if tail else {alias.name for alias in node.names}
+    return used
+
+
+def test_no_engine_module_imports_a_blender_module_anywhere() -> None:
+    offenders = {p.name: sorted(imported_modules(p) & BLENDER_ONLY) for p in ENGINE.rglob("*.py")}
+    assert {k: v for k, v in offenders.items() if v} == {}
+
+
+def test_every_engine_module_imports_in_a_fresh_interpreter_where_bpy_cannot_be_imported() -> None:
+    modules = sorted(f"scantalk_addon.{p.stem}" for p in ENGINE.glob("*.py") if p.stem != "__main__")
+    code = ("import sys; sys.modules.update({m: None for m in %r}); import importlib; "
+            "[importlib.import_module(m) for m in %r]; print('ok')" % (sorted(BLENDER_ONLY), modules))
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+
+
+def test_engine_modules_the_addon_imports_do_not_load_torch_scipy_or_trimesh() -> None:
+    used = engine_modules_used_by_the_addon()
+    assert {"jobs", "errors"} <= used  # the add-on really goes through these
+    code = ("import sys, importlib; [importlib.import_module('scantalk_addon.' + m) for m in %r]; "
+            "print([m for m in %r if m in sys.modules])" % (sorted(used), HEAVY))
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]", f"{sorted(used)} pulled in {proc.stdout.strip()}"
