@@ -246,7 +246,7 @@ class FakeLayout:
 
 def draw_panel() -> list:
     log: list = []
-    panel_cls = getattr(bpy.types, "SCANTALK_PT_animate")
+    panel_cls = bpy.types.SCANTALK_PT_animate
     fake = type("FakePanel", (), {"layout": FakeLayout(log)})()
     panel_cls.draw(fake, bpy.context)
     return log
@@ -515,7 +515,7 @@ def s_bad_inputs(p: dict) -> dict:
 
 def s_killed_and_cancelled(p: dict) -> dict:
     """Worker killed mid-run (blocking operator) and Cancel mid-run (the UI's cancel path)."""
-    sc = fresh_scene(30)
+    fresh_scene(30)
     jobs = addon_module("scantalk_addon.jobs")
     ob = flame(p)
     before = snapshot(ob)
