@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import os
-import struct
 import warnings
 from pathlib import Path
 
@@ -118,10 +117,10 @@ def read_wav(path: str | os.PathLike[str]) -> tuple[int, np.ndarray]:
             # recording are tolerated: scipy warns and returns what is there.
             warnings.simplefilter("ignore", scipy.io.wavfile.WavFileWarning)
             rate, data = scipy.io.wavfile.read(p, mmap=False)
-    except (ValueError, struct.error, EOFError, IndexError, OverflowError) as exc:
-        raise _not_wav_error(p, head, exc) from exc
     except OSError as exc:
         raise AudioError(f"cannot read audio file {p}: {exc.strerror or exc}; check that it is readable") from exc
+    except Exception as exc:  # scipy's parser fails on malformed files in many ways (even UnboundLocalError)
+        raise _not_wav_error(p, head, exc) from exc
 
     if rate <= 0:
         raise AudioError(f"{p} declares an invalid sample rate ({rate} Hz); re-export it as a 16 kHz WAV")

@@ -245,6 +245,15 @@ def test_truncated_header_is_reported_as_unreadable_wav(tmp_path: Path) -> None:
     assert "truncated or corrupt" in msg and "ffmpeg" in msg
 
 
+def test_riff_whose_only_chunk_runs_past_the_end_is_reported_as_corrupt(tmp_path: Path) -> None:
+    # scipy's parser skips the chunk, finds no 'fmt ' and fails with UnboundLocalError
+    bad = tmp_path / "skip.wav"
+    bad.write_bytes(b"RIFF" + struct.pack("<I", 100) + b"WAVE" + b"abcd" + struct.pack("<I", 10**6) + bytes(40))
+    with pytest.raises(AudioError) as exc:
+        load_audio(bad)
+    assert "truncated or corrupt" in _message(exc)
+
+
 def test_compressed_codec_inside_riff_is_reported_with_conversion_hint(tmp_path: Path) -> None:
     good = tmp_path / "good.wav"
     scipy.io.wavfile.write(good, 16000, np.zeros(100, dtype=np.int16))

@@ -87,7 +87,7 @@ def inputs(tmp_path_factory, speech, oracle_dir) -> dict[str, Path]:
     p["garbage_mesh"] = d / "garbage.ply"
     p["short_audio"] = write_pcm(d / "short.wav", speech[: RATE // 100], 2)  # 10 ms
     good = (d / "speech.wav").read_bytes()
-    (d / "corrupt.wav").write_bytes(b"RIFF" + b"\xff\xff\xff\x7f" + b"WAVEjunk" + os.urandom(64) + good[44:4000])
+    (d / "corrupt.wav").write_bytes(b"RIFF" + b"\xff\xff\xff\x7f" + b"WAVEjunk" + np.random.default_rng(5).bytes(64) + good[44:4000])
     p["corrupt_audio"] = d / "corrupt.wav"
     (d / "not_audio.wav").write_bytes(b"this is not audio at all\n" * 40)
     p["garbage_audio"] = d / "not_audio.wav"
