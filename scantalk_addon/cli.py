@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import Sequence
 
 from .errors import ScanTalkError
+from .styles import canonical_style
 
 #: CLI spelling (lower case) → the pipeline's canonical style name.
-STYLES: dict[str, str] = {"vocaset": "vocaset", "multiface": "multiface", "biwi": "BIWI"}
 
 PROG = "python -m scantalk_addon"
 
@@ -55,12 +55,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _style(value: str) -> str:
-    key = value.strip().lower()
-    if key not in STYLES:
-        raise argparse.ArgumentTypeError(
-            f"invalid style {value!r}; choose one of: vocaset, multiface, BIWI"
-        )
-    return STYLES[key]
+    try:
+        return canonical_style(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:

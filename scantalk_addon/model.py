@@ -18,17 +18,6 @@ from .diffusion_net import DiffusionNet, FrameDecoder, SpectralOperators, decode
 from .errors import AudioError
 from .hubert import Hubert, frame_count, resample_features
 
-STYLE_FPS = {"vocaset": 30, "multiface": 30, "BIWI": 25}
-
-
-def style_fps(style: str) -> int:
-    """Frames per second the network produces for a training style (its dataset's rate)."""
-    try:
-        return STYLE_FPS[style]
-    except KeyError:
-        raise ValueError(f"unknown style {style!r}; expected one of {sorted(STYLE_FPS)}") from None
-
-
 class ScanTalk:
     """Weights of one checkpoint, arranged for fast CPU inference."""
 

@@ -22,8 +22,9 @@ from .alignment import from_network, to_network
 from .audio import MODEL_RATE, load_audio
 from .diffusion_net import SpectralOperators
 from .errors import AudioError, CancelledError, MeshError
-from .model import ScanTalk, style_fps
+from .model import ScanTalk
 from .opcache import load_or_compute
+from .styles import canonical_style, style_fps
 
 ProgressFn = Callable[[str, float], None]
 CancelFn = Callable[[], bool]
@@ -80,15 +81,6 @@ def load_model(checkpoint_path: str | Path) -> ScanTalk:
         _model_cache.clear()
         _model_cache[key] = model
     return model
-
-
-def canonical_style(style: str) -> str:
-    """'vocaset' | 'multiface' | 'BIWI' from any capitalisation."""
-    lowered = style.strip().lower()
-    for name in ("vocaset", "multiface", "BIWI"):
-        if name.lower() == lowered:
-            return name
-    raise ValueError(f"unknown style {style!r}; choose vocaset, multiface or BIWI")
 
 
 class _Reporter:
