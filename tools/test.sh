@@ -8,7 +8,11 @@ cd "$(dirname "$0")/.."
 export PYTHONDONTWRITEBYTECODE=1
 
 .venv/bin/ruff check .
-.venv/bin/python -m pytest tests/engine -q -p no:cacheprovider
+# --rootdir=tests and the `--opt=value` spelling: pytest takes any existing path among its
+# arguments (even an option's value) into its rootdir search, and a rootdir at the repository
+# root would make it import the add-on's __init__.py as a test package.
+PYTEST=(.venv/bin/python -m pytest -q -p no:cacheprovider --rootdir=tests)
+"${PYTEST[@]}" tests/engine
 .venv/bin/python tools/build_extension.py
-.venv/bin/python -m pytest tests/blender -q -p no:cacheprovider --bpy-python .venv/bin/python
-.venv/bin/python -m pytest tests/blender -q -p no:cacheprovider --bpy-python .venv-bpy42/bin/python
+"${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv/bin/python"
+"${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv-bpy42/bin/python"

@@ -1,11 +1,11 @@
 """Blender integration tests: the BUILT extension zip, installed for real into the bpy module.
 
 Every scenario runs in its own subprocess of the bpy interpreter chosen with
-`--bpy-python PATH` or `$SCANTALK_BPY_PYTHON` (default: the repository's .venv, bpy 5.0.1):
+`--bpy-python=PATH` or `$SCANTALK_BPY_PYTHON` (default: the repository's .venv, bpy 5.0.1):
 
     .venv/bin/python tools/build_extension.py                                   # dist/scantalk-*-linux_x64.zip
     .venv/bin/python -m pytest tests/blender                                    # bpy 5.0.1
-    .venv/bin/python -m pytest tests/blender --bpy-python .venv-bpy42/bin/python  # bpy 4.2 LTS
+    .venv/bin/python -m pytest tests/blender --bpy-python=.venv-bpy42/bin/python  # bpy 4.2 LTS (`=`: see tools/test.sh)
 
 The zip is installed once per session (torch's wheel is extracted then) into a session temp
 BLENDER_USER_RESOURCES, which every scenario process reuses. A missing interpreter or zip FAILS
