@@ -21,7 +21,8 @@ import torch
 from .alignment import from_network, to_network
 from .audio import MODEL_RATE, load_audio
 from .diffusion_net import SpectralOperators
-from .errors import AudioError, CancelledError, MeshError
+from .errors import AudioError, CancelledError
+from .meshio import validate_mesh
 from .model import ScanTalk
 from .opcache import load_or_compute
 from .styles import canonical_style, style_fps
@@ -96,23 +97,6 @@ class _Reporter:
             self.progress(name, lo + (hi - lo) * within)
 
 
-def _check_arrays(vertices: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    vertices = np.asarray(vertices, dtype=np.float64)
-    triangles = np.asarray(triangles)
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
-        raise MeshError(f"expected vertices of shape (V, 3), got {vertices.shape}")
-    if triangles.ndim != 2 or triangles.shape[1] != 3 or len(triangles) == 0:
-        raise MeshError("the mesh has no faces; ScanTalk needs a surface mesh with triangles or polygons")
-    if not np.issubdtype(triangles.dtype, np.integer):
-        raise MeshError("face indices must be integers")
-    if triangles.min() < 0 or triangles.max() >= len(vertices):
-        raise MeshError(f"a face refers to a vertex index outside 0..{len(vertices) - 1}; the mesh file is corrupt")
-    bad = ~np.isfinite(vertices).all(axis=1)
-    if bad.any():
-        raise MeshError(f"{int(bad.sum())} vertices have NaN or infinite coordinates; fix or delete them first")
-    return vertices, triangles.astype(np.int64)
-
-
 def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path, checkpoint_path: str | Path,
             style: str = "vocaset", align: str = "none", progress: ProgressFn | None = None,
             should_cancel: CancelFn | None = None, use_cache: bool = True,
@@ -126,7 +110,8 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path,
     report = _Reporter(progress, should_cancel)
     timings: dict[str, float] = {}
     warnings: list[str] = []
-    vertices, triangles = _check_arrays(vertices, triangles)
+    mesh = validate_mesh(vertices, triangles)
+    vertices, triangles = mesh.vertices, mesh.triangles
     style = canonical_style(style)
     fps = style_fps(style)
 
@@ -147,8 +132,7 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path,
 
     report.stage("operators")
     net_vertices = to_network(vertices, align).astype(np.float32)  # the reference rounds to float32
-    referenced = np.zeros(len(vertices), dtype=bool)
-    referenced[triangles.ravel()] = True
+    referenced = mesh.referenced
     if referenced.all():
         sub_vertices, sub_triangles = net_vertices, triangles
     else:

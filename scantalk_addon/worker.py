@@ -12,7 +12,7 @@ Job file (JSON object; paths absolute):
     style          "vocaset" | "multiface" | "biwi"
     align          "none" | "blender"
     cache_dir      operator cache directory or null (engine default)
-    threads        torch CPU threads, 0 = torch's default
+    threads        CPU threads the engine uses (pipeline.animate threads=), 0 = torch's default
     cancel_file    path; when it exists the run stops at the next check (optional)
 
 Protocol: one JSON object per line on stdout (anything else the libraries print goes to stderr):
@@ -118,11 +118,6 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
 
     t_imports = time.perf_counter() - t_imports
 
-    threads = int(job.get("threads") or 0)
-    if threads > 0:
-        import torch
-
-        torch.set_num_threads(threads)
     try:
         vertices = np.load(job["vertices"], allow_pickle=False)
         triangles = np.load(job["triangles"], allow_pickle=False)
@@ -140,6 +135,7 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
         should_cancel=should_cancel,
         use_cache=bool(job.get("use_cache", True)),
         cache_dir=job.get("cache_dir"),
+        threads=int(job.get("threads") or 0) or None,
     )
     if should_cancel():
         raise CancelledError("cancelled; nothing was written")
