@@ -202,10 +202,10 @@ class FrameDecoder:
 
     def decode(self, latent: torch.Tensor) -> torch.Tensor:
         """(N, h) audio latents → (V, N, C_out) displacements."""
+        b0 = self.net.blocks[0]
         q = torch.mm(latent, self.w_frame)  # (N, C)
         qb = q[None, :, :]
-        mlp_q = torch.mm(q, self.net.blocks[0].w1_x)[None, :, :]  # (1, N, C)
-        b0 = self.net.blocks[0]
+        mlp_q = torch.mm(q, b0.w1_x)[None, :, :]  # (1, N, C)
         v, n, c = self.n_vertices, q.shape[0], self.width
         x = torch.empty((v, n, c))
         for v0, v1 in _tiles(v, n):
