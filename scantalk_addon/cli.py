@@ -61,6 +61,19 @@ def _style(value: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _strength(value: str) -> float:
+    from .region import STRENGTH_RANGE
+
+    lo, hi = STRENGTH_RANGE
+    try:
+        x = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {value!r}") from None
+    if not lo <= x <= hi:
+        raise argparse.ArgumentTypeError(f"{value} is outside {lo:g}..{hi:g} (1 = the network's own motion)")
+    return x
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .alignment import ALIGN_MODES
 
@@ -93,6 +106,12 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--align", type=str.lower, choices=ALIGN_MODES, default="none",
                     help="space of the mesh: 'none' = already the network's (metres, Y up, facing +Z); "
                          "'blender' = Blender's Z up, facing -Y (default: none)")
+    an.add_argument("--region", metavar="FILE", default=None,
+                    help="animate only part of the mesh: a .npy of vertex indices (int) or per-vertex weights "
+                         "in [0, 1] (float, one per vertex); other vertices stay still, weights below 1 scale "
+                         "the motion (e.g. the head of a full character, with a falloff at the neck)")
+    an.add_argument("--strength", type=_strength, default=1.0, metavar="S",
+                    help="scale the whole motion, 0..2 (default: 1)")
     an.add_argument("--output", "-o", metavar="OUT", default=None,
                     help="output file or folder (default: <mesh stem>_<audio stem>.npy in the current directory)")
     an.add_argument("--timings", action="store_true",
@@ -135,6 +154,11 @@ def _animate(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh)
+    region = None
+    if args.region is not None:
+        from .region import load_region
+
+        region = load_region(args.region, len(mesh.vertices))
     t_mesh = time.perf_counter() - t0
     checkpoint = find_checkpoint(args.checkpoint)
     output = args.output
@@ -152,7 +176,8 @@ def _animate(args: argparse.Namespace) -> int:
 
     _say(f"mesh {args.mesh}: {len(mesh.vertices)} vertices, {len(mesh.triangles)} triangles; "
          f"checkpoint {checkpoint}")
-    for warning in space_warnings(mesh.vertices, args.align):
+    head = mesh.vertices if region is None else mesh.vertices[region > 0]  # a body under the head is not the head
+    for warning in space_warnings(head, args.align):
         _say(f"warning: {warning}")
     anim = animate(
         mesh.vertices,
@@ -163,6 +188,8 @@ def _animate(args: argparse.Namespace) -> int:
         align=args.align,
         progress=_Progress(),
         use_cache=not args.no_cache,
+        region=region,
+        strength=args.strength,
     )
     for warning in anim.warnings:
         _say(f"warning: {_one_line(warning)}")

@@ -33,3 +33,7 @@ class OutputError(ScanTalkError):
 
 class CancelledError(ScanTalkError):
     """The user cancelled the run; nothing was written."""
+
+
+class RegionError(ScanTalkError):
+    """The region (a vertex group, a --region file) or the strength is unusable."""

@@ -12,7 +12,7 @@ file. Loaders that weld, split at UV seams or drop unused vertices break that si
 Polygons are fan-triangulated; the triangles are only used to build the geometry operators.
 Degenerate (zero-area, repeated-index) faces and unreferenced vertices are kept: the operators
 cope with them (the mass matrix's 1e-8·mean regulariser) and the pipeline gives unreferenced
-vertices zero displacement (`MeshData.referenced` is the mask it can use).
+vertices zero displacement (`region.submesh`, the same rule that keeps vertices outside a region still).
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MeshError
+from .region import submesh
 
 #: File suffixes `load_mesh` reads (lower case).
 SUPPORTED_MESH_SUFFIXES: tuple[str, ...] = (".ply", ".obj", ".off")
@@ -41,9 +42,7 @@ class MeshData:
     @property
     def referenced(self) -> np.ndarray:
         """(V,) bool: True for vertices used by at least one face (others must not move)."""
-        mask = np.zeros(len(self.vertices), dtype=bool)
-        mask[self.triangles.reshape(-1)] = True
-        return mask
+        return submesh(self.triangles, len(self.vertices)).moving
 
 
 def validate_mesh(vertices: np.ndarray, triangles: np.ndarray) -> MeshData:

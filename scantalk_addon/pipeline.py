@@ -1,8 +1,9 @@
 """The whole animation job: checkpoint, audio, operators, network — with timings, progress, cancel.
 
 Callers (the CLI, the Blender worker, batch scripts) hand over plain arrays in their own vertex
-order and space; this module maps them into the network's space, keeps unreferenced vertices
-out of the operators (they keep zero displacement), and maps the result back.
+order and space; this module maps them into the network's space, runs the network on the
+animated sub-mesh only (region.py: the region's vertices that are in a face; every other vertex
+stays exactly where it was), scales the displacements, and maps the result back.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from .errors import AudioError, CancelledError
 from .meshio import validate_mesh
 from .model import ScanTalk
 from .opcache import load_or_compute
+from .region import check_strength, region_weights, submesh
 from .styles import canonical_style, style_fps
 
 ProgressFn = Callable[[str, float], None]
@@ -100,18 +102,25 @@ class _Reporter:
 def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path, checkpoint_path: str | Path,
             style: str = "vocaset", align: str = "none", progress: ProgressFn | None = None,
             should_cancel: CancelFn | None = None, use_cache: bool = True,
-            cache_dir: str | Path | None = None, threads: int | None = None) -> Animation:
+            cache_dir: str | Path | None = None, threads: int | None = None,
+            region: np.ndarray | None = None, strength: float = 1.0) -> Animation:
     """Animate a mesh from speech.
 
     vertices (V, 3) and triangles (F, 3) in the caller's space (`align` says which); returns
     absolute positions (T, V, 3) float32 in that same space and order. `threads` (default:
-    torch's thread count) is how many frame chunks are decoded at once.
+    torch's thread count) is how many frame chunks are decoded at once. `region`: (V,) weights in
+    [0, 1] or vertex indices (region.region_weights); only the sub-mesh of weight > 0 is animated
+    (operators computed on it alone), others keep their input position exactly, and each
+    displacement is scaled by its vertex's weight times `strength` (0..2).
     """
     report = _Reporter(progress, should_cancel)
     timings: dict[str, float] = {}
     warnings: list[str] = []
     mesh = validate_mesh(vertices, triangles)
     vertices, triangles = mesh.vertices, mesh.triangles
+    weights = None if region is None else region_weights(region, len(vertices))
+    strength = check_strength(strength)
+    sub = submesh(triangles, len(vertices), weights)
     style = canonical_style(style)
     fps = style_fps(style)
 
@@ -132,13 +141,13 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path,
 
     report.stage("operators")
     net_vertices = to_network(vertices, align).astype(np.float32)  # the reference rounds to float32
-    referenced = mesh.referenced
-    if referenced.all():
-        sub_vertices, sub_triangles = net_vertices, triangles
-    else:
-        warnings.append(f"{int((~referenced).sum())} vertices belong to no face; they are left unanimated")
-        new_index = np.cumsum(referenced) - 1
-        sub_vertices, sub_triangles = net_vertices[referenced], new_index[triangles]
+    if sub.loose:
+        which = "vertices" if weights is None else "vertices of the region"
+        inside = "" if weights is None else " wholly inside it"
+        warnings.append(f"{sub.loose} {which} belong to no face{inside}; they are left unanimated")
+    moving = sub.moving
+    sub_vertices = net_vertices if sub.everything else net_vertices[moving]
+    sub_triangles = sub.triangles
 
     workers = max(1, int(threads or torch.get_num_threads()))
     with _single_threaded_torch(), ThreadPoolExecutor(max_workers=workers) as pool:
@@ -162,13 +171,17 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path,
     # operators + network is the wall time of the two stages together.
     timings["network"] = time.perf_counter() - t0 - timings["operators"]
 
-    if referenced.all():
-        frames = disp
-        frames += net_vertices[None]
-    else:
-        frames = np.broadcast_to(net_vertices, (disp.shape[0],) + net_vertices.shape).copy()
-        frames[:, referenced] += disp
+    scale = np.float32(strength) if weights is None else (strength * weights[moving]).astype(np.float32)[:, None]
+    if weights is not None or strength != 1.0:  # x * 1 is exact; skip the pass in the common case
+        disp *= scale
+    moved = disp
+    moved += sub_vertices[None]
     if align != "none":
-        frames = from_network(frames, align).astype(np.float32)
+        moved = from_network(moved, align).astype(np.float32)
+    if sub.everything:
+        frames = moved
+    else:  # the still vertices keep the caller's own coordinates, not a round trip through the network's space
+        frames = np.broadcast_to(vertices.astype(np.float32), (disp.shape[0],) + vertices.shape).copy()
+        frames[:, moving] = moved
     return Animation(frames=np.ascontiguousarray(frames, dtype=np.float32), fps=fps,
                      timings=timings, warnings=warnings)
