@@ -1,4 +1,4 @@
-"""Command line: `python -m scantalk_addon animate|install-weights|--version`.
+"""Command line: `python -m scantalk_addon animate|align|install-weights|--version`.
 
 Contract (scripts and the CI depend on it):
 * exit 0 on success; exit 2 with ONE line ``error: <message>`` on stderr for every user error
@@ -17,10 +17,13 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 from .errors import ScanTalkError
 from .styles import canonical_style
+
+if TYPE_CHECKING:
+    from .headfit import HeadFit
 
 #: CLI spelling (lower case) → the pipeline's canonical style name.
 
@@ -74,8 +77,19 @@ def _strength(value: str) -> float:
     return x
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _align(value: str) -> str:
+    """An --align value: a mode name (case-insensitive) or the path of a .json alignment."""
     from .alignment import ALIGN_MODES
+
+    if value.lower() in ALIGN_MODES:
+        return value.lower()
+    if value.lower().endswith(".json"):
+        return value
+    raise argparse.ArgumentTypeError(f"invalid choice: {value!r} (choose from {', '.join(ALIGN_MODES)} "
+                                     "or the path of a .json alignment written by `align`)")
+
+
+def build_parser() -> argparse.ArgumentParser:
 
     parser = _Parser(prog=PROG, description="Animate a face mesh from speech with ScanTalk.")
     parser.add_argument("--version", action="version", version=f"ScanTalk for Blender {version()}")
@@ -103,9 +117,11 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--style", type=_style, default="vocaset", metavar="{vocaset,multiface,biwi}",
                     help="speaking style (dataset) to imitate, case-insensitive; BIWI gives 25 fps, the others 30 fps "
                          "(default: vocaset)")
-    an.add_argument("--align", type=str.lower, choices=ALIGN_MODES, default="none",
+    an.add_argument("--align", type=_align, default="none", metavar="{none,blender,auto,T.json}",
                     help="space of the mesh: 'none' = already the network's (metres, Y up, facing +Z); "
-                         "'blender' = Blender's Z up, facing -Y (default: none)")
+                         "'blender' = Blender's Z up, facing -Y; 'auto' = estimate scale, rotation and position "
+                         "from the head's shape (see `align`); T.json = a matrix written by `align` or by hand "
+                         "(default: none)")
     an.add_argument("--region", metavar="FILE", default=None,
                     help="animate only part of the mesh: a .npy of vertex indices (int) or per-vertex weights "
                          "in [0, 1] (float, one per vertex); other vertices stay still, weights below 1 scale "
@@ -118,6 +134,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="print the stage timings as a JSON object on the last line of stderr")
     an.add_argument("--no-cache", action="store_true",
                     help="recompute the geometry operators instead of using the on-disk cache")
+
+    al = sub.add_parser(
+        "align", help="estimate where a head mesh sits relative to the network's space; write T.json",
+        description="Fit MESH as a head (units, up axis, facing, position) and write the similarity transform "
+                    "mesh -> training space as JSON: {\"matrix\": 4x4 row-major, \"scale\", \"confidence\", "
+                    "\"warnings\"}. Give it to `animate --align T.json` (edit it by hand if need be).")
+    al.add_argument("--mesh", required=True, metavar="MESH", help="head mesh (.ply, .obj, .off)")
+    al.add_argument("--output", "-o", required=True, metavar="T.json", help="where to write the transform")
+    al.add_argument("--region", metavar="FILE", default=None,
+                    help="fit only this part of the mesh: a .npy of vertex indices or per-vertex weights")
 
     iw = sub.add_parser("install-weights", help="validate a checkpoint and install it into the user cache",
                         description="Validate FILE as a ScanTalk checkpoint and copy it into the weights "
@@ -147,7 +173,7 @@ class _Progress:
 
 
 def _animate(args: argparse.Namespace) -> int:
-    from .alignment import space_warnings
+    from .alignment import FIXED_MODES, space_warnings
     from .formats import check_output_path, write_output
     from .meshio import load_mesh
     from .paths import find_checkpoint
@@ -177,8 +203,9 @@ def _animate(args: argparse.Namespace) -> int:
     _say(f"mesh {args.mesh}: {len(mesh.vertices)} vertices, {len(mesh.triangles)} triangles; "
          f"checkpoint {checkpoint}")
     head = mesh.vertices if region is None else mesh.vertices[region > 0]  # a body under the head is not the head
-    for warning in space_warnings(head, args.align):
-        _say(f"warning: {warning}")
+    if args.align in FIXED_MODES:
+        for warning in space_warnings(head, args.align):
+            _say(f"warning: {warning}")
     anim = animate(
         mesh.vertices,
         mesh.triangles,
@@ -191,6 +218,8 @@ def _animate(args: argparse.Namespace) -> int:
         region=region,
         strength=args.strength,
     )
+    if anim.alignment is not None:
+        _say(_fit_summary(anim.alignment))
     for warning in anim.warnings:
         _say(f"warning: {_one_line(warning)}")
     t1 = time.perf_counter()
@@ -208,6 +237,37 @@ def _animate(args: argparse.Namespace) -> int:
             "write": round(t_write, 4),
         }
         _say(json.dumps(timings))
+    return 0
+
+
+def _fit_summary(fit: HeadFit) -> str:
+    return f"alignment: scale {fit.transform.scale:.6g}, confidence {fit.confidence:.2f}"
+
+
+def _align_command(args: argparse.Namespace) -> int:
+    from .alignment import fit_head, write_alignment
+    from .errors import OutputError
+    from .meshio import load_mesh
+
+    mesh = load_mesh(args.mesh)
+    region = None
+    if args.region is not None:
+        from .region import load_region
+
+        region = load_region(args.region, len(mesh.vertices))
+    out = Path(args.output)
+    if out.is_dir() or not out.parent.is_dir():
+        raise OutputError(f"cannot write {out}: " + ("it is a folder" if out.is_dir() else
+                          f"the folder {out.parent} does not exist") + "; give a .json file path in an existing folder")
+    fit = fit_head(mesh.vertices, mesh.triangles, region)
+    try:
+        write_alignment(out, fit)
+    except OSError as exc:
+        raise OutputError(f"cannot write {out}: {exc.strerror or exc}; choose another path") from None
+    _say(f"mesh {args.mesh}: {len(mesh.vertices)} vertices; {_fit_summary(fit)}")
+    for warning in fit.warnings:
+        _say(f"warning: {_one_line(warning)}")
+    _say(f"wrote {out}; use it with `animate --align {out}`")
     return 0
 
 
@@ -229,11 +289,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_usage(sys.stderr)
-        _say("error: a command is required: animate or install-weights")
+        _say("error: a command is required: animate, align or install-weights")
         return 2
     try:
         if args.command == "animate":
             return _animate(args)
+        if args.command == "align":
+            return _align_command(args)
         return _install_weights(args)
     except ScanTalkError as exc:
         _say(f"error: {_one_line(str(exc)) or type(exc).__name__}")

@@ -37,3 +37,7 @@ class CancelledError(ScanTalkError):
 
 class RegionError(ScanTalkError):
     """The region (a vertex group, a --region file) or the strength is unusable."""
+
+
+class AlignmentError(ScanTalkError):
+    """The mesh cannot be placed in the network's space as a head, or a manual alignment is invalid."""

@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from .alignment import from_network, to_network
+from .alignment import HeadFit, Similarity, closed_mouth_lip_line, resolve_alignment
 from .audio import MODEL_RATE, load_audio
 from .diffusion_net import SpectralOperators
 from .errors import AudioError, CancelledError
@@ -47,6 +47,8 @@ class Animation:
     fps: int
     timings: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    alignment: HeadFit | None = None  # the fit, when align was "auto"
+    lip_line: np.ndarray | None = None  # closed mouth: indices of the lip-line vertices (caller's order)
 
 
 @contextlib.contextmanager
@@ -100,7 +102,7 @@ class _Reporter:
 
 
 def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path, checkpoint_path: str | Path,
-            style: str = "vocaset", align: str = "none", progress: ProgressFn | None = None,
+            style: str = "vocaset", align: str | Similarity = "none", progress: ProgressFn | None = None,
             should_cancel: CancelFn | None = None, use_cache: bool = True,
             cache_dir: str | Path | None = None, threads: int | None = None,
             region: np.ndarray | None = None, strength: float = 1.0) -> Animation:
@@ -121,6 +123,10 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path,
     weights = None if region is None else region_weights(region, len(vertices))
     strength = check_strength(strength)
     sub = submesh(triangles, len(vertices), weights)
+    # "auto" fits the region only; a mesh it cannot place raises AlignmentError before any compute
+    transform, fit = resolve_alignment(align, vertices, triangles, weights)
+    if fit is not None:
+        warnings.extend(fit.warnings)
     style = canonical_style(style)
     fps = style_fps(style)
 
@@ -140,7 +146,7 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path,
     timings["load"] = time.perf_counter() - t0
 
     report.stage("operators")
-    net_vertices = to_network(vertices, align).astype(np.float32)  # the reference rounds to float32
+    net_vertices = transform.to_network(vertices).astype(np.float32)  # the reference rounds to float32
     if sub.loose:
         which = "vertices" if weights is None else "vertices of the region"
         inside = "" if weights is None else " wholly inside it"
@@ -148,6 +154,14 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path,
     moving = sub.moving
     sub_vertices = net_vertices if sub.everything else net_vertices[moving]
     sub_triangles = sub.triangles
+    lip_line = closed_mouth_lip_line(sub_vertices, sub_triangles)
+    if lip_line is not None:
+        if not sub.everything:
+            lip_line = np.flatnonzero(moving)[lip_line]
+        warnings.append(
+            "the mouth looks closed (no opening between the lips), so the network cannot open it (paper §4.4); "
+            f"cut a slit along the {len(lip_line)} lip-line vertices to let the mouth open"
+        )
 
     workers = max(1, int(threads or torch.get_num_threads()))
     with _single_threaded_torch(), ThreadPoolExecutor(max_workers=workers) as pool:
@@ -176,12 +190,12 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path,
         disp *= scale
     moved = disp
     moved += sub_vertices[None]
-    if align != "none":
-        moved = from_network(moved, align).astype(np.float32)
+    if not transform.is_identity:
+        moved = transform.from_network(moved).astype(np.float32)
     if sub.everything:
         frames = moved
     else:  # the still vertices keep the caller's own coordinates, not a round trip through the network's space
         frames = np.broadcast_to(vertices.astype(np.float32), (disp.shape[0],) + vertices.shape).copy()
         frames[:, moving] = moved
     return Animation(frames=np.ascontiguousarray(frames, dtype=np.float32), fps=fps,
-                     timings=timings, warnings=warnings)
+                     timings=timings, warnings=warnings, alignment=fit, lip_line=lip_line)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from scantalk_addon.alignment import ALIGN_MODES, from_network, to_network
+from scantalk_addon.alignment import FIXED_MODES, from_network, to_network
 from scantalk_addon.errors import ScanTalkError
 
 
@@ -32,7 +32,7 @@ def test_blender_mapping_is_a_proper_rotation():
     assert np.linalg.det(basis) == pytest.approx(1.0)  # no mirroring: faces keep their winding
 
 
-@pytest.mark.parametrize("mode", ALIGN_MODES)
+@pytest.mark.parametrize("mode", FIXED_MODES)
 @pytest.mark.parametrize("shape", [(6, 3), (4, 6, 3)])
 def test_from_network_inverts_to_network_exactly(mode, shape):
     x = np.random.default_rng(2).normal(size=shape).astype(np.float32)
