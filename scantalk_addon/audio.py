@@ -5,9 +5,12 @@ brought to exactly that: mixed to mono (mean over channels), resampled with a po
 (`scipy.signal.resample_poly`; the reference used librosa's resampler, any good one is fine), then
 ``x = (x - mean) / sqrt(var + 1e-7)`` with the population variance computed in float64.
 
-Only WAV is read, through `scipy.io.wavfile` (PCM 8/16/24/32/64-bit, float32/64, WAVE_FORMAT_EXTENSIBLE,
-any channel count), so the extension needs no audio codec wheels. Anything else raises `AudioError`
-with a message that says how to convert the file.
+WAV is read through `scipy.io.wavfile` (PCM 8/16/24/32/64-bit, float32/64, WAVE_FORMAT_EXTENSIBLE,
+any channel count), so the extension needs no audio codec wheels. FLAC, OGG (Vorbis/Opus) and MP3 are
+read through the optional `soundfile` package (libsndfile, bundled in its wheels) when it is installed:
+a command-line extra, never a dependency of the extension, whose Blender side decodes those formats with
+Blender's own `aud` module and hands the samples over as a `Waveform`. Anything else raises `AudioError`
+with a message that says what to install or how to convert the file.
 
 Deciding whether a clip is *too short* for the network is the pipeline's job (it depends on the frame
 count); here only a clip with no samples at all is refused.
@@ -18,6 +21,7 @@ from __future__ import annotations
 import math
 import os
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +29,8 @@ import scipy.io.wavfile
 
 from .errors import AudioError
 
-__all__ = ["MODEL_RATE", "load_audio", "read_wav", "to_model_input"]
+__all__ = ["MODEL_RATE", "Waveform", "is_wav_header", "load_audio", "read_audio", "read_wav", "sniff_format",
+           "to_model_input"]
 
 #: Sample rate (Hz) of the waveform the network consumes.
 MODEL_RATE: int = 16000
@@ -34,6 +39,34 @@ MODEL_RATE: int = 16000
 _NORM_EPS = 1e-7
 
 _CONVERT_HINT = "convert it to WAV, e.g. ffmpeg -i in.{ext} out.wav"
+
+#: Containers the optional `soundfile` decoder reads (libsndfile 1.1+: FLAC, Ogg Vorbis/Opus, MP3, AIFF).
+SOUNDFILE_FORMATS = ("flac", "ogg", "mp3", "aiff")
+_INSTALL_HINT = "pip install soundfile"
+
+
+@dataclass(frozen=True)
+class Waveform:
+    """Audio a caller decoded itself (Blender's `aud` module): float samples (N,) or (N, C) at `rate` Hz.
+
+    It goes through exactly the same mono mix, resampling and normalisation as a file.
+    """
+
+    samples: np.ndarray
+    rate: int
+
+
+def is_wav_header(head: bytes) -> bool:
+    """True for a RIFF/RIFX/RF64 WAVE header (the first 12 bytes of a file)."""
+    return head[:4] in (b"RIFF", b"RIFX", b"RF64") and head[8:12] == b"WAVE"
+
+
+def sniff_format(head: bytes) -> str | None:
+    """Name a common container from its first 16 bytes ("wav", "mp3", "flac", "ogg", "m4a", "aiff",
+    "video"), or None; used to pick the decoder and to make error messages specific."""
+    if is_wav_header(head):
+        return "wav"
+    return _sniff_format(head)
 
 
 def _sniff_format(head: bytes) -> str | None:
@@ -48,6 +81,8 @@ def _sniff_format(head: bytes) -> str | None:
         return "m4a"
     if head.startswith(b"FORM") and head[8:12] in (b"AIFF", b"AIFC"):
         return "aiff"
+    if head.startswith(b"\x1aE\xdf\xa3") or (head.startswith(b"RIFF") and head[8:12] == b"AVI "):
+        return "video"  # Matroska/WebM, AVI (an MP4/MOV's "ftyp" is reported as m4a: the same container)
     return None
 
 
@@ -163,10 +198,93 @@ def to_model_input(data: np.ndarray, rate: int) -> np.ndarray:
     return out.astype(np.float32)
 
 
-def load_audio(path: str | os.PathLike[str]) -> np.ndarray:
-    """WAV file -> float32 (N,) mono 16 kHz waveform, normalised: what HuBERT consumes.
+def _read_head(p: Path) -> bytes:
+    """The first 16 bytes of an audio file; AudioError for a missing path, a folder, an empty file."""
+    if not p.exists():
+        raise AudioError(f"audio file not found: {p}; check the path")
+    if p.is_dir():
+        raise AudioError(f"{p} is a folder, not an audio file; choose an audio file inside it")
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(16)
+    except OSError as exc:
+        raise AudioError(f"cannot open audio file {p}: {exc.strerror or exc}; check that it is readable") from exc
+    if not head:
+        raise AudioError(f"{p} is an empty file (0 bytes); re-export the audio")
+    return head
 
-    Raises `AudioError` for anything the user must fix (see `read_wav`).
+
+def _read_soundfile(p: Path, fmt: str) -> tuple[int, np.ndarray]:
+    """FLAC / OGG / MP3 / AIFF through the optional `soundfile` package, as ``(rate, float64 (N, C))``."""
+    name = fmt.upper()
+    convert = f"convert it to WAV, e.g. ffmpeg -i in.{fmt} out.wav"
+    try:
+        import soundfile
+    except (ImportError, OSError):  # OSError: soundfile present but its libsndfile cannot be loaded
+        raise AudioError(
+            f"{p} is {name} audio, which the command line reads only with the optional soundfile package: "
+            f"{_INSTALL_HINT} (or {convert})"
+        ) from None
+    try:
+        data, rate = soundfile.read(str(p), dtype="float64", always_2d=True)
+    except MemoryError:
+        raise
+    except Exception as exc:  # libsndfile reports corrupt data as LibsndfileError/RuntimeError, or others
+        detail = str(exc).strip() or type(exc).__name__
+        if detail.startswith("Error opening"):  # libsndfile's words for "no decodable stream found"
+            detail = "libsndfile found no decodable audio in it"
+        raise AudioError(
+            f"cannot decode {p} as {name}: the file is corrupt, truncated or not really {name} ({detail}); "
+            f"re-export it, or {convert}"
+        ) from exc
+    return _checked(str(p), int(rate), data)
+
+
+def _checked(label: str, rate: int, samples: np.ndarray) -> tuple[int, np.ndarray]:
+    """Refuse decoded audio with no samples, a bad rate or NaN/inf samples; (N, C) float64 out."""
+    x = np.asarray(samples, dtype=np.float64)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2:
+        raise AudioError(f"{label}: decoded audio must be (N,) or (N, C) samples, got shape {x.shape}")
+    if x.shape[0] == 0 or x.shape[1] == 0:
+        raise AudioError(f"{label} contains no audio samples (0 s of sound); record or export the speech again")
+    if rate <= 0:
+        raise AudioError(f"{label} declares an invalid sample rate ({rate} Hz); re-export it")
+    if not np.isfinite(x).all():
+        raise AudioError(f"{label} contains NaN or infinite samples; re-export it, e.g. as a 16-bit PCM WAV")
+    return rate, x
+
+
+def read_audio(path: str | os.PathLike[str]) -> tuple[int, np.ndarray]:
+    """Read an audio file as ``(rate, samples float64 (N, C))``, choosing the decoder by content.
+
+    WAV (and anything unrecognised) goes through `read_wav`, the exact dependency-free path; FLAC,
+    OGG, MP3 and AIFF through the optional `soundfile` package (an `AudioError` naming
+    `pip install soundfile` when it is missing). AAC/M4A and video files are refused with the
+    ffmpeg command that converts them (Blender's side decodes those itself).
     """
-    rate, data = read_wav(path)
+    p = Path(path)
+    head = _read_head(p)
+    fmt = sniff_format(head)
+    if fmt in SOUNDFILE_FORMATS:
+        return _read_soundfile(p, fmt)
+    if fmt in ("m4a", "video"):
+        what = "AAC/M4A (or MP4/MOV video)" if fmt == "m4a" else "a video file"
+        raise AudioError(
+            f"{p} is {what}, which the command line cannot decode (it reads WAV, and FLAC, OGG and MP3 with "
+            f"soundfile); extract the speech as WAV, e.g. ffmpeg -i {p.name} -vn -ac 1 out.wav"
+        )
+    return read_wav(p)
+
+
+def load_audio(source: str | os.PathLike[str] | Waveform) -> np.ndarray:
+    """Audio file or decoded `Waveform` -> float32 (N,) mono 16 kHz waveform, normalised: what HuBERT consumes.
+
+    Raises `AudioError` for anything the user must fix (see `read_audio` and `read_wav`).
+    """
+    if isinstance(source, Waveform):
+        rate, data = _checked("the decoded audio", int(source.rate), source.samples)
+    else:
+        rate, data = read_audio(source)
     return to_model_input(data, rate)

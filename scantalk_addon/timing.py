@@ -31,6 +31,21 @@ def scene_rate(fps: int, fps_base: float) -> float:
     return float(fps) / float(fps_base)
 
 
+def strip_audio_window(trim_start_frames: float, visible_frames: float, scene_fps: float,
+                       sound_offset_s: float = 0.0) -> tuple[float, float]:
+    """(start, end) seconds of a sound file heard through a Sequencer sound strip.
+
+    Blender plays the strip's sound from `trim_start / scene_fps + sound_offset` seconds in (the
+    left handle's trim plus the strip's sub-frame sound offset), for `visible_frames / scene_fps`
+    seconds: the stretch between its handles. Volume, fades and muting are not part of it.
+    """
+    if not scene_fps > 0:
+        raise ValueError(f"scene frame rate must be positive, got {scene_fps}")
+    start = max(0.0, float(trim_start_frames) / float(scene_fps) + float(sound_offset_s))
+    end = start + max(0.0, float(visible_frames)) / float(scene_fps)
+    return start, end
+
+
 def frame_step(scene_fps: float, model_fps: float) -> float:
     """Scene frames between two consecutive output frames (`scene_fps / model_fps`)."""
     if not scene_fps > 0 or not model_fps > 0:
