@@ -55,6 +55,8 @@ class Done:
     output: str
     timings: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    alignment: dict[str, Any] | None = None  # HeadFit.to_json() of an "auto" run: matrix, scale, confidence, warnings
+    lip_line: list[int] | None = None  # vertex indices of a closed mouth's lip line (the mouth cannot open)
 
 
 @dataclass(frozen=True)
@@ -157,14 +159,19 @@ class WorkerJob:
 
     # -- set-up -------------------------------------------------------------------------
 
-    def stage_arrays(self, vertices: Any, triangles: Any) -> None:
-        """Save the mesh arrays next to the job file (numpy is imported here only)."""
+    def stage_arrays(self, vertices: Any, triangles: Any, region: Any = None) -> None:
+        """Save the mesh arrays (and the region's per-vertex weights, if any) next to the job file
+        (numpy is imported here only)."""
         import numpy as np
 
         vpath, tpath = self.dir / "vertices.npy", self.dir / "triangles.npy"
         np.save(vpath, np.ascontiguousarray(vertices, dtype=np.float32))
         np.save(tpath, np.ascontiguousarray(triangles, dtype=np.int64))
         self.job["vertices"], self.job["triangles"] = str(vpath), str(tpath)
+        if region is not None:
+            rpath = self.dir / "region.npy"
+            np.save(rpath, np.ascontiguousarray(region, dtype=np.float32))
+            self.job["region"] = str(rpath)
 
     @property
     def command(self) -> list[str]:
@@ -242,6 +249,8 @@ class WorkerJob:
                     output=str(msg["output"]),
                     timings={k: float(v) for k, v in dict(msg.get("timings", {})).items()},
                     warnings=[str(w) for w in msg.get("warnings", [])],
+                    alignment=msg.get("alignment"),
+                    lip_line=[int(i) for i in msg["lip_line"]] if msg.get("lip_line") is not None else None,
                 )
             elif kind == "cancelled":
                 terminal = Failed(CancelledError("cancelled; the object was left as it was"))

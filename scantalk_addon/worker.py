@@ -10,14 +10,18 @@ Job file (JSON object; paths absolute):
     triangles      .npy (F, 3) int, from `mesh.loop_triangles`
     audio, checkpoint, output (.pc2)
     style          "vocaset" | "multiface" | "biwi"
-    align          "none" | "blender"
+    align          "none" | "blender" | "auto", or {"matrix": [[4 floats] x 4]} (row-major, the vertices'
+                   coordinates -> the network's space: a manual alignment, e.g. from an Empty in Blender)
+    region         .npy (V,) float32 per-vertex weights in [0, 1] (optional: only these vertices move)
+    strength       0..2, scales the whole motion (optional, default 1)
     cache_dir      operator cache directory or null (engine default)
     threads        CPU threads the engine uses (pipeline.animate threads=), 0 = torch's default
     cancel_file    path; when it exists the run stops at the next check (optional)
 
 Protocol: one JSON object per line on stdout (anything else the libraries print goes to stderr):
     {"type": "progress", "stage": "network", "fraction": 0.42}
-    {"type": "done", "frames": T, "vertices": V, "fps": 30, "output": path, "timings": {...}, "warnings": [...]}
+    {"type": "done", "frames": T, "vertices": V, "fps": 30, "output": path, "timings": {...}, "warnings": [...],
+     "alignment": HeadFit.to_json() for "auto" else null, "lip_line": [vertex indices] of a closed mouth or null}
     {"type": "cancelled"}                                        exit code 3
     {"type": "error", "kind": "AudioError", "message": "..."}     exit code 2 (ScanTalkError, message verbatim)
     {"type": "error", "kind": "InternalError", "message": "..."}  exit code 1 (a bug; traceback on stderr)
@@ -108,6 +112,17 @@ def make_cancel_check(cancel_file: str | None):
     return should_cancel
 
 
+def job_alignment(align: Any) -> Any:
+    """The job's "align" as pipeline.animate takes it: a mode name, or a Similarity for {"matrix": ...}."""
+    if isinstance(align, str):
+        return align
+    if isinstance(align, dict) and "matrix" in align:
+        from .alignment import Similarity
+
+        return Similarity.from_matrix(align["matrix"])
+    raise JobFileError(f"the job's align must be a mode name or {{\"matrix\": [[4 floats] x 4]}}, not {align!r}")
+
+
 def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
     """Run one job; returns the "done" message fields. Raises ScanTalkError on user errors."""
     t_imports = time.perf_counter()
@@ -115,6 +130,7 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
 
     from .formats import write_pc2
     from .pipeline import animate  # torch, scipy: the bulk of the worker's start-up
+    from .region import load_region
 
     t_imports = time.perf_counter() - t_imports
 
@@ -123,6 +139,7 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
         triangles = np.load(job["triangles"], allow_pickle=False)
     except (OSError, ValueError) as exc:
         raise JobFileError(f"cannot read the mesh arrays of the job: {exc}") from exc
+    region = load_region(job["region"], len(vertices)) if job.get("region") else None
     should_cancel = make_cancel_check(job.get("cancel_file"))
     anim = animate(
         vertices,
@@ -130,7 +147,9 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
         job["audio"],
         job["checkpoint"],
         style=job["style"],
-        align=job["align"],
+        align=job_alignment(job["align"]),
+        region=region,
+        strength=job.get("strength", 1.0),
         progress=emit.progress,
         should_cancel=should_cancel,
         use_cache=bool(job.get("use_cache", True)),
@@ -151,6 +170,8 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
         "output": str(job["output"]),
         "timings": timings,
         "warnings": list(anim.warnings),
+        "alignment": anim.alignment.to_json() if anim.alignment is not None else None,
+        "lip_line": [int(i) for i in anim.lip_line] if anim.lip_line is not None else None,
     }
 
 

@@ -103,3 +103,53 @@ def test_protocol_stdout_carries_only_json(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.stdout.strip().splitlines() == ['{"type": "done"}']
     assert "noise" in r.stderr and "raw noise" in r.stderr
+
+
+@pytest.fixture(scope="module")
+def short_wav(tmp_path_factory):
+    import wave
+
+    out = tmp_path_factory.mktemp("audio") / "short.wav"
+    with wave.open(str(ORACLE / "speech_b_16k.wav"), "rb") as src:
+        params = src.getparams()
+        data = src.readframes(int(params.framerate * 0.5))
+    with wave.open(str(out), "wb") as dst:
+        dst.setparams(params)
+        dst.writeframes(data)
+    return str(out)
+
+
+def test_matrix_alignment_region_and_strength_equal_the_engine_run(tmp_path, flame, short_wav):
+    """The job's {"matrix"} align, region .npy and strength reach pipeline.animate unchanged."""
+    from scantalk_addon.alignment import Similarity
+    from scantalk_addon.pipeline import animate
+
+    v, t = flame
+    rot = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # a Z-up mesh in centimetres, 2 m away
+    sim = Similarity.from_parts(0.01, rot, [0.3, -2.0, 0.1])
+    mesh_v = sim.from_network(v.astype(np.float64)).astype(np.float32)
+    weights = np.where(v[:, 1] > np.median(v[:, 1]), 1.0, 0.0).astype(np.float32)
+    weights[weights > 0] *= np.linspace(0.2, 1.0, int((weights > 0).sum()), dtype=np.float32)
+    job = _job(tmp_path, (mesh_v, t), audio=short_wav, align={"matrix": sim.matrix.tolist()}, strength=0.5)
+    job.stage_arrays(mesh_v, t, weights)
+    with job.start():
+        done = job.wait(timeout=600)
+        frames, _start, _rate = read_pc2(done.output)
+    assert done.alignment is None  # only "auto" reports a fit
+    ref = animate(mesh_v, t, short_wav, ORACLE / "scantalk_random.pth.tar", align=sim, region=weights,
+                  strength=0.5, cache_dir=tmp_path / "opcache")
+    np.testing.assert_array_equal(frames, ref.frames)
+    still = weights == 0
+    np.testing.assert_array_equal(frames[:, still], np.broadcast_to(mesh_v[still], frames[:, still].shape))
+    assert np.abs(frames[:, ~still] - mesh_v[~still]).max() > 1e-4  # centimetres: the region moves
+
+
+def test_auto_job_reports_its_fit_and_a_bad_align_is_a_job_error(tmp_path, flame, short_wav):
+    with _job(tmp_path, flame, audio=short_wav, align="auto").start() as job:
+        done = job.wait(timeout=600)
+    assert set(done.alignment) >= {"matrix", "scale", "confidence", "warnings"}
+    assert np.asarray(done.alignment["matrix"]).shape == (4, 4)
+    assert done.lip_line is None or all(0 <= i < len(flame[0]) for i in done.lip_line)
+    with _job(tmp_path / "bad", flame, audio=short_wav, align={"rows": 4}).start() as job:
+        with pytest.raises(jobs.ScanTalkError, match="the job's align must be a mode name"):
+            job.wait(timeout=300)
