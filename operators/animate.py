@@ -16,12 +16,12 @@ import time
 from typing import Any, Callable
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ..scantalk_addon import jobs, timing
 from ..scantalk_addon.errors import CancelledError, ScanTalkError
 from ..scantalk_addon.formats import read_pc2
-from ..ui.properties import ALIGN_ITEMS, OUTPUT_ITEMS, STYLE_ITEMS
+from ..ui.properties import ALIGN_DEFAULT, ALIGN_ITEMS, OUTPUT_ITEMS, STRENGTH_MAX, STRENGTH_MIN, STYLE_ITEMS
 from . import request, results
 
 Report = Callable[[set, str], None]
@@ -52,6 +52,7 @@ class Run:
                 "checkpoint": req.checkpoint_path,
                 "style": req.style,
                 "align": req.align,
+                "strength": req.strength,
                 "cache_dir": req.cache_dir,
                 "threads": req.threads,
             },
@@ -64,7 +65,7 @@ class Run:
 
     def start(self, context: bpy.types.Context) -> None:
         try:
-            self.job.stage_arrays(self.req.vertices, self.req.triangles)
+            self.job.stage_arrays(self.req.vertices, self.req.triangles, self.req.region)
             self.job.start()
         except BaseException:
             self.job.cleanup()
@@ -166,6 +167,8 @@ class Run:
         s = ob.scantalk
         s.result_output = req.output
         s.result_vertex_count = done.vertices
+        s.last_alignment = json.dumps(done.alignment) if done.alignment is not None else ""
+        s.lip_line = json.dumps({"vertices": done.vertices, "indices": done.lip_line}) if done.lip_line else ""
 
         end = timing.extended_frame_end(scene.frame_end, done.frames, req.frame_start, sfps, done.fps)
         if end != scene.frame_end:
@@ -222,7 +225,13 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
                                     subtype="FILE_PATH")
     style: EnumProperty(name="Style", items=STYLE_ITEMS, default="VOCASET")
     output: EnumProperty(name="Output", items=OUTPUT_ITEMS, default="SHAPE_KEYS")
-    align: EnumProperty(name="Alignment", items=ALIGN_ITEMS, default="NONE")
+    align: EnumProperty(name="Alignment", items=ALIGN_ITEMS, default=ALIGN_DEFAULT)
+    align_empty: StringProperty(name="Align Empty", description="The Empty that marks the network's space "
+                                "(Alignment: Empty; not given: the object's setting)")
+    vertex_group: StringProperty(name="Vertex Group", description="Animate only this vertex group, weights scaling "
+                                 "the motion ('' = the whole mesh; not given: the object's setting)")
+    strength: FloatProperty(name="Strength", description="Scales the whole motion (not given: the object's setting)",
+                            default=1.0, min=STRENGTH_MIN, max=STRENGTH_MAX)
     frame_start: IntProperty(name="Frame Start", description="Scene frame of the first output frame "
                              "(not set: the object's setting, by default the scene start)", default=1)
     add_sound_strip: BoolProperty(name="Add Sound Strip", default=True)

@@ -15,12 +15,15 @@ from typing import Any, Mapping
 import bpy
 import numpy as np
 
-from ..scantalk_addon.errors import AudioError, CheckpointError, MeshError, ScanTalkError
+from ..scantalk_addon import placement
+from ..scantalk_addon.errors import AlignmentError, AudioError, CheckpointError, MeshError, RegionError, ScanTalkError
 from ..scantalk_addon.paths import find_checkpoint
+from ..scantalk_addon.region import check_strength, region_weights
 from ..ui.properties import ADDON_ID, preferences
 
 #: Operator properties that form the public scripting contract.
-PUBLIC_PROPERTIES = ("audio_path", "checkpoint_path", "style", "output", "align", "frame_start", "add_sound_strip")
+PUBLIC_PROPERTIES = ("audio_path", "checkpoint_path", "style", "output", "align", "align_empty", "vertex_group",
+                     "strength", "frame_start", "add_sound_strip")
 
 _busy: dict[str, str] = {}  # "object": name of the object being animated (one job at a time)
 
@@ -42,7 +45,10 @@ class Request:
     audio_path: str
     checkpoint_path: str
     style: str  # engine spelling: vocaset | multiface | biwi
-    align: str  # none | blender
+    align: str | dict  # the worker's: auto | none | blender, or {"matrix": 4x4 rows} for an Empty
+    align_mode: str  # the setting it came from: AUTO | NONE | BLENDER | EMPTY
+    region: np.ndarray | None  # (V,) float32 vertex-group weights, None: the whole mesh
+    strength: float
     output: str  # SHAPE_KEYS | MESH_CACHE
     frame_start: int
     add_sound_strip: bool
@@ -72,6 +78,25 @@ def object_reason(context: bpy.types.Context) -> str | None:
     return None
 
 
+def empty_reason(name: str) -> str | None:
+    """Why `name` cannot mark the network's space (Alignment: Empty), or None."""
+    if not name:
+        return "Alignment 'Empty' needs an Empty: pick one in Align Empty (Show Alignment makes one where Auto puts the head)"
+    em = bpy.data.objects.get(name)
+    if em is None:
+        return f"No object named '{name}' for Align Empty: pick an existing Empty"
+    if em.type != "EMPTY":
+        return f"'{name}' is a {em.type.lower()}, not an Empty: Align Empty needs an Empty object"
+    return None
+
+
+def vertex_group_reason(ob: bpy.types.Object, name: str) -> str | None:
+    """Why `name` is not a vertex group of `ob`, or None (an empty name means the whole mesh)."""
+    if name and ob.vertex_groups.get(name) is None:
+        return f"'{ob.name}' has no vertex group '{name}': pick one of its groups, or leave Vertex Group empty"
+    return None
+
+
 def configured_checkpoint(explicit: str = "", context: bpy.types.Context | None = None) -> str:
     """The checkpoint path to use (explicit, then preference, then $SCANTALK_CHECKPOINT and
     installed weights); raises CheckpointError / WeightsNotFoundError with where to get it."""
@@ -93,8 +118,13 @@ def disabled_reason(context: bpy.types.Context, settings_too: bool = True) -> st
     reason = object_reason(context)
     if reason or not settings_too:
         return reason
-    if not context.active_object.scantalk.audio_path:
+    s = context.active_object.scantalk
+    if not s.audio_path:
         return "No audio chosen: pick a WAV file for this object"
+    reason = (empty_reason(s.align_empty) if s.align == "EMPTY" else None) or \
+        vertex_group_reason(context.active_object, s.vertex_group)
+    if reason:
+        return reason
     try:
         configured_checkpoint("", context)
     except ScanTalkError:
@@ -153,6 +183,51 @@ def mesh_arrays(ob: bpy.types.Object) -> tuple[np.ndarray, np.ndarray]:
     return co.reshape(n, 3), tris.reshape(-1, 3).astype(np.int64)
 
 
+def vertex_group_weights(ob: bpy.types.Object, name: str) -> np.ndarray:
+    """(V,) float32 weights of the vertex group `name` (0 for vertices outside it).
+
+    Blender has no bulk (foreach_get) access to vertex-group weights, so this is the one loop over
+    vertices in the add-on: 0.055 s for 32k vertices (bpy 5.0.1), run once per click.
+    """
+    group = ob.vertex_groups[name].index
+    weights = np.zeros(len(ob.data.vertices), dtype=np.float32)
+    for v in ob.data.vertices:
+        for g in v.groups:
+            if g.group == group:
+                weights[v.index] = g.weight
+    return weights
+
+
+def region_of(ob: bpy.types.Object, name: str) -> np.ndarray | None:
+    """The vertex group as checked region weights, None for the whole mesh; RegionError naming the group."""
+    if not name:
+        return None
+    reason = vertex_group_reason(ob, name)
+    if reason:
+        raise RegionError(reason)
+    weights = vertex_group_weights(ob, name)
+    try:
+        region_weights(weights, len(weights))
+    except RegionError as exc:
+        raise RegionError(f"vertex group '{name}' of '{ob.name}': {exc}") from None
+    return weights
+
+
+def job_alignment(context: bpy.types.Context, ob: bpy.types.Object, mode: str, empty_name: str) -> str | dict:
+    """The worker's "align" for an Alignment setting: a mode name, or the Empty's matrix for 'EMPTY'."""
+    if mode != "EMPTY":
+        if mode not in ("AUTO", "NONE", "BLENDER"):
+            raise AlignmentError(f"unknown alignment {mode!r}: use 'AUTO', 'NONE', 'BLENDER' or 'EMPTY'")
+        return mode.lower()
+    reason = empty_reason(empty_name)
+    if reason:
+        raise AlignmentError(reason)
+    context.view_layer.update()  # world matrices of objects moved by a script are stale until then
+    em = bpy.data.objects[empty_name]
+    sim = placement.from_empty(np.array(em.matrix_world), np.array(ob.matrix_world), em.name, ob.name)
+    return {"matrix": sim.matrix.tolist()}
+
+
 def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
     """Build a Request from the operator properties that were set (`given`) and the object's
     settings for the rest; raises ScanTalkError for any bad input, changing nothing."""
@@ -185,7 +260,10 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
     else:
         frame_start = int(scene.frame_start if s.use_scene_start else s.frame_start)
     style = str(given.get("style") or s.style)
-    align = str(given.get("align") or s.align)
+    align_mode = str(given.get("align") or s.align).upper()
+    align = job_alignment(context, ob, align_mode, str(given.get("align_empty") or s.align_empty))
+    region = region_of(ob, str(given["vertex_group"] if "vertex_group" in given else s.vertex_group))
+    strength = check_strength(given["strength"] if "strength" in given else s.strength)
     vertices, triangles = mesh_arrays(ob)
     if len(triangles) == 0:
         raise MeshError(f"the mesh '{ob.name}' has no faces with area to triangulate")
@@ -194,7 +272,10 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
         audio_path=audio,
         checkpoint_path=checkpoint,
         style=style.lower(),
-        align=align.lower(),
+        align=align,
+        align_mode=align_mode,
+        region=region,
+        strength=strength,
         output=output,
         frame_start=frame_start,
         add_sound_strip=bool(given.get("add_sound_strip", s.add_sound_strip)),
@@ -206,4 +287,5 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
     )
 
 
-__all__ = ["CheckpointError", "PUBLIC_PROPERTIES", "Request", "disabled_reason", "gather", "object_reason"]
+__all__ = ["CheckpointError", "PUBLIC_PROPERTIES", "Request", "disabled_reason", "empty_reason", "gather",
+           "mesh_arrays", "object_reason", "region_of", "vertex_group_reason"]

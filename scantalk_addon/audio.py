@@ -25,7 +25,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import scipy.io.wavfile
 
 from .errors import AudioError
 
@@ -145,6 +144,8 @@ def read_wav(path: str | os.PathLike[str]) -> tuple[int, np.ndarray]:
         raise AudioError(f"cannot open audio file {p}: {exc.strerror or exc}; check that it is readable") from exc
     if not head:
         raise AudioError(f"{p} is an empty file (0 bytes); re-export the audio as a WAV file")
+
+    import scipy.io.wavfile  # here, not at import: the add-on sniffs formats in Blender's process (numpy only)
 
     try:
         with warnings.catch_warnings():

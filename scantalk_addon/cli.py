@@ -98,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     an = sub.add_parser(
         "animate",
         help="animate a mesh from an audio file",
-        description="Animate MESH (PLY/OBJ/OFF, vertex order kept) from the speech in AUDIO (WAV).",
+        description="Animate MESH (PLY/OBJ/OFF, vertex order kept) from the speech in AUDIO (WAV; FLAC, OGG, MP3 with soundfile).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=(
             "output formats (by --output):\n"
@@ -111,7 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     an.add_argument("--mesh", required=True, metavar="MESH", help="neutral face mesh (.ply, .obj, .off)")
-    an.add_argument("--audio", required=True, metavar="AUDIO", help="speech audio (.wav)")
+    an.add_argument("--audio", required=True, metavar="AUDIO", help="speech audio: .wav, or .flac/.ogg/.mp3 when the optional soundfile package is installed "
+                    "(pip install soundfile)")
     an.add_argument("--checkpoint", metavar="CKPT", default=None,
                     help="ScanTalk checkpoint (.pth.tar); default: $SCANTALK_CHECKPOINT or the installed weights")
     an.add_argument("--style", type=_style, default="vocaset", metavar="{vocaset,multiface,biwi}",
@@ -196,7 +197,7 @@ def _animate(args: argparse.Namespace) -> int:
         from .errors import AudioError
 
         raise AudioError(f"audio file not found: {audio}; check the path" if not audio.exists()
-                         else f"audio path is not a file: {audio}; give a .wav file")
+                         else f"audio path is not a file: {audio}; give an audio file")
 
     from .pipeline import animate  # lazy: imports torch
 

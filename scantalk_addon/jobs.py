@@ -173,6 +173,15 @@ class WorkerJob:
             np.save(rpath, np.ascontiguousarray(region, dtype=np.float32))
             self.job["region"] = str(rpath)
 
+    def stage_audio(self, samples: Any, rate: int) -> None:
+        """Save audio decoded on Blender's side (float32 (N,) or (N, C) at `rate` Hz) next to the job
+        file; the worker then reads it instead of the "audio" file."""
+        import numpy as np
+
+        apath = self.dir / "audio.npy"
+        np.save(apath, np.ascontiguousarray(samples, dtype=np.float32))
+        self.job["audio_samples"], self.job["audio_rate"] = str(apath), int(rate)
+
     @property
     def command(self) -> list[str]:
         if self._argv is not None:

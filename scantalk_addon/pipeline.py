@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from .alignment import HeadFit, Similarity, closed_mouth_lip_line, resolve_alignment
-from .audio import MODEL_RATE, load_audio
+from .audio import MODEL_RATE, Waveform, load_audio
 from .diffusion_net import SpectralOperators
 from .errors import AudioError, CancelledError
 from .meshio import validate_mesh
@@ -101,7 +101,8 @@ class _Reporter:
             self.progress(name, lo + (hi - lo) * within)
 
 
-def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path, checkpoint_path: str | Path,
+def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path | Waveform,
+            checkpoint_path: str | Path,
             style: str = "vocaset", align: str | Similarity = "none", progress: ProgressFn | None = None,
             should_cancel: CancelFn | None = None, use_cache: bool = True,
             cache_dir: str | Path | None = None, threads: int | None = None,

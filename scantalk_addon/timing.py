@@ -46,6 +46,12 @@ def strip_audio_window(trim_start_frames: float, visible_frames: float, scene_fp
     return start, end
 
 
+def sample_range(start_s: float, end_s: float, rate: float) -> tuple[int, int]:
+    """Sample indices [i0, i1) of the seconds [start_s, end_s) at `rate` Hz: the first sample at or
+    after each time (floor, with 1e-6 of a sample absorbing float noise such as 0.4 * 16000)."""
+    return int(math.floor(start_s * rate + 1e-6)), int(math.floor(end_s * rate + 1e-6))
+
+
 def frame_step(scene_fps: float, model_fps: float) -> float:
     """Scene frames between two consecutive output frames (`scene_fps / model_fps`)."""
     if not scene_fps > 0 or not model_fps > 0:

@@ -9,6 +9,8 @@ Job file (JSON object; paths absolute):
     vertices       .npy (V, 3) float32, the object's local coordinates
     triangles      .npy (F, 3) int, from `mesh.loop_triangles`
     audio, checkpoint, output (.pc2)
+    audio_samples  .npy float32 (N,) or (N, C) decoded by Blender (`aud`), with audio_rate (Hz): used
+                   instead of the "audio" file when present (then "audio" only names it in messages)
     style          "vocaset" | "multiface" | "biwi"
     align          "none" | "blender" | "auto", or {"matrix": [[4 floats] x 4]} (row-major, the vertices'
                    coordinates -> the network's space: a manual alignment, e.g. from an Empty in Blender)
@@ -140,11 +142,19 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
     except (OSError, ValueError) as exc:
         raise JobFileError(f"cannot read the mesh arrays of the job: {exc}") from exc
     region = load_region(job["region"], len(vertices)) if job.get("region") else None
+    audio = job["audio"]
+    if job.get("audio_samples"):
+        from .audio import Waveform
+
+        try:
+            audio = Waveform(np.load(job["audio_samples"], allow_pickle=False), int(job["audio_rate"]))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise JobFileError(f"cannot read the decoded audio of the job: {exc}") from exc
     should_cancel = make_cancel_check(job.get("cancel_file"))
     anim = animate(
         vertices,
         triangles,
-        job["audio"],
+        audio,
         job["checkpoint"],
         style=job["style"],
         align=job_alignment(job["align"]),

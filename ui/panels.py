@@ -16,7 +16,7 @@ class SCANTALK_PT_animate(bpy.types.Panel):
     bl_category = "ScanTalk"
 
     def draw(self, context: bpy.types.Context) -> None:
-        from ..operators import request, results  # operators import ui.properties; keep the cycle lazy
+        from ..operators import mouth, request, results  # operators import ui.properties; keep the cycle lazy
 
         layout = self.layout
         ob = context.active_object
@@ -33,12 +33,25 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             col.prop(s, "style")
             col.prop(s, "output")
             col.prop(s, "align")
+            if s.align == "EMPTY":
+                col.prop_search(s, "align_empty", context.scene, "objects", icon="EMPTY_ARROWS")
+            col.operator("scantalk.show_alignment", icon="EMPTY_ARROWS")
+            col.prop_search(s, "vertex_group", ob, "vertex_groups")
+            col.prop(s, "strength", slider=True)
             row = col.row(align=True)
             row.prop(s, "use_scene_start", text="Scene Start")
             sub = row.row(align=True)
             sub.enabled = not s.use_scene_start
             sub.prop(s, "frame_start", text="Start")
             col.prop(s, "add_sound_strip")
+
+            if mouth.lip_line(ob) is not None:
+                box = layout.box()
+                box.alert = True
+                text = "Closed mouth: the lips have no opening, so the mouth cannot open. Cut a slit along the lip line"
+                for i, line in enumerate(_wrap(text, 40)):
+                    box.label(text=line, icon="ERROR" if i == 0 else "NONE")
+                box.operator("scantalk.select_lip_line", icon="RESTRICT_SELECT_OFF")
 
             problem = results.cache_mismatch(ob)
             if problem:
@@ -66,7 +79,8 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             box.label(text=f"Animating '{job.object_name}'")
             box.operator("scantalk.cancel", icon="CANCEL")
         elif job.message:
-            layout.label(text=job.message[:80], icon="INFO")
+            for i, line in enumerate(_wrap(job.message, 40)[:6]):
+                layout.label(text=line, icon="INFO" if i == 0 else "NONE")
 
         if ob is not None and ob.type == "MESH" and ob.scantalk.last_frames:
             s = ob.scantalk

@@ -28,9 +28,16 @@ OUTPUT_ITEMS = [
 ]
 OBJECT_OUTPUT_ITEMS = [("DEFAULT", "Default", "Use the default output from the add-on preferences")] + OUTPUT_ITEMS
 ALIGN_ITEMS = [
+    ("AUTO", "Auto", "Find the head and fit it into the network's space (any units, up axis, facing, position); "
+     "refused when the mesh does not look like a head. Show Alignment shows the fit"),
     ("NONE", "None", "The object's local coordinates are already in the network's space (Y up, +Z forward, metres)"),
     ("BLENDER", "Blender", "Local coordinates are Blender's Z up, -Y forward, metres; mapped to the network's space and back"),
+    ("EMPTY", "Empty", "An Empty marks the network's space: its axes and unit size are the network's metres, "
+     "Y up, +Z forward (place it by hand, or start from Show Alignment)"),
 ]
+ALIGN_DEFAULT = "AUTO"
+#: Range of the strength setting (scantalk_addon.region.STRENGTH_RANGE).
+STRENGTH_MIN, STRENGTH_MAX = 0.0, 2.0
 
 # Verified in 5.0.1, refused by 4.2.23 ("enum identifier ... not found"); only used where known to exist.
 _PATH_OPTIONS = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (5, 0, 0) else set()
@@ -68,7 +75,13 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
                                options=_PATH_OPTIONS)
     style: EnumProperty(name="Style", items=STYLE_ITEMS, default="VOCASET")
     output: EnumProperty(name="Output", items=OBJECT_OUTPUT_ITEMS, default="DEFAULT")
-    align: EnumProperty(name="Alignment", items=ALIGN_ITEMS, default="NONE")
+    align: EnumProperty(name="Alignment", items=ALIGN_ITEMS, default=ALIGN_DEFAULT)
+    align_empty: StringProperty(name="Align Empty", description="Name of the Empty that marks the network's space "
+                                "(Alignment: Empty)")
+    vertex_group: StringProperty(name="Vertex Group", description="Animate only this vertex group (e.g. the head of "
+                                 "a full character); weights below 1 scale the motion; empty: the whole mesh")
+    strength: FloatProperty(name="Strength", description="Scales the whole motion (1 = the network's own)",
+                            default=1.0, min=STRENGTH_MIN, max=STRENGTH_MAX, soft_min=STRENGTH_MIN, soft_max=STRENGTH_MAX)
     use_scene_start: BoolProperty(name="Use Scene Start", description="Start at the scene's first frame",
                                   default=True)
     frame_start: IntProperty(name="Frame Start", description="Scene frame of the first output frame", default=1)
@@ -97,6 +110,12 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
     last_write_s: FloatProperty(name="Blender Write Seconds")
     last_total_s: FloatProperty(name="Total Seconds")
     last_timings: StringProperty(name="Timings", description="JSON: the worker's seconds per stage")
+    last_alignment: StringProperty(name="Alignment", description="JSON: the Auto fit of the last run "
+                                   "(matrix, scale, confidence, warnings), empty for the other modes")
+    lip_line: StringProperty(name="Lip Line", description="JSON list of the vertices of the closed lips found by the "
+                             "last run (the network cannot open a closed mouth), empty when the mouth has an opening")
+    alignment_empty: StringProperty(name="Alignment Empty", description="The Empty that Show Alignment made "
+                                    "(updated, not duplicated, on the next Show Alignment)")
 
 
 class ScanTalkJobState(bpy.types.PropertyGroup):

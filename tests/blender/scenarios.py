@@ -6,6 +6,7 @@ dict for the pytest side. BLENDER_USER_RESOURCES is set by the parent before bpy
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import signal
 import sys
@@ -229,6 +230,11 @@ class FakeLayout:
         assert name in data.bl_rna.properties, f"draw() shows a missing property {name!r}"
         self._log.append(("prop", name))
 
+    def prop_search(self, data, name, search_data, search_name, **kw):
+        assert name in data.bl_rna.properties, f"draw() shows a missing property {name!r}"
+        assert hasattr(search_data, search_name), f"draw() searches a missing collection {search_name!r}"
+        self._log.append(("prop", name))
+
     def label(self, text="", **kw):
         self._log.append(("label", text))
 
@@ -255,12 +261,32 @@ def draw_panel() -> list:
 # ----------------------------------------------------------------------------- scenarios
 
 
+def _lip_line_button(ob) -> None:
+    """A run that found closed lips: the panel warns and Select Lip Line selects them in Edit Mode."""
+    assert not bpy.ops.scantalk.select_lip_line.poll()
+    lips = list(range(100, 140, 2))
+    ob.scantalk.lip_line = json.dumps({"vertices": len(ob.data.vertices), "indices": lips})
+    drawn = draw_panel()
+    assert ("operator", "scantalk.select_lip_line") in drawn
+    assert any(kind == "label" and text.startswith("Closed mouth") for kind, text in drawn), drawn
+    assert bpy.ops.scantalk.select_lip_line() == {"FINISHED"}
+    assert ob.mode == "EDIT"
+    bpy.ops.object.mode_set(mode="OBJECT")
+    sel = np.empty(len(ob.data.vertices), bool)
+    ob.data.vertices.foreach_get("select", sel)
+    assert np.flatnonzero(sel).tolist() == lips
+    ob.scantalk.lip_line = json.dumps({"vertices": len(ob.data.vertices) + 1, "indices": lips})  # mesh edited since
+    assert not bpy.ops.scantalk.select_lip_line.poll()
+    assert ("operator", "scantalk.select_lip_line") not in draw_panel()
+    ob.scantalk.lip_line = ""
+
+
 def s_registered(p: dict) -> dict:
     enable_addon()
     assert "torch" not in sys.modules, "enabling the add-on imported torch"
     mod = sys.modules[ADDON]
     ops = {}
-    for op in ("animate_from_audio", "clear", "cancel", "check"):
+    for op in ("animate_from_audio", "clear", "cancel", "check", "show_alignment", "select_lip_line"):
         getattr(bpy.ops.scantalk, op).get_rna_type()
         ops[op] = True
     assert "SCANTALK_PT_animate" in dir(bpy.types)
@@ -268,11 +294,14 @@ def s_registered(p: dict) -> dict:
     for name in ("checkpoint_path", "threads", "default_output"):
         assert hasattr(prefs, name)
     props = bpy.ops.scantalk.animate_from_audio.get_rna_type().properties
-    public = {"audio_path", "checkpoint_path", "style", "output", "align", "frame_start", "add_sound_strip"}
+    public = {"audio_path", "checkpoint_path", "style", "output", "align", "align_empty", "vertex_group", "strength",
+              "frame_start", "add_sound_strip", "sound_strip"}
     assert public <= {pr.identifier for pr in props}
+    assert set(addon_module("operators.request").PUBLIC_PROPERTIES) == public
+    assert props["align"].default == "AUTO" and (props["strength"].hard_min, props["strength"].hard_max) == (0.0, 2.0)
     assert {e.identifier for e in props["style"].enum_items} == {"VOCASET", "MULTIFACE", "BIWI"}
     assert {e.identifier for e in props["output"].enum_items} == {"SHAPE_KEYS", "MESH_CACHE"}
-    assert {e.identifier for e in props["align"].enum_items} == {"NONE", "BLENDER"}
+    assert {e.identifier for e in props["align"].enum_items} == {"AUTO", "NONE", "BLENDER", "EMPTY"}
     # poll messages (the sidebar variant also looks at the object's audio and the checkpoint)
     sc = fresh_scene()
     req = addon_module("operators.request")
@@ -292,6 +321,16 @@ def s_registered(p: dict) -> dict:
     drawn = {"idle": draw_panel()}
     assert ("operator", "scantalk.animate_from_audio") in drawn["idle"]
     assert ("prop", "audio_path") in drawn["idle"] and ("prop", "output") in drawn["idle"]
+    assert ob.scantalk.align == "AUTO" and ("operator", "scantalk.show_alignment") in drawn["idle"]
+    assert {("prop", "vertex_group"), ("prop", "strength")} <= set(drawn["idle"])
+    assert ("prop", "align_empty") not in drawn["idle"]
+    ob.scantalk.align = "EMPTY"
+    assert ("prop", "align_empty") in draw_panel()
+    assert req.disabled_reason(bpy.context).startswith("Alignment 'Empty' needs an Empty")
+    ob.scantalk.align, ob.scantalk.vertex_group = "AUTO", "Nope"
+    assert "has no vertex group 'Nope'" in req.disabled_reason(bpy.context)
+    ob.scantalk.vertex_group = ""
+    _lip_line_button(ob)
     req.set_busy(ob.name)
     st = bpy.context.window_manager.scantalk_job
     st.running, st.stage, st.progress, st.object_name = True, "network", 0.42, ob.name
@@ -647,6 +686,161 @@ def s_check_batch_blend(p: dict) -> dict:
         out[name] = {"output": output, "moved": moved, "frames": ob.scantalk.last_frames}
     assert bpy.context.scene.render.fps == 24
     return out
+
+
+# ----------------------------------------------------------------------------- issue 6: region, alignment
+
+
+def _rx90() -> np.ndarray:
+    """Network (Y up, +Z forward) -> Blender (Z up, -Y forward): (x, y, z) -> (x, -z, y)."""
+    return np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+
+
+def _shell_box(lo, hi) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    corners = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], float)
+    v = lo + corners * (hi - lo)
+    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+    return v, np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))], np.int64)
+
+
+def _character(p: dict, name: str = "Character") -> tuple[bpy.types.Object, np.ndarray, np.ndarray]:
+    """A FLAME head 1.6 m up on a body, with hair cards and a hat as separate shells, in centimetres,
+    Z up, facing -Y (Blender's front view). Vertex group "Head": the FLAME vertices, weights falling
+    to 0.25 at the bottom of the neck. Returns the object, the head's weights (V,) and the FLAME
+    vertices in the network's space."""
+    fv, ft = read_ply(p["flame_ply"])
+    head = (fv.astype(np.float64) @ _rx90().T + [0.0, 0.0, 1.6]) * 100.0
+    parts_v, parts_t, n = [head], [ft], len(head)
+    body_v, body_t = _shell_box([-20, -12, 0], [20, 12, 150])  # the body, below the neck
+    cards = []
+    for x in (-6.0, 0.0, 6.0):  # hair cards behind the head
+        cards.append(np.array([[x - 3, 8, 175], [x + 3, 8, 175], [x + 3, 9, 150], [x - 3, 9, 150]], float))
+    hat_v, hat_t = _shell_box([-11, -11, 178], [11, 11, 190])  # a hat above the crown
+    for v, t in [(body_v, body_t)] + [(c, np.array([[0, 1, 2], [0, 2, 3]])) for c in cards] + [(hat_v, hat_t)]:
+        parts_v.append(v)
+        parts_t.append(t + n)
+        n += len(v)
+    verts, tris = np.concatenate(parts_v).astype(np.float32), np.concatenate(parts_t)
+    ob = make_mesh_object(name, verts, tris)
+    y = fv[:, 1].astype(np.float64)
+    weights = np.zeros(len(verts))
+    weights[: len(fv)] = np.clip((y - y.min()) / 0.06, 0.25, 1.0)
+    vg = ob.vertex_groups.new(name="Head")
+    for w in np.unique(weights[: len(fv)]):
+        vg.add(np.flatnonzero(weights == w).tolist(), float(w), "REPLACE")
+    activate(ob)
+    return ob, weights, fv
+
+
+def _rest(ob) -> np.ndarray:
+    co = np.empty(len(ob.data.vertices) * 3, np.float32)
+    key = ob.data.shape_keys
+    (key.reference_key.data if key is not None else ob.data.vertices).foreach_get("co", co)
+    return co.reshape(-1, 3)
+
+
+def _still_and_moving(ob, weights, frames) -> float:
+    """Every vertex outside the group is bit-identical to rest at every frame; returns the largest motion inside."""
+    rest = _rest(ob)
+    outside = weights == 0
+    moved = 0.0
+    for f in frames:
+        ev = evaluated(ob, f)
+        assert np.array_equal(ev[outside], rest[outside]), f"vertices outside the group moved at frame {f}"
+        moved = max(moved, float(np.abs(ev[~outside] - rest[~outside]).max()))
+    return moved
+
+
+def s_character(p: dict) -> dict:
+    """The head of a full character: vertex group, EMPTY alignment (against the oracle), AUTO, Show Alignment."""
+    sc = fresh_scene(30)
+    info = {"not_a_head": _not_a_head(p)}
+    ob, weights, fv = _character(p)
+    ob.location, ob.rotation_euler, ob.scale = (1.0, 2.0, 0.0), (0.0, 0.0, np.radians(30)), (0.5, 0.5, 0.5)
+    # The training space placed by hand: parented to the character, 1.6 m up, rotated X +90 deg (its
+    # Y = the character's Z up, its +Z = the character's -Y forward), scale 100 (the mesh is in cm).
+    em = bpy.data.objects.new("TrainingSpace", None)
+    sc.collection.objects.link(em)
+    em.parent = ob
+    em.location, em.rotation_euler, em.scale = (0.0, 0.0, 160.0), (np.radians(90), 0.0, 0.0), (100.0, 100.0, 100.0)
+    bpy.context.view_layer.update()
+
+    # Refusals first: nothing may be written.
+    before = snapshot(ob)
+    info["no_empty"] = expect_refusal(lambda: animate(p, align="EMPTY", align_empty=""), "needs an Empty")
+    em.scale = (100.0, 50.0, 100.0)
+    info["uneven"] = expect_refusal(lambda: animate(p, align="EMPTY", align_empty=em.name), "scaled unevenly")
+    em.scale = (100.0, 100.0, 100.0)
+    info["bad_group"] = expect_refusal(lambda: animate(p, align="EMPTY", align_empty=em.name, vertex_group="Nope"),
+                                       "has no vertex group 'Nope'")
+    assert snapshot(ob) == before
+    no_job_left()
+
+    # EMPTY + vertex group, full oracle speech: the head moves like the oracle (scaled by the weights),
+    # everything else stays bit-identical.
+    animate(p, align="EMPTY", align_empty=em.name, vertex_group="Head", output="SHAPE_KEYS")
+    oracle = np.load(p["expected"]).astype(np.float64)
+    rest = _rest(ob).astype(np.float64)
+    worst = 0.0
+    for m in (0, 1, 30, 57, oracle.shape[0] - 1):
+        expected = rest.copy()
+        expected[: len(fv)] += weights[: len(fv), None] * 100.0 * ((oracle[m] - fv) @ _rx90().T)
+        worst = max(worst, float(np.abs(evaluated(ob, 1 + m).astype(np.float64) - expected).max()))
+    info["empty_vs_oracle_cm"] = worst
+    info["empty_moved_cm"] = _still_and_moving(ob, weights, (1, 5, 30, 57))
+    assert ob.scantalk.last_alignment == "", "only Auto records a fit"
+
+    # AUTO on the group only, as the fit the engine computes for the group (numpy, in Blender's process).
+    alignment = addon_module("scantalk_addon.alignment")
+    verts, tris = addon_module("operators.request").mesh_arrays(ob)
+    fit = alignment.fit_head(verts, tris, weights.astype(np.float32))
+    animate(p, audio_path=p["short_audio"], align="AUTO", vertex_group="Head", output="MESH_CACHE")
+    recorded = json.loads(ob.scantalk.last_alignment)
+    np.testing.assert_allclose(np.array(recorded["matrix"]), fit.transform.matrix, rtol=0, atol=1e-9)
+    info["auto_confidence"] = recorded["confidence"]
+    info["auto_moved_cm"] = _still_and_moving(ob, weights, (1, 3, 8))
+    auto_frames = [evaluated(ob, f) for f in (2, 6)]
+
+    # Show Alignment: an Empty where AUTO put the training space; a second click updates it, not a new one.
+    n_objects = len(bpy.data.objects)
+    assert bpy.ops.scantalk.show_alignment() == {"FINISHED"}
+    shown = bpy.data.objects[ob.scantalk.alignment_empty]
+    assert shown.type == "EMPTY" and len(bpy.data.objects) == n_objects + 1
+    placement = addon_module("scantalk_addon.placement")
+    back = placement.from_empty(np.array(shown.matrix_world), np.array(ob.matrix_world))
+    np.testing.assert_allclose(back.matrix, fit.transform.matrix, rtol=0, atol=1e-4 * fit.transform.scale)
+    old = np.array(shown.matrix_world.translation)
+    ob.location = (3.0, 0.0, 0.0)  # moved by (2, -2, 0)
+    bpy.context.view_layer.update()
+    assert bpy.ops.scantalk.show_alignment() == {"FINISHED"}
+    assert bpy.data.objects[ob.scantalk.alignment_empty] == shown and len(bpy.data.objects) == n_objects + 1
+    np.testing.assert_allclose(np.array(shown.matrix_world.translation) - old, [2.0, -2.0, 0.0], atol=1e-4)
+    # ... and switching to EMPTY with it gives AUTO's result.
+    animate(p, audio_path=p["short_audio"], align="EMPTY", align_empty=shown.name, vertex_group="Head",
+            output="MESH_CACHE")
+    info["show_vs_auto_cm"] = max(float(np.abs(evaluated(ob, f) - a).max()) for f, a in zip((2, 6), auto_frames))
+    assert "torch" not in sys.modules, "torch was imported into Blender's process"
+    no_job_left()
+    return info
+
+
+def _not_a_head(p: dict) -> dict:
+    """A head-sized UV sphere under AUTO: refused by Animate and Show Alignment, nothing changed."""
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.1, segments=32, ring_count=16)
+    ob = bpy.context.active_object
+    activate(ob)
+    reason = addon_module("operators.request").disabled_reason(bpy.context, settings_too=False)
+    assert reason is None, (reason, ob.mode, bpy.context.mode)
+    ob.shape_key_add(name="Basis", from_mix=False)
+    ob.shape_key_add(name="Bulge", from_mix=False).value = 0.3
+    ob.modifiers.new("ArtistSmooth", "SMOOTH")
+    before = snapshot(ob)
+    msgs = {"animate": expect_refusal(lambda: animate(p, audio_path=p["short_audio"], align="AUTO"), "head"),
+            "show": expect_refusal(lambda: bpy.ops.scantalk.show_alignment(), "head")}
+    assert snapshot(ob) == before  # also: no new object (no Empty), the scene's frame range as it was
+    no_job_left()
+    return msgs
 
 
 SCENARIOS = {name[2:]: fn for name, fn in globals().items() if name.startswith("s_")}

@@ -56,9 +56,21 @@ def test_every_engine_module_imports_in_a_fresh_interpreter_where_bpy_cannot_be_
 
 def test_engine_modules_the_addon_imports_do_not_load_torch_scipy_or_trimesh() -> None:
     used = engine_modules_used_by_the_addon()
-    assert {"jobs", "errors"} <= used  # the add-on really goes through these
+    # the add-on really goes through these (alignment: Show Alignment runs fit_head in Blender's process)
+    assert {"jobs", "errors", "alignment", "placement", "region"} <= used
     code = ("import sys, importlib; [importlib.import_module('scantalk_addon.' + m) for m in %r]; "
             "print([m for m in %r if m in sys.modules])" % (sorted(used), HEAVY))
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "[]", f"{sorted(used)} pulled in {proc.stdout.strip()}"
+
+
+def test_fitting_a_head_in_blenders_process_loads_no_torch() -> None:
+    """Show Alignment calls alignment.fit_head inside Blender: the call itself must not pull torch in."""
+    code = ("import sys; from scantalk_addon.alignment import fit_head; from scantalk_addon.meshio import _read_trimesh; "
+            "import numpy as np; from pathlib import Path; "
+            "fit_head(*_read_trimesh(Path(%r))); print('torch' in sys.modules)"
+            % str(REPO.parent / "shared" / "oracle" / "FLAME_sample.ply"))
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "False"

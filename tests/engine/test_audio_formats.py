@@ -152,6 +152,13 @@ def test_strip_window_is_the_trim_and_the_visible_length_in_seconds() -> None:
         timing.strip_audio_window(0, 10, 0.0)
 
 
+def test_sample_range_takes_the_first_sample_at_or_after_each_time() -> None:
+    start, end = timing.strip_audio_window(12, 104, 30.0)
+    assert timing.sample_range(start, end, 16000) == (6400, 61866)  # 0.4 s; 3.8667 s = sample 61866.67
+    assert timing.sample_range(0.4, 1.0, 44100) == (17640, 44100)
+    assert timing.sample_range(0.29, 0.5, 100) == (29, 50)  # 0.29 * 100 = 28.999999999999996 is sample 29
+
+
 # ------------------------------------------------------------------ end to end
 
 
@@ -159,7 +166,7 @@ def _cli(tmp_path: Path, audio: Path, out: Path) -> np.ndarray:
     env = dict(os.environ, SCANTALK_CACHE_DIR=str(tmp_path / "cache"), PYTHONPATH=str(REPO))
     env.pop("SCANTALK_CHECKPOINT", None)
     r = subprocess.run([sys.executable, "-m", "scantalk_addon", "animate", "--mesh", str(ORACLE / "FLAME_sample.ply"),
-                        "--audio", str(audio), "--checkpoint", str(ORACLE / "scantalk_random.pth.tar"),
+                        "--audio", str(audio), "--checkpoint", str(ORACLE / "scantalk_random.pth.tar"), "--align", "none",
                         "--output", str(out)], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     return np.load(out)
