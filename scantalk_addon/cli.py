@@ -1,4 +1,4 @@
-"""Command line: `python -m scantalk_addon animate|align|install-weights|--version`.
+"""Command line: `python -m scantalk_addon animate|align|install-weights|inspect-checkpoint|--version`.
 
 Contract (scripts and the CI depend on it):
 * exit 0 on success; exit 2 with ONE line ``error: <message>`` on stderr for every user error
@@ -150,6 +150,13 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Validate FILE as a ScanTalk checkpoint and copy it into the weights "
                                     "folder, where `animate` finds it without --checkpoint.")
     iw.add_argument("file", metavar="FILE", help="the downloaded .pth.tar checkpoint")
+
+    ic = sub.add_parser("inspect-checkpoint", help="print what a checkpoint file holds (runs nothing from it)",
+                        description="Print what FILE holds: format, top-level entries, where the weights are, "
+                                    "parameter count, HuBERT size, extra entries, sha256, and whether ScanTalk "
+                                    "can use it (exit 0) or not (exit 2, with the reason).")
+    ic.add_argument("file", metavar="FILE", help="the .pth.tar checkpoint")
+    ic.add_argument("--json", action="store_true", help="print the report as one JSON object")
     return parser
 
 
@@ -280,6 +287,21 @@ def _install_weights(args: argparse.Namespace) -> int:
     return 0
 
 
+def _inspect_checkpoint(args: argparse.Namespace) -> int:
+    from .checkpoint_report import inspect_checkpoint  # lazy: imports torch
+
+    report = inspect_checkpoint(args.file)
+    try:  # a non-ASCII path must not crash a cp1252 console
+        sys.stdout.reconfigure(errors="backslashreplace")  # type: ignore[union-attr]
+    except (AttributeError, ValueError):
+        pass
+    print(json.dumps(report.to_json(), indent=1) if args.json else "\n".join(report.lines()), flush=True)
+    if not report.usable:
+        _say(f"error: {_one_line(report.problem)}")
+        return 2
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status (0 ok, 2 user error, 130 interrupted)."""
     try:  # a non-ASCII path in a message must not crash a cp1252 console
@@ -290,13 +312,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_usage(sys.stderr)
-        _say("error: a command is required: animate, align or install-weights")
+        _say("error: a command is required: animate, align, install-weights or inspect-checkpoint")
         return 2
     try:
         if args.command == "animate":
             return _animate(args)
         if args.command == "align":
             return _align_command(args)
+        if args.command == "inspect-checkpoint":
+            return _inspect_checkpoint(args)
         return _install_weights(args)
     except ScanTalkError as exc:
         _say(f"error: {_one_line(str(exc)) or type(exc).__name__}")

@@ -23,6 +23,7 @@ class ScanTalk:
 
     def __init__(self, weights: ScanTalkWeights) -> None:
         self.weights_path = weights.path
+        self.warnings = list(weights.warnings)  # e.g. half-precision weights cast to float32
         self.latent = weights.latent
         self.hubert = Hubert.from_state_dict(weights.state, prefix="audio_encoder.")
         self.embed_w = weights.state["audio_embedding.weight"].t().contiguous()

@@ -144,6 +144,7 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     report.stage("load")
     t0 = time.perf_counter()
     model = load_model(checkpoint_path)
+    warnings.extend(model.warnings)
     timings["load"] = time.perf_counter() - t0
 
     report.stage("operators")
