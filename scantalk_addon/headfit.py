@@ -1,7 +1,20 @@
 """Automatic alignment: estimate the similarity that puts a head mesh into the network's training space.
 
-First version (crude): scale snapped to a real unit from the head's size, centre moved onto the
-training heads' centre, rotation left alone. Replaced by the symmetry-plane + profile fit.
+How (docs/alignment.md has the details and the failure cases):
+1. Area-weighted statistics (centre, RMS radius) give a coarse scale, so that everything after is
+   in roughly metres; points are sampled by surface area, so mesh density does not bias anything.
+2. The left/right symmetry plane: the best of many candidate normals (principal axes and a sphere
+   of directions) by how well the mirrored surface lands on itself, refined by pairing mirror points.
+3. Within that plane every facing and up direction (both normal signs x 24 angles) starts an ICP of
+   35 reference points of the face (midline profile, cheeks: FACE_POINTS_M, measured on the
+   training heads) onto the surface, with a free scale; the best fit wins.
+4. The scale is snapped to a real unit (m, dm, cm, mm, inch, ft) when within SNAP_REL_TOL of one,
+   so it is exact; then a rigid point-to-plane ICP on the dense face refines rotation and position.
+5. A fit within IDENTITY_TOL of the identity is the identity (an already aligned head stays put).
+
+Every step is equivariant under similarity transforms of the input (no absolute thresholds, no
+axis-aligned assumptions, a fixed random seed for sampling by index), so a moved copy of a head
+gets the same placement as the head itself. Numpy only: the add-on calls this in Blender.
 """
 
 from __future__ import annotations
@@ -14,19 +27,99 @@ from .errors import AlignmentError
 from .similarity import Similarity
 
 #: below this confidence fit_head refuses the mesh
-CONFIDENCE_THRESHOLD: float = 0.5
+CONFIDENCE_THRESHOLD: float = 0.3
 
 #: metres per unit, for snapping an estimated scale to the unit the mesh was modelled in
 UNITS_M: dict[str, float] = {"m": 1.0, "dm": 0.1, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "ft": 0.3048}
 
-#: area-weighted RMS radius of a head in the training space (mean of the training heads, see docs/alignment.md)
+#: an estimated scale within this relative distance of a unit is that unit (heads vary ~±10 % in size)
+SNAP_REL_TOL = 0.3
+
+#: area-weighted RMS radius of a head in the training space (FLAME 0.116, BIWI mask 0.071, Multiface
+#: with shoulders 0.142 m): only the coarse start, the face fit estimates the scale
 _HEAD_RMS_M = 0.105
+
+#: a fit in metres that moves no face reference point more than this is the identity: the training heads
+#: themselves differ by that much (Multiface sits 13 degrees and ~2 cm off FLAME), so a head that close
+#: is one of them, already aligned, and is left exactly where it is
+IDENTITY_TOL_M = 0.025
+
+#: Front-most surface point at 35 (x, y) positions of the face in the training space, metres:
+#: the midline profile from chin to forehead, two cheek/eye columns, two temple columns. Measured by
+#: tools/measure_face_points.py as the mean over the FLAME sample, a VOCASET identity and a BIWI
+#: mask (left and right averaged). Numbers, not a mesh: nothing else of FLAME ships.
+FACE_POINTS_M: np.ndarray = np.array([
+    [+0.000, -0.090, +0.0502],
+    [+0.000, -0.085, +0.0538],
+    [+0.000, -0.080, +0.0553],
+    [+0.000, -0.075, +0.0553],
+    [+0.000, -0.070, +0.0542],
+    [+0.000, -0.065, +0.0538],
+    [+0.000, -0.060, +0.0555],
+    [+0.000, -0.055, +0.0574],
+    [+0.000, -0.050, +0.0581],
+    [+0.000, -0.045, +0.0589],
+    [+0.000, -0.040, +0.0615],
+    [+0.000, -0.035, +0.0615],
+    [+0.000, -0.030, +0.0603],
+    [+0.000, -0.025, +0.0608],
+    [+0.000, -0.020, +0.0638],
+    [+0.000, -0.015, +0.0726],
+    [+0.000, -0.010, +0.0759],
+    [+0.000, -0.005, +0.0760],
+    [+0.000, +0.000, +0.0737],
+    [+0.000, +0.005, +0.0702],
+    [+0.000, +0.010, +0.0658],
+    [+0.000, +0.015, +0.0609],
+    [+0.000, +0.020, +0.0566],
+    [+0.000, +0.025, +0.0521],
+    [+0.000, +0.030, +0.0487],
+    [+0.000, +0.035, +0.0479],
+    [+0.000, +0.040, +0.0481],
+    [+0.000, +0.045, +0.0481],
+    [+0.000, +0.050, +0.0474],
+    [+0.000, +0.055, +0.0461],
+    [+0.000, +0.060, +0.0445],
+    [+0.000, +0.065, +0.0426],
+    [+0.000, +0.070, +0.0406],
+    [-0.030, -0.060, +0.0428],
+    [-0.030, -0.040, +0.0465],
+    [-0.030, -0.020, +0.0471],
+    [-0.030, +0.000, +0.0409],
+    [-0.030, +0.020, +0.0369],
+    [-0.030, +0.060, +0.0382],
+    [+0.030, -0.060, +0.0428],
+    [+0.030, -0.040, +0.0465],
+    [+0.030, -0.020, +0.0471],
+    [+0.030, +0.000, +0.0409],
+    [+0.030, +0.020, +0.0369],
+    [+0.030, +0.060, +0.0382],
+    [-0.055, -0.040, +0.0279],
+    [-0.055, +0.000, +0.0276],
+    [-0.055, +0.040, +0.0217],
+    [+0.055, -0.040, +0.0279],
+    [+0.055, +0.000, +0.0276],
+    [+0.055, +0.040, +0.0217],
+], dtype=np.float64)
+
+#: the nose tip among FACE_POINTS_M (the profile's most forward point)
+_NOSE = int(np.argmax(FACE_POINTS_M[:, 2]))
+
+#: weight of a normal mismatch in the nearest-point search, metres per unit of normal difference: a
+#: point on the back of the head (normal opposite to the face's) is 4 cm "further" than its position says
+_NORMAL_W = 0.02
 
 _HAND_ALIGN = (
     "align it by hand: in Blender choose the 'EMPTY' alignment and place the Empty on the head "
     "(its axes: Y up, +Z out of the face, 1 unit = 1 m), or on the command line use --align blender "
     "or a T.json file (see docs/alignment.md)"
 )
+
+_N_SYM = 800  # points for the symmetry plane
+_N_FIT = 3000  # points for the hypothesis ICP
+_N_DENSE = 30000  # points near the face for the final refinement
+_ANGLES = 16  # in-plane orientations tried per normal sign
+_START_SCALES = np.array([0.7, 1.0, 1.4])  # times the coarse scale from the RMS radius
 
 
 @dataclass(frozen=True)
@@ -46,17 +139,23 @@ class HeadFit:
         }
 
 
+def _face_geometry(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(V,) lumped vertex areas and (V, 3) area-weighted vertex normals (unnormalised)."""
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    n = len(v)
+    idx = f.reshape(-1)
+    areas = np.bincount(idx, weights=np.repeat(area / 3.0, 3), minlength=n)
+    normals = np.stack([np.bincount(idx, weights=np.repeat(cross[:, k], 3), minlength=n) for k in range(3)], axis=1)
+    return areas, normals
+
+
 def vertex_areas(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """(V,) lumped area: a third of each adjacent triangle's area (so sampling density does not bias fits)."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(triangles, dtype=np.int64)
-    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
-    out = np.zeros(len(v))
-    np.add.at(out, f.reshape(-1), np.repeat(area / 3.0, 3))
-    return out
+    """(V,) lumped area: a third of each adjacent triangle's area."""
+    return _face_geometry(np.asarray(vertices, dtype=np.float64), np.asarray(triangles, dtype=np.int64))[0]
 
 
-def snap_scale(scale: float, rel_tol: float = 0.25) -> tuple[float, str | None]:
+def snap_scale(scale: float, rel_tol: float = SNAP_REL_TOL) -> tuple[float, str | None]:
     """The nearest real unit's scale when within rel_tol of it (then exact), else the estimate itself."""
     name, unit = min(UNITS_M.items(), key=lambda kv: abs(np.log(scale / kv[1])))
     if abs(np.log(scale / unit)) <= np.log1p(rel_tol):
@@ -64,21 +163,351 @@ def snap_scale(scale: float, rel_tol: float = 0.25) -> tuple[float, str | None]:
     return scale, None
 
 
+def _nearest(a: np.ndarray, b: np.ndarray, dtype: type = np.float64) -> tuple[np.ndarray, np.ndarray]:
+    """For each row of a (M, D) the index into b (N, D) of its nearest point, and the distance.
+
+    dtype float32 halves the time where only the index matters (the search of starting poses)."""
+    a, b = a.astype(dtype, copy=False), b.astype(dtype, copy=False)
+    bb = np.einsum("ij,ij->i", b, b)
+    step = max(1, 2_000_000 // max(len(b), 1))  # rows per block: ~16 MB of distances at a time
+    idx = np.empty(len(a), dtype=np.int64)
+    dist = np.empty(len(a))
+    for lo in range(0, len(a), step):
+        blk = a[lo:lo + step]
+        d2 = bb[None, :] - 2.0 * blk @ b.T
+        i = np.argmin(d2, axis=1)
+        idx[lo:lo + step] = i
+        dist[lo:lo + step] = d2[np.arange(len(blk)), i] + np.einsum("ij,ij->i", blk, blk)
+    return idx, np.sqrt(np.maximum(dist, 0.0))
+
+
+def _octant_directions(n: int) -> np.ndarray:
+    """Unit directions, one per +-pair, spread over the sphere and unchanged by flipping any axis's sign.
+
+    Used in the mesh's principal-axes frame, whose axes have arbitrary signs: a set that does not care
+    keeps the search equivariant (a moved mesh tries the same directions relative to itself)."""
+    k = np.arange(n) + 0.5
+    z = k / n
+    phi = np.pi * (1 + 5**0.5) * k
+    r = np.sqrt(1 - z**2)
+    octant = np.abs(np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1))  # first octant
+    signs = np.array([[1, 1, 1], [-1, 1, 1], [1, -1, 1], [1, 1, -1]], dtype=np.float64)  # one of each +- pair
+    return (octant[None] * signs[:, None]).reshape(-1, 3)
+
+
+def _trimmed_mean(d: np.ndarray, keep: float = 0.7, axis: int = -1) -> np.ndarray:
+    k = max(1, int(d.shape[axis] * keep))
+    return np.mean(np.sort(d, axis=axis)[..., :k], axis=axis)
+
+
+def _symmetry_planes(x: np.ndarray, keep: int = 3) -> list[tuple[float, np.ndarray, float]]:
+    """[(residual, normal, offset)], best first: planes n.x = offset that mirror the point set onto itself.
+
+    Several are kept: a face-only mask is nearly as symmetric top/bottom as left/right, so the
+    face fit decides among them."""
+    cov = x.T @ x / len(x)
+    _, axes = np.linalg.eigh(cov)
+    candidates = np.concatenate([axes.T, _octant_directions(16) @ axes.T])
+    probe = x[: min(len(x), 200)]
+    scores = []
+    for n in candidates:
+        mirrored = probe - 2.0 * (probe @ n)[:, None] * n
+        scores.append(_trimmed_mean(_nearest(mirrored, x)[1]))
+    best = []
+    half = x[: len(x) // 2]
+    for j in np.argsort(scores)[: keep + 1]:
+        n, off = candidates[j].copy(), 0.0
+        for _ in range(8):
+            mirrored = half - 2.0 * (half @ n - off)[:, None] * n
+            i, d = _nearest(mirrored, x)
+            inl = d <= np.quantile(d, 0.7)
+            u = half[inl] - x[i[inl]]  # a point minus its mirror partner: along the normal
+            u = u[np.linalg.norm(u, axis=1) > 1e-12]
+            if len(u) < 10:
+                break
+            w, vecs = np.linalg.eigh(u.T @ u)
+            n_new = vecs[:, -1] * np.sign(vecs[:, -1] @ n or 1.0)
+            mid = 0.5 * (half[inl] + x[i[inl]])
+            n, off = n_new, float(np.mean(mid @ n_new))
+        mirrored = x - 2.0 * (x @ n - off)[:, None] * n
+        best.append((float(_trimmed_mean(_nearest(mirrored, x)[1])), n, off))
+    best.sort(key=lambda b: b[0])
+    distinct: list[tuple[float, np.ndarray, float]] = []
+    for cand in best:
+        if all(abs(cand[1] @ other[1]) < np.cos(np.radians(10)) for other in distinct):
+            distinct.append(cand)
+    return distinct[:keep]
+
+
+def _kabsch_batch(p: np.ndarray, q: np.ndarray, w: np.ndarray, with_scale: bool) -> tuple:
+    """Weighted similarity (s, R, t) with s R p + t ~ q, for batches (H, K, 3); Umeyama's method."""
+    ws = w.sum(axis=1, keepdims=True)
+    pc = (w[..., None] * p).sum(1) / ws
+    qc = (w[..., None] * q).sum(1) / ws
+    pp, qq = p - pc[:, None], q - qc[:, None]
+    h = np.einsum("hk,hki,hkj->hij", w, pp, qq) / ws[..., None]
+    u, sv, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)))
+    dm = np.ones((len(p), 3))
+    dm[:, 2] = d
+    r = np.swapaxes(vt, 1, 2) @ (dm[:, :, None] * np.swapaxes(u, 1, 2))
+    if with_scale:
+        var = (w * (pp**2).sum(-1)).sum(1) / ws[:, 0]
+        s = (sv * dm).sum(1) / var
+    else:
+        s = np.ones(len(p))
+    t = qc - s[:, None] * np.einsum("hij,hj->hi", r, pc)
+    return s, r, t
+
+
+def _hypotheses(x: np.ndarray, normal: np.ndarray, offset: float) -> tuple[np.ndarray, np.ndarray]:
+    """Initial (R, t) (H, 3, 3), (H, 3) for every facing within the symmetry plane: nose on the reference nose.
+
+    The in-plane start direction is the principal axis most in the plane (its sign does not matter:
+    the angles step by a divisor of 180 degrees), so the set of starts moves with the mesh."""
+    rots, trans = [], []
+    near = np.abs(x @ normal - offset) <= 0.01
+    profile = x[near] if near.sum() >= 5 else x
+    _, axes = np.linalg.eigh(x.T @ x)
+    for sign in (1.0, -1.0):
+        ex = sign * normal
+        a0 = axes[:, int(np.argmin(np.abs(axes.T @ ex)))]
+        e1 = a0 - (a0 @ ex) * ex
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(ex, e1)
+        for a in np.arange(_ANGLES) * (2 * np.pi / _ANGLES):
+            up = np.cos(a) * e1 + np.sin(a) * e2
+            fwd = np.cross(ex, up)
+            r = np.stack([ex, up, fwd])  # rows: where the training x, y, z axes point in the input
+            nose = profile[np.argmax(profile @ fwd)]
+            rots.append(r)
+            trans.append(FACE_POINTS_M[_NOSE] - r @ nose)
+    return np.array(rots), np.array(trans)
+
+
+def _match(gx: np.ndarray, gn: np.ndarray, x: np.ndarray, xn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest surface point to each reference point, position and normal together (see _NORMAL_W)."""
+    shape = gx.shape[:-1]
+    aug_g = np.concatenate([gx, _NORMAL_W * gn], axis=-1).reshape(-1, 6)
+    i, _ = _nearest(aug_g, np.concatenate([x, _NORMAL_W * xn], axis=1), np.float32 if gx.ndim == 3 else np.float64)
+    i = i.reshape(shape)
+    return i, np.linalg.norm(x[i] - gx, axis=-1)
+
+
+def _icp_batch(x: np.ndarray, xn: np.ndarray, rots: np.ndarray, trans: np.ndarray, scales: np.ndarray, iters: int,
+               with_scale: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Refine (s, R, t) so that s R x + t puts the surface points x (unit normals xn) on FACE_POINTS_M."""
+    g = FACE_POINTS_M
+    for _ in range(iters):
+        # reference points in the input's frame: x = R^T (g - t) / s; their normals R^T n
+        gx = np.einsum("hji,hkj->hki", rots, g[None] - trans[:, None]) / scales[:, None, None]
+        gn = np.einsum("hji,kj->hki", rots, _FACE_NORMALS)
+        i, d = _match(gx, gn, x, xn)
+        q = x[i]  # (H, K, 3) matched surface points
+        w = (d <= np.quantile(d, 0.8, axis=1, keepdims=True)).astype(np.float64)
+        if with_scale:
+            s, r, t = _kabsch_batch(q, np.broadcast_to(g, q.shape), w, True)
+            scales = np.clip(s, 0.45, 2.2)
+            t = t + (s - scales)[:, None] * np.einsum("hij,hj->hi", r, (w[..., None] * q).sum(1) / w.sum(1, keepdims=True))
+        else:  # rigid: fit R, t to the points at their fixed scale
+            _, r, t = _kabsch_batch(q * scales[:, None, None], np.broadcast_to(g, q.shape), w, False)
+        rots, trans = r, t
+    gx = np.einsum("hji,hkj->hki", rots, g[None] - trans[:, None]) / scales[:, None, None]
+    gn = np.einsum("hji,kj->hki", rots, _FACE_NORMALS)
+    i, d = _match(gx, gn, x, xn)
+    bad = 1.0 - np.einsum("hki,hki->hk", xn[i], gn)  # 0 when the normals agree, 2 when opposite
+    score = _trimmed_mean(d * scales[:, None] + _NORMAL_W * bad, 0.8)
+    return scales, rots, trans, score
+
+
+def _refine_point_to_plane(p: np.ndarray, nrm: np.ndarray, r: np.ndarray, t: np.ndarray,
+                           iters: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rigid ICP, FACE_POINTS_M onto the dense surface p (metres, unit normals nrm); returns R, t, distances."""
+    g = FACE_POINTS_M
+    d = np.zeros(len(g))
+    for _ in range(iters):
+        gx = (g - t) @ r  # R^T (g - t)
+        i, d = _match(gx, _FACE_NORMALS @ r, p, nrm)
+        q, m = p[i] @ r.T + t, nrm[i] @ r.T  # matched points and normals in the training space
+        keep = d <= max(np.quantile(d, 0.8), 1e-9)
+        res = ((q - g) * m).sum(1)[keep]
+        a = np.concatenate([np.cross(q[keep], m[keep]), m[keep]], axis=1)
+        step = np.linalg.lstsq(a, -res, rcond=None)[0]
+        w, tau = step[:3], step[3:]
+        angle = np.linalg.norm(w)
+        if angle > 1e-12:
+            k = w / angle
+            kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+            dr = np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
+        else:
+            dr = np.eye(3)
+        r, t = dr @ r, dr @ t + tau
+        if angle < 1e-6 and np.linalg.norm(tau) < 1e-7:
+            break
+    gx = (g - t) @ r
+    i, d = _match(gx, _FACE_NORMALS @ r, p, nrm)
+    q, m = p[i] @ r.T + t, nrm[i] @ r.T
+    return r, t, np.abs(((q - g) * m).sum(1))
+
+
 def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | None = None) -> HeadFit:
     """Estimate mesh -> training space; AlignmentError (saying how to align by hand) when unsure."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(triangles, dtype=np.int64)
-    w = vertex_areas(v, f)
+    areas, normals = _face_geometry(v, f)
     if weights is not None:
-        w = w * (np.asarray(weights, dtype=np.float64) > 0)
-    if not w.sum() > 0:
-        raise AlignmentError(f"the mesh has no surface area to fit a head to; {_HAND_ALIGN}")
-    c = (w[:, None] * v).sum(0) / w.sum()
-    rms = float(np.sqrt((w * ((v - c) ** 2).sum(1)).sum() / w.sum()))
-    scale, unit = snap_scale(_HEAD_RMS_M / rms, rel_tol=0.6)
-    warnings = [] if unit else [f"the mesh's unit is not a standard one; scaled by {scale:.4g} from its size"]
-    transform = Similarity.from_parts(scale, np.eye(3), -scale * c + np.array([0.0, -0.01, -0.03]))
-    confidence = 0.5
+        areas = areas * (np.asarray(weights, dtype=np.float64).reshape(-1) > 0)
+    idx = np.flatnonzero(areas > 0)
+    if len(idx) < 50:
+        raise AlignmentError(f"the mesh has too little surface ({len(idx)} vertices in faces) to fit a head; {_HAND_ALIGN}")
+    rng = np.random.default_rng(20240601)
+    if len(idx) > 200_000:  # sampling by index never looks at coordinates: equivariant
+        idx = np.sort(rng.choice(idx, 200_000, replace=False))
+    a = areas[idx]
+    c = (a[:, None] * v[idx]).sum(0) / a.sum()
+    rms = float(np.sqrt((a * ((v[idx] - c) ** 2).sum(1)).sum() / a.sum()))
+    if not rms > 0:
+        raise AlignmentError(f"the mesh has no extent to fit a head to; {_HAND_ALIGN}")
+    s0 = _HEAD_RMS_M / rms
+    unit_normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    if (a * np.einsum("ij,ij->i", v[idx] - c, unit_normals[idx])).sum() < 0:
+        unit_normals = -unit_normals  # faces wound inwards: the fit needs outward normals
+
+    def sample(n: int) -> np.ndarray:
+        return idx[rng.choice(len(idx), min(n, len(idx)), replace=False, p=a / a.sum())]  # random order: any prefix is a fair sample
+
+    sym = (v[sample(_N_SYM)] - c) * s0
+    planes = _symmetry_planes(sym)
+    planes = [pl for pl in planes if pl[0] <= 1.5 * planes[0][0]]  # a clearly worse plane is no head's
+    fit_idx = sample(_N_FIT)
+    fit_pts, fit_nrm = (v[fit_idx] - c) * s0, unit_normals[fit_idx]
+    hyps = [_hypotheses(fit_pts, n, off) for _, n, off in planes]
+    plane_of = np.repeat(np.arange(len(planes)), [len(h[0]) for h in hyps])
+    rots, trans = np.concatenate([h[0] for h in hyps]), np.concatenate([h[1] for h in hyps])
+    # the coarse scale is off by up to ~1.5x (a face-only mask, a head with shoulders): start from three
+    scales = np.repeat(_START_SCALES, len(rots))
+    rots, trans = np.tile(rots, (len(_START_SCALES), 1, 1)), np.tile(trans, (len(_START_SCALES), 1))
+    nose = FACE_POINTS_M[_NOSE]
+    trans = nose + (trans - nose) * scales[:, None]  # scale about the reference nose
+    plane_of = np.tile(plane_of, len(_START_SCALES))
+    # sparse points rank the starts only roughly (the true pose of FLAME came 9th of 288): keep many
+    scales, rots, trans, score = _icp_batch(fit_pts[:1000], fit_nrm[:1000], rots, trans, scales, 5, True)
+    top = np.argsort(score)[:16]
+    sym_res = planes[int(plane_of[top[0]])][0]
+    scales, rots, trans, score = _icp_batch(fit_pts, fit_nrm, rots[top], trans[top], scales[top], 10, True)
+    keep = np.argsort(score)[:4]
+    scales, rots, trans, score = scales[keep], rots[keep], trans[keep], score[keep]
+    free_best = int(np.argmin(score))
+    free_score = float(score[free_best])
+    # the unit: rigid fits at each real unit's scale near the coarse one compete on the same points (the
+    # free scale above is loose: 35 points on one side of the head pin it to only ~+-30 %)
+    units = np.array([u for u in UNITS_M.values() if abs(np.log(u / s0)) <= np.log(2.5)])
+    warnings: list[str] = []
+    if len(units):
+        k = len(scales)
+        rel = np.repeat(units / s0, k)
+        nose = FACE_POINTS_M[_NOSE]
+        t_u = nose + (np.tile(trans, (len(units), 1)) - nose) * (rel / np.tile(scales, len(units)))[:, None]
+        u_scales, u_rots, u_trans, u_score = _icp_batch(fit_pts, fit_nrm, np.tile(rots, (len(units), 1, 1)), t_u, rel, 15, False)
+        b = int(np.argmin(u_score))
+    if len(units) and u_score[b] <= 1.5 * free_score:
+        order = np.argsort(u_score)
+        cands = [(float(units[j // k]), u_rots[j], u_trans[j]) for j in order]
+    else:
+        cands = [(float(scales[j] * s0), rots[j], trans[j]) for j in np.argsort(score)]
+        warnings.append(f"the mesh's size fits no standard unit (m, cm, mm, inch, ...): scaled by {cands[0][0]:.4g} "
+                        "from its shape, so the head's size is a guess; check it with Show Alignment")
+    # the best few distinct orientations are refined on the dense face; the smallest residual wins
+    distinct: list[tuple[float, np.ndarray, np.ndarray]] = []
+    for cand in cands:
+        if all(np.trace(cand[1] @ other[1].T) < 1 + 2 * np.cos(np.radians(20)) for other in distinct):
+            distinct.append(cand)
+        if len(distinct) == 3:
+            break
+    results = [_refine(v, unit_normals, idx, c, cand) for cand in distinct]
+    scale, r, t, dist, depth = min(results, key=lambda res: float(np.median(res[3]) + np.median(res[4])))
+    transform = Similarity.from_parts(scale, r, t)
+    moved = np.linalg.norm(FACE_POINTS_M @ (scale * r).T + t - FACE_POINTS_M, axis=1).max()
+    if scale == 1.0 and moved <= IDENTITY_TOL_M:
+        transform = Similarity.identity()
+    confidence = _confidence(dist, depth, sym_res / s0 * scale)
     if confidence < CONFIDENCE_THRESHOLD:
-        raise AlignmentError(f"cannot place the mesh as a head (confidence {confidence:.2f}); {_HAND_ALIGN}")
+        raise AlignmentError(
+            f"cannot place the mesh as a head: confidence {confidence:.2f} is below {CONFIDENCE_THRESHOLD} "
+            f"(face fit residual {min(float(np.median(dist)) * 1000, 999.0):.3g} mm); {_HAND_ALIGN}"
+        )
     return HeadFit(transform, confidence, tuple(warnings))
+
+
+def _refine(v: np.ndarray, normals: np.ndarray, idx: np.ndarray, c: np.ndarray,
+            cand: tuple[float, np.ndarray, np.ndarray]) -> tuple:
+    """Rigid point-to-plane refinement of one candidate on the dense face: (scale, R, t, residuals)."""
+    scale, r, t0 = cand
+    # input v -> training: (scale / s0) R ((v - c) s0) + t0  =  scale R v + (t0 - scale R c)
+    t = t0 - scale * (r @ c)
+    placed = scale * v[idx] @ r.T + t
+    face = idx[(np.abs(placed[:, 0]) < 0.12) & (placed[:, 1] > -0.14) & (placed[:, 1] < 0.12)
+               & (placed[:, 2] > -0.03)]
+    if len(face) < 20:
+        face = idx
+    if len(face) > _N_DENSE:
+        face = np.sort(np.random.default_rng(7).choice(face, _N_DENSE, replace=False))
+    nrm = normals[face]
+    r, t, dist = _refine_point_to_plane(scale * v[face], nrm, r, t)
+    depth = _depth_residuals(scale * v[face] @ r.T + t)
+    return scale, r, t, dist, depth
+
+
+def _reference_depth(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """z of the reference face at (x, y), interpolated between FACE_POINTS_M's columns (linear in y, then x)."""
+    g = FACE_POINTS_M
+    cols = np.unique(g[:, 0])
+    per_col = np.stack([np.interp(y, g[g[:, 0] == cx, 1], g[g[:, 0] == cx, 2]) for cx in cols], axis=1)
+    j = np.clip(np.searchsorted(cols, x) - 1, 0, len(cols) - 2)
+    w = np.clip((x - cols[j]) / (cols[j + 1] - cols[j]), 0.0, 1.0)
+    rows = np.arange(len(x))
+    return (1 - w) * per_col[rows, j] + w * per_col[rows, j + 1]
+
+
+_CELL_M = 0.01
+_CELLS_X = np.arange(-0.045, 0.0451, _CELL_M)
+_CELLS_Y = np.arange(-0.085, 0.0651, _CELL_M)
+
+
+def _depth_residuals(p: np.ndarray) -> np.ndarray:
+    """Per 1 cm cell of the face's front view: |front-most z of the surface - the reference's z| (m).
+
+    The other direction of the fit: the reference points only ask whether *they* lie on the surface;
+    this asks whether the surface's front lies on the reference, which tells a face from one upside
+    down (its front does not match where eyes and mouth should be) and from non-heads. Empty cells
+    count as 2 cm."""
+    ix = np.floor((p[:, 0] - _CELLS_X[0] + _CELL_M / 2) / _CELL_M).astype(np.int64)
+    iy = np.floor((p[:, 1] - _CELLS_Y[0] + _CELL_M / 2) / _CELL_M).astype(np.int64)
+    ok = (ix >= 0) & (ix < len(_CELLS_X)) & (iy >= 0) & (iy < len(_CELLS_Y))
+    front = np.full(len(_CELLS_X) * len(_CELLS_Y), -np.inf)
+    np.maximum.at(front, ix[ok] * len(_CELLS_Y) + iy[ok], p[ok, 2])
+    cx, cy = np.meshgrid(_CELLS_X, _CELLS_Y, indexing="ij")
+    ref = _reference_depth(cx.ravel(), cy.ravel())
+    return np.where(np.isfinite(front), np.abs(front - ref), 0.02)
+
+
+def _reference_normals() -> np.ndarray:
+    """Unit normals of the reference face at FACE_POINTS_M, from its depth's finite differences."""
+    g, h = FACE_POINTS_M, 0.002
+    dzdx = (_reference_depth(g[:, 0] + h, g[:, 1]) - _reference_depth(g[:, 0] - h, g[:, 1])) / (2 * h)
+    dzdy = (_reference_depth(g[:, 0], g[:, 1] + h) - _reference_depth(g[:, 0], g[:, 1] - h)) / (2 * h)
+    n = np.stack([-dzdx, -dzdy, np.ones(len(g))], axis=1)
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+_FACE_NORMALS = _reference_normals()
+
+
+def _confidence(dist: np.ndarray, depth: np.ndarray, symmetry_residual: float) -> float:
+    """In [0, 1]: how well the reference points lie on the surface, the surface's front on the reference
+    face, and the mirror image on the mesh (medians, metres; scales set from the training heads vs.
+    spheres, boxes, tori, cylinders and a hand: docs/alignment.md)."""
+    fit = np.exp(-((np.median(dist) / 0.004) ** 2))
+    front = np.exp(-((np.median(depth) / 0.010) ** 2))
+    sym = np.exp(-((symmetry_residual / 0.010) ** 2))
+    return float(np.clip(fit * front * (0.5 + 0.5 * sym), 0.0, 1.0))
