@@ -91,15 +91,20 @@ def _plain(dt: np.dtype) -> bool:
     return dt.kind in _PLAIN_KINDS and dt.fields is None and dt.subdtype is None and not dt.hasobject
 
 
+def _named_dtype(spec: object) -> np.dtype | None:
+    """The dtype a string/bytes code names ('f8', b'b', '<U2'); None for anything else."""
+    if not isinstance(spec, (str, bytes)):
+        return None
+    try:
+        return np.dtype(spec)
+    except (TypeError, ValueError):
+        return None
+
+
 def _plain_dtype(spec: object, align: object = False, copy: object = False) -> np.dtype:
     """Stand-in for `numpy.dtype` in a pickle (it pickles as ``numpy.dtype('f8', False, True)``):
     only a plain dtype (numbers, fixed-width strings) named by a string."""
-    dt = None
-    if isinstance(spec, str):
-        try:
-            dt = np.dtype(spec)
-        except TypeError:
-            pass
+    dt = _named_dtype(spec) if isinstance(spec, str) else None
     if dt is None or not _plain(dt):
         what = "an array of Python objects, whose elements pickle would rebuild" if dt is not None and dt.hasobject \
             else "not a plain number or string dtype"
@@ -114,7 +119,8 @@ _NP_SCALAR = np.float64(0).__reduce__()[0]
 def _ndarray_reconstruct(cls: object, shape: object, typecode: object) -> np.ndarray:
     """Stand-in for `numpy.core.multiarray._reconstruct`: an empty plain `numpy.ndarray`, whose
     contents the pickle then sets from bytes (its dtype comes through `_plain_dtype`)."""
-    if cls is not np.ndarray or not isinstance(typecode, (bytes, str)) or not _plain(np.dtype(typecode)):
+    dt = _named_dtype(typecode)
+    if cls is not np.ndarray or dt is None or not _plain(dt):
         raise _Refused(f"numpy.core.multiarray._reconstruct({cls!r}, {typecode!r}) (only a plain "
                        "numpy.ndarray of numbers or strings is allowed)")
     return _NP_RECONSTRUCT(np.ndarray, shape, typecode)

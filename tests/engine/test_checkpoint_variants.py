@@ -25,7 +25,8 @@ import numpy as np
 import pytest
 import torch
 
-from scantalk_addon.checkpoint import _benign_globals, load_checkpoint, read_checkpoint
+from scantalk_addon.checkpoint import (_benign_globals, _ndarray_reconstruct, _plain_dtype, _plain_scalar, _Refused,
+                                       load_checkpoint, read_checkpoint)
 from scantalk_addon.checkpoint_report import inspect_checkpoint
 from scantalk_addon.errors import CheckpointError
 
@@ -402,3 +403,26 @@ def test_pickle_module_helper_writes_what_torch_reads(tmp_path) -> None:
     raw = io.BytesIO()
     _pickle_module().Pickler(raw, protocol=2).dump(_Raw(_call(_global("builtins", "len"), _text("abc"))))
     assert pickle.loads(raw.getvalue()) == 3  # the exploit opcodes really call the global
+
+
+@pytest.mark.parametrize("call", [
+    lambda: _ndarray_reconstruct(np.matrix, (0,), b"b"),  # a subclass: its own __setstate__
+    lambda: _ndarray_reconstruct(np.ndarray, (0,), b"O"),  # empty object array, filled by BUILD
+    lambda: _ndarray_reconstruct(np.ndarray, (0,), 42),
+    lambda: _plain_dtype("O8", False, True),
+    lambda: _plain_dtype([("a", "f4")], False, True),  # structured: only names are accepted
+    lambda: _plain_dtype(np.float64, False, True),  # a type object: only names are accepted
+    lambda: _plain_scalar(np.dtype("O"), b"\0" * 8),
+    lambda: _plain_scalar(np.dtype("f8"), [1.0]),
+], ids=["matrix", "object-typecode", "int-typecode", "object-dtype", "structured", "type", "object-scalar",
+        "list-data"])
+def test_numpy_stand_ins_refuse_anything_but_plain_data(call) -> None:
+    with pytest.raises(_Refused):
+        call()
+
+
+def test_numpy_stand_ins_build_what_numpy_would() -> None:
+    assert _plain_dtype("<f4", False, True) == np.dtype("<f4")
+    assert _plain_scalar(np.dtype("<i8"), np.int64(199).tobytes()) == 199
+    arr = _ndarray_reconstruct(np.ndarray, (0,), b"b")
+    assert type(arr) is np.ndarray and arr.dtype == np.int8
