@@ -4,9 +4,9 @@
 import bpy
 
 from ..scantalk_addon import jobs
-from . import alignment, animate, mouth, request, results
+from . import alignment, animate, checkpoint, mouth, request, results
 
-CLASSES = animate.CLASSES + alignment.CLASSES + mouth.CLASSES
+CLASSES = animate.CLASSES + alignment.CLASSES + mouth.CLASSES + checkpoint.CLASSES
 
 
 def register() -> None:
@@ -24,4 +24,4 @@ def unregister() -> None:
         bpy.utils.unregister_class(cls)
 
 
-__all__ = ["alignment", "animate", "mouth", "request", "results", "register", "unregister"]
+__all__ = ["alignment", "animate", "checkpoint", "mouth", "request", "results", "register", "unregister"]

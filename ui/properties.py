@@ -62,7 +62,9 @@ class ScanTalkPreferences(bpy.types.AddonPreferences):
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
-        layout.prop(self, "checkpoint_path")
+        row = layout.row(align=True)
+        row.prop(self, "checkpoint_path")
+        row.operator("scantalk.check_checkpoint", text="Check", icon="VIEWZOOM")
         col = layout.column(align=True)
         col.label(text="Official weights (CC BY-NC 4.0): the authors' Google Drive, linked from", icon="INFO")
         col.label(text=f"{WEIGHTS_URL}  -  file {OFFICIAL_CHECKPOINT_NAMES[0]}")

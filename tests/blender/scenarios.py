@@ -843,4 +843,33 @@ def _not_a_head(p: dict) -> dict:
     return msgs
 
 
+def s_check_checkpoint(p: dict) -> dict:
+    """The preferences' Check button: the engine's inspect-checkpoint report from a child process;
+    a hostile file is refused there and its code never runs; torch never loads into Blender."""
+    prefs = bpy.context.preferences.addons[ADDON].preferences
+    log: list = []
+
+    class _Drawn:  # the preferences with a recording layout
+        layout = FakeLayout(log)
+
+        def __getattr__(self, name):
+            return getattr(prefs, name)
+
+    type(prefs).draw(_Drawn(), bpy.context)
+    assert ("operator", "scantalk.check_checkpoint") in log, log
+    prefs.checkpoint_path = ""
+    disabled = not bpy.ops.scantalk.check_checkpoint.poll()
+    out = {"disabled_without_checkpoint": disabled}
+    prefs.checkpoint_path = p["checkpoint"]
+    out["ok"] = sorted(bpy.ops.scantalk.check_checkpoint())
+    msgs = {}
+    prefs.checkpoint_path = p["hostile"]
+    msgs["hostile"] = expect_refusal(lambda: bpy.ops.scantalk.check_checkpoint(), "refused to load")
+    prefs.checkpoint_path = p["no_weights"]
+    msgs["no_weights"] = expect_refusal(lambda: bpy.ops.scantalk.check_checkpoint(), "no weights found")
+    prefs.checkpoint_path = ""
+    assert "torch" not in sys.modules, "torch was imported into Blender's process"
+    return {**out, "messages": msgs, "marker_exists": Path(p["marker"]).exists()}
+
+
 SCENARIOS = {name[2:]: fn for name, fn in globals().items() if name.startswith("s_")}
