@@ -49,57 +49,57 @@ IDENTITY_TOL_M = 0.025
 #: tools/measure_face_points.py as the mean over the FLAME sample, a VOCASET identity and a BIWI
 #: mask (left and right averaged). Numbers, not a mesh: nothing else of FLAME ships.
 FACE_POINTS_M: np.ndarray = np.array([
-    [+0.000, -0.090, +0.0502],
-    [+0.000, -0.085, +0.0538],
-    [+0.000, -0.080, +0.0553],
-    [+0.000, -0.075, +0.0553],
-    [+0.000, -0.070, +0.0542],
-    [+0.000, -0.065, +0.0538],
-    [+0.000, -0.060, +0.0555],
-    [+0.000, -0.055, +0.0574],
-    [+0.000, -0.050, +0.0581],
+    [+0.000, -0.090, +0.0503],
+    [+0.000, -0.085, +0.0540],
+    [+0.000, -0.080, +0.0556],
+    [+0.000, -0.075, +0.0557],
+    [+0.000, -0.070, +0.0548],
+    [+0.000, -0.065, +0.0545],
+    [+0.000, -0.060, +0.0560],
+    [+0.000, -0.055, +0.0573],
+    [+0.000, -0.050, +0.0578],
     [+0.000, -0.045, +0.0589],
     [+0.000, -0.040, +0.0615],
     [+0.000, -0.035, +0.0615],
-    [+0.000, -0.030, +0.0603],
-    [+0.000, -0.025, +0.0608],
-    [+0.000, -0.020, +0.0638],
-    [+0.000, -0.015, +0.0726],
-    [+0.000, -0.010, +0.0759],
+    [+0.000, -0.030, +0.0604],
+    [+0.000, -0.025, +0.0609],
+    [+0.000, -0.020, +0.0642],
+    [+0.000, -0.015, +0.0737],
+    [+0.000, -0.010, +0.0765],
     [+0.000, -0.005, +0.0760],
-    [+0.000, +0.000, +0.0737],
-    [+0.000, +0.005, +0.0702],
-    [+0.000, +0.010, +0.0658],
-    [+0.000, +0.015, +0.0609],
+    [+0.000, +0.000, +0.0731],
+    [+0.000, +0.005, +0.0692],
+    [+0.000, +0.010, +0.0648],
+    [+0.000, +0.015, +0.0605],
     [+0.000, +0.020, +0.0566],
-    [+0.000, +0.025, +0.0521],
-    [+0.000, +0.030, +0.0487],
-    [+0.000, +0.035, +0.0479],
-    [+0.000, +0.040, +0.0481],
-    [+0.000, +0.045, +0.0481],
-    [+0.000, +0.050, +0.0474],
-    [+0.000, +0.055, +0.0461],
-    [+0.000, +0.060, +0.0445],
-    [+0.000, +0.065, +0.0426],
-    [+0.000, +0.070, +0.0406],
+    [+0.000, +0.025, +0.0526],
+    [+0.000, +0.030, +0.0496],
+    [+0.000, +0.035, +0.0493],
+    [+0.000, +0.040, +0.0498],
+    [+0.000, +0.045, +0.0498],
+    [+0.000, +0.050, +0.0491],
+    [+0.000, +0.055, +0.0478],
+    [+0.000, +0.060, +0.0460],
+    [+0.000, +0.065, +0.0441],
+    [+0.000, +0.070, +0.0422],
     [-0.030, -0.060, +0.0428],
-    [-0.030, -0.040, +0.0465],
-    [-0.030, -0.020, +0.0471],
-    [-0.030, +0.000, +0.0409],
-    [-0.030, +0.020, +0.0369],
-    [-0.030, +0.060, +0.0382],
+    [-0.030, -0.040, +0.0464],
+    [-0.030, -0.020, +0.0473],
+    [-0.030, +0.000, +0.0412],
+    [-0.030, +0.020, +0.0372],
+    [-0.030, +0.060, +0.0393],
     [+0.030, -0.060, +0.0428],
-    [+0.030, -0.040, +0.0465],
-    [+0.030, -0.020, +0.0471],
-    [+0.030, +0.000, +0.0409],
-    [+0.030, +0.020, +0.0369],
-    [+0.030, +0.060, +0.0382],
-    [-0.055, -0.040, +0.0279],
-    [-0.055, +0.000, +0.0276],
-    [-0.055, +0.040, +0.0217],
-    [+0.055, -0.040, +0.0279],
-    [+0.055, +0.000, +0.0276],
-    [+0.055, +0.040, +0.0217],
+    [+0.030, -0.040, +0.0464],
+    [+0.030, -0.020, +0.0473],
+    [+0.030, +0.000, +0.0412],
+    [+0.030, +0.020, +0.0372],
+    [+0.030, +0.060, +0.0393],
+    [-0.055, -0.040, +0.0264],
+    [-0.055, +0.000, +0.0269],
+    [-0.055, +0.040, +0.0207],
+    [+0.055, -0.040, +0.0264],
+    [+0.055, +0.000, +0.0269],
+    [+0.055, +0.040, +0.0207],
 ], dtype=np.float64)
 
 #: the nose tip among FACE_POINTS_M (the profile's most forward point)
@@ -108,6 +108,7 @@ _NOSE = int(np.argmax(FACE_POINTS_M[:, 2]))
 #: weight of a normal mismatch in the nearest-point search, metres per unit of normal difference: a
 #: point on the back of the head (normal opposite to the face's) is 4 cm "further" than its position says
 _NORMAL_W = 0.02
+_REFINE_NORMAL_W = 0.002  # near the answer: only keep the far side of a thin lip or ear out
 
 _HAND_ALIGN = (
     "align it by hand: in Blender choose the 'EMPTY' alignment and place the Empty on the head "
@@ -117,7 +118,7 @@ _HAND_ALIGN = (
 
 _N_SYM = 800  # points for the symmetry plane
 _N_FIT = 3000  # points for the hypothesis ICP
-_N_DENSE = 30000  # points near the face for the final refinement
+_N_DENSE = 30000  # vertices near the face for the final refinement
 _ANGLES = 16  # in-plane orientations tried per normal sign
 _START_SCALES = np.array([0.7, 1.0, 1.4])  # times the coarse scale from the RMS radius
 
@@ -285,11 +286,12 @@ def _hypotheses(x: np.ndarray, normal: np.ndarray, offset: float) -> tuple[np.nd
     return np.array(rots), np.array(trans)
 
 
-def _match(gx: np.ndarray, gn: np.ndarray, x: np.ndarray, xn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _match(gx: np.ndarray, gn: np.ndarray, x: np.ndarray, xn: np.ndarray,
+           weight: float = _NORMAL_W) -> tuple[np.ndarray, np.ndarray]:
     """Nearest surface point to each reference point, position and normal together (see _NORMAL_W)."""
     shape = gx.shape[:-1]
-    aug_g = np.concatenate([gx, _NORMAL_W * gn], axis=-1).reshape(-1, 6)
-    i, _ = _nearest(aug_g, np.concatenate([x, _NORMAL_W * xn], axis=1), np.float32 if gx.ndim == 3 else np.float64)
+    aug_g = np.concatenate([gx, weight * gn], axis=-1).reshape(-1, 6)
+    i, _ = _nearest(aug_g, np.concatenate([x, weight * xn], axis=1), np.float32 if gx.ndim == 3 else np.float64)
     i = i.reshape(shape)
     return i, np.linalg.norm(x[i] - gx, axis=-1)
 
@@ -327,9 +329,10 @@ def _refine_point_to_plane(p: np.ndarray, nrm: np.ndarray, r: np.ndarray, t: np.
     d = np.zeros(len(g))
     for _ in range(iters):
         gx = (g - t) @ r  # R^T (g - t)
-        i, d = _match(gx, _FACE_NORMALS @ r, p, nrm)
+        i, d = _match(gx, _FACE_NORMALS @ r, p, nrm, _REFINE_NORMAL_W)
         q, m = p[i] @ r.T + t, nrm[i] @ r.T  # matched points and normals in the training space
-        keep = d <= max(np.quantile(d, 0.8), 1e-9)
+        keep = np.isfinite(d)  # no trimming: measured best on the training heads (trimming 20 % or 40 %, or
+        # beyond 3 medians, let the fit lean on the face's most typical parts and tilt the rest by 2-6 degrees)
         res = ((q - g) * m).sum(1)[keep]
         a = np.concatenate([np.cross(q[keep], m[keep]), m[keep]], axis=1)
         step = np.linalg.lstsq(a, -res, rcond=None)[0]
@@ -345,7 +348,7 @@ def _refine_point_to_plane(p: np.ndarray, nrm: np.ndarray, r: np.ndarray, t: np.
         if angle < 1e-6 and np.linalg.norm(tau) < 1e-7:
             break
     gx = (g - t) @ r
-    i, d = _match(gx, _FACE_NORMALS @ r, p, nrm)
+    i, d = _match(gx, _FACE_NORMALS @ r, p, nrm, _REFINE_NORMAL_W)
     q, m = p[i] @ r.T + t, nrm[i] @ r.T
     return r, t, np.abs(((q - g) * m).sum(1))
 
@@ -370,8 +373,8 @@ def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | 
         raise AlignmentError(f"the mesh has no extent to fit a head to; {_HAND_ALIGN}")
     s0 = _HEAD_RMS_M / rms
     unit_normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
-    if (a * np.einsum("ij,ij->i", v[idx] - c, unit_normals[idx])).sum() < 0:
-        unit_normals = -unit_normals  # faces wound inwards: the fit needs outward normals
+    if (a * np.einsum("ij,ij->i", v[idx] - c, unit_normals[idx])).sum() < 0:  # wound inwards: flip to outward
+        unit_normals = -unit_normals
 
     def sample(n: int) -> np.ndarray:
         return idx[rng.choice(len(idx), min(n, len(idx)), replace=False, p=a / a.sum())]  # random order: any prefix is a fair sample
@@ -441,7 +444,10 @@ def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | 
 
 def _refine(v: np.ndarray, normals: np.ndarray, idx: np.ndarray, c: np.ndarray,
             cand: tuple[float, np.ndarray, np.ndarray]) -> tuple:
-    """Rigid point-to-plane refinement of one candidate on the dense face: (scale, R, t, residuals)."""
+    """Rigid point-to-plane refinement of one candidate on the face's vertices: (scale, R, t, residuals, depth).
+
+    (Points sampled uniformly on the triangles instead were tried: 1.3 mm worse on FLAME, whose
+    vertices are densest on the face, and no help on the coarse decimated-max bust.)"""
     scale, r, t0 = cand
     # input v -> training: (scale / s0) R ((v - c) s0) + t0  =  scale R v + (t0 - scale R c)
     t = t0 - scale * (r @ c)
@@ -452,8 +458,7 @@ def _refine(v: np.ndarray, normals: np.ndarray, idx: np.ndarray, c: np.ndarray,
         face = idx
     if len(face) > _N_DENSE:
         face = np.sort(np.random.default_rng(7).choice(face, _N_DENSE, replace=False))
-    nrm = normals[face]
-    r, t, dist = _refine_point_to_plane(scale * v[face], nrm, r, t)
+    r, t, dist = _refine_point_to_plane(scale * v[face], normals[face], r, t)
     depth = _depth_residuals(scale * v[face] @ r.T + t)
     return scale, r, t, dist, depth
 

@@ -24,7 +24,10 @@ from scantalk_addon.meshio import load_mesh  # noqa: E402
 SHARED = Path(os.environ.get("SCANTALK_SHARED_DIR", REPO.parent / "shared"))
 #: heads placed alike in the training space (Multiface sits ~2 cm higher, thanos ~1.5 cm further forward:
 #: averaging them in would bias the fit of the others; bench/bench_alignment.py reports all of them)
-HEADS = ["oracle/FLAME_sample.ply", "testdata/vocaset_FaceTalk_170725_00137_TA.ply", "testdata/biwi_F1.obj"]
+HEADS = {"oracle/FLAME_sample.ply": 1.0, "testdata/vocaset_FaceTalk_170725_00137_TA.ply": 1.0,
+         "testdata/biwi_F1.obj": 0.5}
+#: BIWI counts half: its mask is tilted ~5 degrees against the two FLAME-topology heads (VOCASET's own
+#: space), which the default style and the reference outputs use
 
 GRID = ([(0.0, y) for y in np.arange(-0.09, 0.0701, 0.005)]
         + [(sx * 0.03, y) for sx in (-1, 1) for y in (-0.06, -0.04, -0.02, 0.0, 0.02, 0.06)]  # 0.04: eye sockets
@@ -54,9 +57,10 @@ def main() -> None:
         rows.append([front_z(m.vertices, m.triangles, x, y) for x, y in GRID])
     z = np.array(rows)
     print("# per head, mm from the mean:")
-    for name, r in zip(HEADS, z):
+    for name, r in zip(HEADS, z):  # (unweighted mean here: only a spread indicator)
         print(f"#   {name}: mean |dz| {np.nanmean(np.abs(r - np.nanmean(z, 0))) * 1000:.1f} mm")
-    mean = np.nanmean(z, axis=0)
+    w = np.array(list(HEADS.values()))[:, None] * np.isfinite(z)
+    mean = np.nansum(z * w, axis=0) / w.sum(axis=0)
     mirror = [GRID.index((-x, y)) if x else i for i, (x, y) in enumerate(GRID)]
     mean = 0.5 * (mean + mean[mirror])  # a face is symmetric: average each left point with its right twin
     print("FACE_POINTS_M = np.array([")
