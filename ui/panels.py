@@ -51,7 +51,9 @@ class SCANTALK_PT_animate(bpy.types.Panel):
                 text = "Closed mouth: the lips have no opening, so the mouth cannot open. Cut a slit along the lip line"
                 for i, line in enumerate(_wrap(text, 40)):
                     box.label(text=line, icon="ERROR" if i == 0 else "NONE")
-                box.operator("scantalk.select_lip_line", icon="RESTRICT_SELECT_OFF")
+                row = box.row(align=True)
+                row.operator("scantalk.select_lip_line", icon="RESTRICT_SELECT_OFF")
+                row.operator("scantalk.cut_lip_slit", icon="MOD_EDGESPLIT")
 
             problem = results.cache_mismatch(ob)
             if problem:

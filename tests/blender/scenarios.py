@@ -276,9 +276,30 @@ def _lip_line_button(ob) -> None:
     ob.data.vertices.foreach_get("select", sel)
     assert np.flatnonzero(sel).tolist() == lips
     ob.scantalk.lip_line = json.dumps({"vertices": len(ob.data.vertices) + 1, "indices": lips})  # mesh edited since
-    assert not bpy.ops.scantalk.select_lip_line.poll()
+    assert not bpy.ops.scantalk.select_lip_line.poll() and not bpy.ops.scantalk.cut_lip_slit.poll()
     assert ("operator", "scantalk.select_lip_line") not in draw_panel()
     ob.scantalk.lip_line = ""
+
+    # Cut Lip Slit on a closed "mouth": a 9 x 5 grid whose middle row is the lip line.
+    nx, ny = 9, 5
+    gv = np.array([[x * 0.01, y * 0.01, 0.0] for y in range(ny) for x in range(nx)])
+    quads = [(y * nx + x, y * nx + x + 1, (y + 1) * nx + x + 1) for y in range(ny - 1) for x in range(nx - 1)]
+    quads += [(y * nx + x, (y + 1) * nx + x + 1, (y + 1) * nx + x) for y in range(ny - 1) for x in range(nx - 1)]
+    grid = make_mesh_object("Lips", gv, np.array(quads))
+    activate(grid)
+    row = list(range(2 * nx + 1, 3 * nx - 1))  # the corners of the mouth are inside the grid
+    grid.scantalk.lip_line = json.dumps({"vertices": len(gv), "indices": row})
+    assert bpy.ops.scantalk.cut_lip_slit() == {"FINISHED"}
+    assert len(grid.data.vertices) == len(gv) + len(row) - 2  # the lip vertices split, the corners kept
+    import bmesh
+
+    bm = bmesh.new()
+    bm.from_mesh(grid.data)
+    boundary = sum(1 for e in bm.edges if e.is_boundary)
+    bm.free()
+    assert boundary == 2 * (nx - 1) + 2 * (ny - 1) + 2 * (len(row) - 1), boundary  # the rim, both lips of the slit
+    assert grid.scantalk.lip_line == "" and not bpy.ops.scantalk.select_lip_line.poll()
+    activate(ob)
 
 
 def s_registered(p: dict) -> dict:
@@ -804,6 +825,7 @@ def s_character(p: dict) -> dict:
 
     # Show Alignment: an Empty where AUTO put the training space; a second click updates it, not a new one.
     n_objects = len(bpy.data.objects)
+    ob.scantalk.vertex_group = "Head"  # Show Alignment fits what the panel's settings say
     assert bpy.ops.scantalk.show_alignment() == {"FINISHED"}
     shown = bpy.data.objects[ob.scantalk.alignment_empty]
     assert shown.type == "EMPTY" and len(bpy.data.objects) == n_objects + 1
@@ -820,9 +842,31 @@ def s_character(p: dict) -> dict:
     animate(p, audio_path=p["short_audio"], align="EMPTY", align_empty=shown.name, vertex_group="Head",
             output="MESH_CACHE")
     info["show_vs_auto_cm"] = max(float(np.abs(evaluated(ob, f) - a).max()) for f, a in zip((2, 6), auto_frames))
+    info["auto_vs_oracle_mm"] = _auto_on_moved_flame(p)
     assert "torch" not in sys.modules, "torch was imported into Blender's process"
     no_job_left()
     return info
+
+
+def _auto_on_moved_flame(p: dict) -> dict:
+    """FLAME in millimetres, Z up, turned 35 degrees and far from the origin, under AUTO: distances (mm)
+    of the vertices from the oracle moved the same way, mean and max over the vertices, worst checked frame."""
+    fv, ft = read_ply(p["flame_ply"])
+    c, s_ = np.cos(np.radians(35)), np.sin(np.radians(35))
+    turn = np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1.0]]) @ _rx90()
+    offset = np.array([400.0, -900.0, 1600.0])
+
+    def place(x):  # network space -> this mesh's millimetres
+        return 1000.0 * np.asarray(x, np.float64) @ turn.T + offset
+
+    ob = make_mesh_object("MovedFace", place(fv), ft)
+    activate(ob)
+    animate(p, align="AUTO", output="SHAPE_KEYS")
+    oracle = np.load(p["expected"])
+    dist = [np.linalg.norm(evaluated(ob, 1 + m).astype(np.float64) - place(oracle[m]), axis=1)
+            for m in (0, 30, 57, oracle.shape[0] - 1)]
+    return {"mean": max(float(d.mean()) for d in dist), "max": max(float(d.max()) for d in dist),
+            "confidence": json.loads(ob.scantalk.last_alignment)["confidence"]}
 
 
 def _not_a_head(p: dict) -> dict:
