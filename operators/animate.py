@@ -56,6 +56,8 @@ class Run:
                 "cache_dir": req.cache_dir,
                 "threads": req.threads,
             },
+            python=req.engine.executable if req.engine is not None else None,
+            isolated=req.engine is not None and req.engine.isolated,
             stderr_sink=_console,
         )
         self._last_printed = ("", -1)

@@ -17,6 +17,8 @@ import numpy as np
 
 from ..scantalk_addon import placement
 from ..scantalk_addon.errors import AlignmentError, AudioError, CheckpointError, MeshError, RegionError, ScanTalkError
+from .. import compat
+from ..scantalk_addon import enginepy
 from ..scantalk_addon.paths import find_checkpoint
 from ..scantalk_addon.region import check_strength, region_weights
 from ..ui.properties import ADDON_ID, preferences
@@ -57,6 +59,7 @@ class Request:
     vertices: np.ndarray  # (V, 3) float32, object local space (the Basis when there are shape keys)
     triangles: np.ndarray  # (F, 3) int64 from mesh.loop_triangles
     scene_name: str
+    engine: enginepy.EnginePython | None = None  # the worker's interpreter (None: Blender's own)
 
 
 # ----------------------------------------------------------------------------- reasons
@@ -129,6 +132,9 @@ def disabled_reason(context: bpy.types.Context, settings_too: bool = True) -> st
         configured_checkpoint("", context)
     except ScanTalkError:
         return "No checkpoint configured: set it in the add-on preferences (Edit > Preferences > Add-ons > ScanTalk)"
+    problem = enginepy.quick_problem(_engine_preference(context))
+    if problem:
+        return problem[0].upper() + problem[1:]
     return None
 
 
@@ -136,10 +142,18 @@ def disabled_reason(context: bpy.types.Context, settings_too: bool = True) -> st
 
 
 def _cache_dir() -> str | None:
-    try:
-        return bpy.utils.extension_path_user(ADDON_ID, path="cache", create=True)
-    except (ValueError, AttributeError):  # not installed as an extension (dev load): engine default
-        return None
+    return compat.extension_user_dir(ADDON_ID, "cache")  # None outside the extension system: engine default
+
+
+def _engine_preference(context: bpy.types.Context | None) -> str:
+    prefs = preferences(context)
+    return bpy.path.abspath(prefs.engine_python) if prefs is not None and prefs.engine_python else ""
+
+
+def configured_engine(context: bpy.types.Context | None = None) -> enginepy.EnginePython:
+    """The worker's interpreter (the Engine Python preference, $SCANTALK_ENGINE_PYTHON, else Blender's
+    own), checked by running it once; raises EnginePythonError naming the problem and the fix."""
+    return enginepy.resolve(_engine_preference(context))
 
 
 def _threads(context: bpy.types.Context) -> int:
@@ -242,6 +256,7 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
         raise MeshError(f"the mesh '{ob.name}' has no faces: ScanTalk needs a surface, not loose vertices or edges")
     audio = _audio(given.get("audio_path") or s.audio_path)
     checkpoint = configured_checkpoint(given.get("checkpoint_path", ""), context)
+    engine = configured_engine(context)
 
     output = given.get("output") or s.output
     if output == "DEFAULT":
@@ -284,6 +299,7 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
         vertices=vertices,
         triangles=triangles,
         scene_name=scene.name,
+        engine=engine,
     )
 
 

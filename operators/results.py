@@ -21,21 +21,12 @@ import numpy as np
 
 from ..scantalk_addon import timing
 from ..scantalk_addon.errors import MeshError, OutputError
-from . import animcompat
+from .. import compat
 
 KEY_PREFIX = "ScanTalk_"
 MODIFIER_NAME = "ScanTalk"
 FCURVE_PREFIX = f'key_blocks["{KEY_PREFIX}'
 OWNED_TAG = "scantalk_owned"
-
-
-def _strips(se: bpy.types.SequenceEditor):
-    """The top-level strip collection: `strips` (4.4+) or `sequences` (4.2)."""
-    return se.strips if hasattr(se, "strips") else se.sequences
-
-
-def _strips_all(se: bpy.types.SequenceEditor):
-    return se.strips_all if hasattr(se, "strips_all") else se.sequences_all
 
 
 # ----------------------------------------------------------------------------- inspection
@@ -83,10 +74,10 @@ def _remove_strip(ob: bpy.types.Object) -> bool:
         se = sc.sequence_editor
         if se is None:
             continue
-        strip = _strips_all(se).get(s.result_strip)
+        strip = compat.strips_all(se).get(s.result_strip)
         if strip is not None and strip.type == "SOUND" and strip.get(OWNED_TAG) == ob.name:
             sound = getattr(strip, "sound", None)
-            _strips(se).remove(strip)
+            compat.strips(se).remove(strip)
             if sound is not None and sound.users == 0:
                 bpy.data.sounds.remove(sound)
             removed = True
@@ -104,8 +95,8 @@ def _remove_shape_keys(ob: bpy.types.Object) -> int:
     ad = key.animation_data
     action = ad.action if ad is not None else None
     if action is not None:
-        animcompat.remove_fcurves(action, key, FCURVE_PREFIX)
-        if action.get(OWNED_TAG) and animcompat.fcurve_count(action, key) == 0:
+        compat.remove_fcurves(action, key, FCURVE_PREFIX)
+        if action.get(OWNED_TAG) and compat.fcurve_count(action, key) == 0:
             ad.action = None
             if action.users == 0:
                 bpy.data.actions.remove(action)
@@ -234,7 +225,7 @@ def write_shape_keys(ob: bpy.types.Object, frames: np.ndarray, kt: timing.Keyfra
     action = ad.action
     linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
     for i, name in enumerate(names):
-        fc = animcompat.ensure_fcurve(action, key, f'key_blocks["{name}"].value', group="ScanTalk")
+        fc = compat.ensure_fcurve(action, key, f'key_blocks["{name}"].value', group="ScanTalk")
         _set_linear_keys(fc, kt.key(i), linear)
     s.result_created_basis = created_basis
     s.result_action = action.name
@@ -264,9 +255,10 @@ def add_sound_strip(scene: bpy.types.Scene, ob: bpy.types.Object, audio_path: st
     """One ScanTalk-owned sound strip for `ob`, on the lowest channel free over the clip."""
     se = scene.sequence_editor or scene.sequence_editor_create()
     end = frame_start + max(1, length_frames)
-    used = {st.channel for st in _strips(se) if st.frame_final_start < end and st.frame_final_end > frame_start}
+    used = {st.channel for st in compat.strips(se)
+            if compat.strip_frames(st)[1] < end and compat.strip_frames(st)[2] > frame_start}
     channel = next(c for c in range(1, 129) if c not in used)
-    strip = _strips(se).new_sound(name=f"ScanTalk {ob.name}", filepath=audio_path, channel=channel,
+    strip = compat.strips(se).new_sound(name=f"ScanTalk {ob.name}", filepath=audio_path, channel=channel,
                                   frame_start=int(frame_start))
     strip[OWNED_TAG] = ob.name
     s = ob.scantalk

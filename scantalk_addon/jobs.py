@@ -1,11 +1,11 @@
 """The worker process seen from Blender: start, follow, cancel, kill, clean up (no bpy, no torch).
 
-`WorkerJob` runs `python -m scantalk_addon.worker JOB.json` with Blender's own interpreter in a
-private temp directory, reads the worker's JSON lines on a reader thread and turns them into
-events on a queue. The Blender side polls `events()` from a modal timer (UI) or blocks in
-`wait()` (scripts, `--background`). Whatever happens — success, a ScanTalkError, Cancel, a
-crash or a kill — `cleanup()` removes the temp directory; the caller only touches Blender data
-after a `Done` event, so nothing else has to be undone.
+`WorkerJob` runs `python -m scantalk_addon.worker JOB.json` with Blender's own interpreter (or the
+Engine Python preference, see enginepy.py) in a private temp directory, reads the worker's JSON
+lines on a reader thread and turns them into events on a queue. The Blender side polls `events()`
+from a modal timer (UI) or blocks in `wait()` (scripts, `--background`). Whatever happens —
+success, a ScanTalkError, Cancel, a crash or a kill — `cleanup()` removes the temp directory; the
+caller only touches Blender data after a `Done` event, so nothing else has to be undone.
 
 Importing this module is cheap: stdlib only.
 """
@@ -86,14 +86,26 @@ def _error_from(kind: str, message: str) -> ScanTalkError:
     return ScanTalkError(message)
 
 
-def worker_environment(sys_path: Sequence[str] | None = None, package_parent: str = PACKAGE_PARENT) -> dict[str, str]:
-    """Environment for the child: the parent's `sys.path` (Blender's modules and the extension
-    wheels' site-packages) as PYTHONPATH, with the extension's root first so `scantalk_addon`
-    imports; no user site-packages, which could shadow the bundled wheels."""
-    paths = [package_parent] + [p for p in (sys.path if sys_path is None else sys_path) if p and os.path.isdir(p)]
+def worker_environment(sys_path: Sequence[str] | None = None, package_parent: str = PACKAGE_PARENT,
+                       *, isolated: bool = False) -> dict[str, str]:
+    """Environment for the child.
+
+    Blender's own interpreter (default): the parent's `sys.path` (Blender's modules and the
+    extension wheels' site-packages) as PYTHONPATH, with the extension's root first so
+    `scantalk_addon` imports. `isolated` (a foreign Engine Python, see enginepy.py): ONLY the
+    extension's root, and no PYTHONHOME — Blender's site-packages and the extension's wheels are
+    built for Blender's CPython and must not shadow that interpreter's own torch/numpy/scipy.
+    Both: no user site-packages, which could shadow the bundled wheels.
+    """
+    if isolated:
+        paths = [package_parent]
+    else:
+        paths = [package_parent] + [p for p in (sys.path if sys_path is None else sys_path) if p and os.path.isdir(p)]
     seen: set[str] = set()
     ordered = [p for p in paths if not (p in seen or seen.add(p))]
     env = dict(os.environ)
+    if isolated:
+        env.pop("PYTHONHOME", None)
     env["PYTHONPATH"] = os.pathsep.join(ordered)
     env["PYTHONNOUSERSITE"] = "1"
     env["PYTHONUNBUFFERED"] = "1"
@@ -120,7 +132,9 @@ class WorkerJob:
     """One worker run. Not thread-safe for callers: use it from one thread (Blender's main one).
 
     `job` is the job-file dict without its bookkeeping keys; `vertices`/`triangles` are written
-    by `stage_arrays()` or given as paths. `argv` overrides the command (tests use fake workers).
+    by `stage_arrays()` or given as paths. `python` runs the worker (default: this interpreter,
+    Blender's own); `isolated` for a foreign one (enginepy.EnginePython). `argv` overrides the
+    command (tests use fake workers).
     """
 
     def __init__(
@@ -128,6 +142,7 @@ class WorkerJob:
         job: dict[str, Any],
         *,
         python: str | None = None,
+        isolated: bool = False,
         sys_path: Sequence[str] | None = None,
         argv: Sequence[str] | None = None,
         workdir: str | os.PathLike[str] | None = None,
@@ -141,6 +156,7 @@ class WorkerJob:
         self.job["cancel_file"] = str(self.dir / "cancel")
         self.job_file = self.dir / "job.json"
         self._python = python or sys.executable
+        self._isolated = isolated  # a foreign Engine Python: see worker_environment()
         self._sys_path = sys_path
         self._argv = list(argv) if argv is not None else None
         self._stderr_sink = stderr_sink
@@ -207,7 +223,7 @@ class WorkerJob:
                 encoding="utf-8",
                 errors="replace",
                 bufsize=1,
-                env=worker_environment(self._sys_path),
+                env=worker_environment(self._sys_path, isolated=self._isolated),
                 cwd=str(self.dir),
                 **popen_kw,
             )

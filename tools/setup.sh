@@ -1,23 +1,51 @@
 #!/usr/bin/env bash
 # Set up everything this repository needs, from nothing, in virtual environments at its root:
-#   .venv        engine + tests: torch (CPU), scipy, trimesh, libigl, pytest, bpy 5.0.1, transformers
-#   .venv-bpy42  Blender 4.2 LTS as a Python module, for the integration tests (with --bpy42)
-# Idempotent: re-running only installs what is missing.
+#   .venv        engine + tests: torch (CPU), scipy, trimesh, libigl, pytest, bpy 5.0.1, transformers (Python 3.11)
+#   .venv-bpy42  Blender 4.2 LTS as a Python module (Python 3.11)  }
+#   .venv-bpy45  Blender 4.5 LTS (Python 3.11)                     } with --blender-lines (or --bpy42, its
+#   .venv-bpy52  Blender 5.2 LTS (Python 3.13)                     }   old name): the integration tests' lines
+# Idempotent: re-running only installs what is missing. Prints the seconds each step took.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-PY=${PYTHON:-python3.11}
-command -v "$PY" >/dev/null 2>&1 || PY=python3
-if ! "$PY" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))'; then
-    echo "error: Python 3.11 is required (bpy 5.0.1 and 4.2 LTS are built for it); set PYTHON=/path/to/python3.11" >&2
-    exit 2
-fi
+pick() {  # pick VERSION CANDIDATE...: the first interpreter that is Python VERSION
+    local want=$1; shift
+    for py in "$@"; do
+        [ -n "$py" ] || continue
+        command -v "$py" >/dev/null 2>&1 || [ -x "$py" ] || continue
+        if "$py" -c "import sys; sys.exit(sys.version_info[:2] != tuple(map(int, '$want'.split('.'))))" 2>/dev/null; then
+            echo "$py"; return 0
+        fi
+    done
+    return 1
+}
+step() {  # step NAME COMMAND...: run, print its duration
+    local t0=$SECONDS; "${@:2}"; echo "setup: $1 took $((SECONDS - t0)) s"
+}
+venv() {  # venv DIR PYTHON REQUIREMENTS...
+    local dir=$1 py=$2; shift 2
+    [ -x "$dir/bin/python" ] || "$py" -m venv "$dir"
+    local reqs=(); for r in "$@"; do reqs+=(-r "$r"); done
+    "$dir/bin/python" -m pip install -q --disable-pip-version-check "${reqs[@]}"
+}
 
-[ -x .venv/bin/python ] || "$PY" -m venv .venv
-.venv/bin/python -m pip install -q --disable-pip-version-check -r requirements.txt -r requirements-test.txt
+PY311=$(pick 3.11 "${PYTHON:-}" python3.11 python3) || {
+    echo "error: Python 3.11 is required (bpy 4.2-5.0 are built for it); set PYTHON=/path/to/python3.11" >&2; exit 2; }
+step ".venv" venv .venv "$PY311" requirements.txt requirements-test.txt
 
-if [ "${1:-}" = "--bpy42" ]; then
-    [ -x .venv-bpy42/bin/python ] || "$PY" -m venv .venv-bpy42
-    .venv-bpy42/bin/python -m pip install -q --disable-pip-version-check -r requirements-bpy42.txt
-fi
+case "${1:-}" in
+    --blender-lines|--bpy42)
+        PY313=$(pick 3.13 "${PYTHON313:-}" python3.13 "${PYENV_ROOT:-$HOME/.pyenv}/versions/3.13.0/bin/python3.13") || {
+            echo "error: Python 3.13 is required for bpy 5.2 (.venv-bpy52); set PYTHON313=/path/to/python3.13" >&2; exit 2; }
+        step ".venv-bpy42" venv .venv-bpy42 "$PY311" requirements-bpy42.txt
+        step ".venv-bpy45" venv .venv-bpy45 "$PY311" requirements-bpy45.txt
+        step ".venv-bpy52" venv .venv-bpy52 "$PY313" requirements-bpy52.txt
+        ;;
+    "") ;;
+    *) echo "error: unknown option $1 (use --blender-lines)" >&2; exit 2 ;;
+esac
 echo "setup done: $(.venv/bin/python -c 'import torch, bpy; print("torch", torch.__version__, "| bpy", bpy.app.version_string)')"
+for v in .venv-bpy42 .venv-bpy45 .venv-bpy52; do
+    [ -x "$v/bin/python" ] && echo "  $v: $($v/bin/python -c 'import sys, bpy; print("bpy", bpy.app.version_string, "| Python", sys.version.split()[0])')"
+done
+true

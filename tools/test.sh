@@ -1,18 +1,30 @@
 #!/usr/bin/env bash
-# The whole test suite (after tools/setup.sh --bpy42):
+# The whole test suite (after tools/setup.sh --blender-lines):
 #   0. lint (ruff, configured in pyproject.toml);
 #   1. engine tests, plain Python, no Blender;
-#   2. the extension built into dist/ and installed for real into bpy 5.0.1 and bpy 4.2 LTS.
+#   2. both Python lines' extension zips built into dist/ (tools/build_extension.py);
+#   3. the integration tests in each Blender line, its own zip installed for real:
+#      bpy 5.0.1 (.venv) and 4.2 LTS, 4.5 LTS (py311 zip), 5.2 LTS (py313 zip, Python 3.13).
+#      5.2: this machine has no CPU torch for Python 3.13, so its worker runs under the Engine Python
+#      .venv/bin/python ($SCANTALK_ENGINE_PYTHON; see docs/blender.md).
+# Prints the seconds each stage took.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export PYTHONDONTWRITEBYTECODE=1
 
-.venv/bin/ruff check .
+stage() {  # stage NAME COMMAND...
+    local t0=$SECONDS; "${@:2}"; echo "test.sh: $1 took $((SECONDS - t0)) s"
+}
 # --rootdir=tests and the `--opt=value` spelling: pytest takes any existing path among its
 # arguments (even an option's value) into its rootdir search, and a rootdir at the repository
 # root would make it import the add-on's __init__.py as a test package.
 PYTEST=(.venv/bin/python -m pytest -q -p no:cacheprovider --rootdir=tests)
-"${PYTEST[@]}" tests/engine
-.venv/bin/python tools/build_extension.py
-"${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv/bin/python"
-"${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv-bpy42/bin/python"
+
+stage lint .venv/bin/ruff check .
+stage engine "${PYTEST[@]}" tests/engine
+stage build .venv/bin/python tools/build_extension.py
+stage "blender 5.0.1" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv/bin/python"
+stage "blender 4.2" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv-bpy42/bin/python"
+stage "blender 4.5" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv-bpy45/bin/python"
+stage "blender 5.2" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv-bpy52/bin/python" \
+    --engine-python="$PWD/.venv/bin/python"

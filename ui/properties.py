@@ -12,6 +12,8 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
+from .. import compat
+from ..scantalk_addon import enginepy
 from ..scantalk_addon.paths import OFFICIAL_CHECKPOINT_NAMES, WEIGHTS_URL
 
 #: The extension's module name, e.g. "bl_ext.user_default.scantalk".
@@ -39,8 +41,7 @@ ALIGN_DEFAULT = "AUTO"
 #: Range of the strength setting (scantalk_addon.region.STRENGTH_RANGE).
 STRENGTH_MIN, STRENGTH_MAX = 0.0, 2.0
 
-# Verified in 5.0.1, refused by 4.2.23 ("enum identifier ... not found"); only used where known to exist.
-_PATH_OPTIONS = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (5, 0, 0) else set()
+_PATH_OPTIONS = compat.PATH_OPTIONS  # `//`-relative paths, where the running Blender knows the option
 
 
 class ScanTalkPreferences(bpy.types.AddonPreferences):
@@ -59,6 +60,12 @@ class ScanTalkPreferences(bpy.types.AddonPreferences):
         max=256,
     )
     default_output: EnumProperty(name="Default Output", items=OUTPUT_ITEMS, default="SHAPE_KEYS")
+    engine_python: StringProperty(
+        name="Engine Python",
+        description="Python that runs the network, with torch, numpy and scipy (a studio's managed environment). "
+                    "Empty: $SCANTALK_ENGINE_PYTHON, else Blender's own Python with the extension's wheels",
+        subtype="FILE_PATH",
+    )
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
@@ -70,6 +77,13 @@ class ScanTalkPreferences(bpy.types.AddonPreferences):
         col.label(text=f"{WEIGHTS_URL}  -  file {OFFICIAL_CHECKPOINT_NAMES[0]}")
         layout.prop(self, "threads")
         layout.prop(self, "default_output")
+        layout.prop(self, "engine_python")
+        problem = enginepy.quick_problem(bpy.path.abspath(self.engine_python))
+        where = enginepy.configured(bpy.path.abspath(self.engine_python))
+        if problem:
+            layout.label(text=problem, icon="ERROR")
+        elif where is not None and not self.engine_python:
+            layout.label(text=f"From ${enginepy.ENV}: {where[0]}", icon="INFO")
 
 
 class ScanTalkObjectSettings(bpy.types.PropertyGroup):

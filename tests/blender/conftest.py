@@ -1,11 +1,18 @@
 """Blender integration tests: the BUILT extension zip, installed for real into the bpy module.
 
 Every scenario runs in its own subprocess of the bpy interpreter chosen with
-`--bpy-python=PATH` or `$SCANTALK_BPY_PYTHON` (default: the repository's .venv, bpy 5.0.1):
+`--bpy-python=PATH` or `$SCANTALK_BPY_PYTHON` (default: the repository's .venv, bpy 5.0.1), with
+the zip of that interpreter's Python line (dist/scantalk-*-py311-linux_x64.zip for 4.2-5.0,
+…-py313-linux_x64*.zip for 5.1+) unless `--extension-zip` names one:
 
-    .venv/bin/python tools/build_extension.py                                   # dist/scantalk-*-linux_x64.zip
+    .venv/bin/python tools/build_extension.py                                   # both lines into dist/
     .venv/bin/python -m pytest tests/blender                                    # bpy 5.0.1
     .venv/bin/python -m pytest tests/blender --bpy-python=.venv-bpy42/bin/python  # bpy 4.2 LTS (`=`: see tools/test.sh)
+    .venv/bin/python -m pytest tests/blender --bpy-python=.venv-bpy52/bin/python \
+        --engine-python=.venv/bin/python                                        # bpy 5.2 LTS, worker on .venv's torch
+
+`--engine-python=PATH` (or `$SCANTALK_ENGINE_PYTHON`) sets the Engine Python the scenarios' worker
+runs under; needed where the line's zip carries no torch (linux py313 built without the wheel).
 
 The zip is installed once per session (torch's wheel is extracted then) into a session temp
 BLENDER_USER_RESOURCES, which every scenario process reuses. A missing interpreter or zip FAILS
@@ -34,7 +41,10 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     group.addoption("--bpy-python", default=None,
                     help="python interpreter with the bpy module (default: $SCANTALK_BPY_PYTHON or .venv/bin/python)")
     group.addoption("--extension-zip", default=None,
-                    help="built extension zip (default: $SCANTALK_EXTENSION_ZIP or the newest dist/scantalk-*-linux_x64.zip)")
+                    help="built extension zip (default: $SCANTALK_EXTENSION_ZIP or dist/'s linux zip of the bpy's "
+                         "Python line)")
+    group.addoption("--engine-python", default=None,
+                    help="Engine Python for the worker (default: $SCANTALK_ENGINE_PYTHON, else Blender's own)")
 
 
 def _option(config: pytest.Config, name: str, env: str):
@@ -60,14 +70,27 @@ def bpy_python(pytestconfig: pytest.Config) -> str:
 
 
 @pytest.fixture(scope="session")
-def extension_zip(pytestconfig: pytest.Config) -> str:
+def python_line(bpy_python: str) -> str:
+    """`py311` / `py313`: the Python line of the bpy interpreter (which zip it takes)."""
+    out = subprocess.run([bpy_python, "-c", "import sys; print('py%d%d' % sys.version_info[:2])"],
+                         capture_output=True, text=True, check=True).stdout.strip()
+    return out
+
+
+def line_zip(line: str) -> Path | None:
+    found = sorted((REPO / "dist").glob(f"scantalk-*-{line}-linux_x64*.zip"), key=lambda p: p.stat().st_mtime)
+    return found[-1] if found else None
+
+
+@pytest.fixture(scope="session")
+def extension_zip(pytestconfig: pytest.Config, python_line: str) -> str:
     z = _option(pytestconfig, "--extension-zip", "SCANTALK_EXTENSION_ZIP")
     if z is None:
-        found = sorted((REPO / "dist").glob("scantalk-*-linux_x64.zip"), key=lambda p: p.stat().st_mtime)
-        if not found:
-            pytest.fail("no built extension in dist/: run `.venv/bin/python tools/build_extension.py` first",
-                        pytrace=False)
-        z = str(found[-1])
+        found = line_zip(python_line)
+        if found is None:
+            pytest.fail(f"no built {python_line} extension in dist/: run `.venv/bin/python tools/build_extension.py` "
+                        "first", pytrace=False)
+        z = str(found)
     if not Path(z).is_file():
         pytest.fail(f"extension zip not found: {z}", pytrace=False)
     return os.path.abspath(z)
@@ -104,18 +127,28 @@ def short_audio(session_dir: Path, oracle: dict) -> str:
 class Blender:
     """Runs scenarios (tests/blender/scenarios.py) in fresh bpy processes sharing one install."""
 
-    def __init__(self, python: str, user_resources: Path, work: Path) -> None:
+    def __init__(self, python: str, user_resources: Path, work: Path, engine_python: str | None = None) -> None:
         self.python = python
         self.user_resources = user_resources
         self.work = work
+        self.engine_python = engine_python
         self.calls = 0
+        self.last_output = ""
 
     def env(self) -> dict[str, str]:
         env = dict(os.environ)
         env["BLENDER_USER_RESOURCES"] = str(self.user_resources)
         env["SCANTALK_CACHE_DIR"] = str(self.work / "engine-cache")  # no real user cache, no installed weights
         env.pop("SCANTALK_CHECKPOINT", None)
+        env.pop("SCANTALK_ENGINE_PYTHON", None)
+        if self.engine_python:
+            env["SCANTALK_ENGINE_PYTHON"] = self.engine_python
         env["PYTHONNOUSERSITE"] = "1"
+        # A private temp folder: the "no scantalk-job-* folder left" checks must not see the job
+        # folders of other test sessions running on the same machine.
+        tmp = self.work / "tmp"
+        tmp.mkdir(parents=True, exist_ok=True)
+        env["TMPDIR"] = str(tmp)
         return env
 
     def run(self, scenario: str, timeout: float = 900, **params) -> dict:
@@ -127,6 +160,7 @@ class Blender:
         pfile.write_text(json.dumps(params))
         r = subprocess.run([self.python, str(HERE / "driver.py"), scenario, str(pfile)], cwd=tmp, env=self.env(),
                            capture_output=True, text=True, timeout=timeout)
+        self.last_output = r.stdout + r.stderr
         result = None
         for line in r.stdout.splitlines():
             if line.startswith("SCANTALK_RESULT "):
@@ -138,13 +172,38 @@ class Blender:
 
 
 @pytest.fixture(scope="session")
-def blender(bpy_python: str, extension_zip: str, session_dir: Path) -> Blender:
-    b = Blender(bpy_python, session_dir / "userres", session_dir)
+def engine_python(pytestconfig: pytest.Config) -> str | None:
+    py = _option(pytestconfig, "--engine-python", "SCANTALK_ENGINE_PYTHON")
+    return os.path.abspath(py) if py else None
+
+
+@pytest.fixture(scope="session")
+def blender(bpy_python: str, extension_zip: str, session_dir: Path, engine_python: str | None) -> Blender:
+    b = Blender(bpy_python, session_dir / "userres", session_dir, engine_python)
     info = b.run("install", zip=extension_zip, timeout=900)
     assert info["installed"] and not info["torch_loaded"]
     b.version = tuple(info["version"])
-    print(f"\n[scantalk] bpy {b.version} from {bpy_python}; installed {extension_zip}", file=sys.stderr)
+    worker = engine_python or "Blender's own Python"
+    print(f"\n[scantalk] bpy {b.version} from {bpy_python}; installed {extension_zip}; worker under {worker}",
+          file=sys.stderr)
     return b
+
+
+@pytest.fixture(scope="session")
+def other_line_zip(python_line: str) -> str:
+    """The linux zip built for the OTHER Python line (Blender must refuse it)."""
+    other = {"py311": "py313", "py313": "py311"}[python_line]
+    z = line_zip(other)
+    if z is None:
+        pytest.fail(f"no {other} zip in dist/: tools/build_extension.py builds both lines", pytrace=False)
+    return str(z)
+
+
+@pytest.fixture
+def bare_blender(bpy_python: str, session_dir: Path) -> Blender:
+    """A runner whose user resources hold no ScanTalk install (for install-time tests)."""
+    d = session_dir / f"userres-bare-{len(list(session_dir.glob('userres-bare-*')))}"
+    return Blender(bpy_python, d, session_dir)
 
 
 @pytest.fixture

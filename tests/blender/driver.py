@@ -28,10 +28,24 @@ def main() -> int:
 
         assert addon_utils.check("bl_ext.user_default.scantalk") == (True, True)
         result = {"installed": True, "torch_loaded": "torch" in sys.modules, "version": list(bpy.app.version)}
+    elif name == "install_wrong_line":  # a zip built for the other Python line: Blender must refuse it
+        import bpy
+        import addon_utils
+
+        try:
+            res = sorted(bpy.ops.extensions.package_install_files(filepath=params["zip"], repo="user_default",
+                                                                  enable_on_install=True))
+        except RuntimeError as exc:  # older lines raise, newer ones print the reason and finish
+            res = [f"RuntimeError: {exc}"]
+        ext_dir = os.path.join(bpy.utils.user_resource("EXTENSIONS"), "user_default", "scantalk")
+        result = {"result": res, "enabled": addon_utils.check("bl_ext.user_default.scantalk")[0],
+                  "unpacked": os.path.exists(ext_dir), "version": list(bpy.app.version)}
     else:
         import scenarios
+        import scenarios_platform
 
         scenarios.enable_addon()
+        scenarios.SCENARIOS.update(scenarios_platform.SCENARIOS)
         result = scenarios.SCENARIOS[name](params)
     print("SCANTALK_RESULT " + json.dumps(result), flush=True)
     return 0
