@@ -68,6 +68,8 @@ class Run:
     def start(self, context: bpy.types.Context) -> None:
         try:
             self.job.stage_arrays(self.req.vertices, self.req.triangles, self.req.region)
+            if self.req.audio_samples is not None:  # decoded by aud (not a WAV file, or a sound strip)
+                self.job.stage_audio(self.req.audio_samples, self.req.audio_rate)
             self.job.start()
         except BaseException:
             self.job.cleanup()
@@ -148,6 +150,8 @@ class Run:
         old_mismatch = results.cache_mismatch(ob)
         if old_mismatch:
             warnings.append("the previous ScanTalk cache did not fit the mesh any more; it was replaced")
+        if req.sound_strip:  # ScanTalk's own strip chosen as the audio: it stays, as the artist's
+            results.adopt_strip(ob, scene, req.sound_strip)
 
         if req.output == "MESH_CACHE":
             dest, mod_path, warn = results.cache_destination(ob)
@@ -221,8 +225,11 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
     bl_label = "Animate from Audio"
     bl_options = {"REGISTER", "UNDO"}
 
-    audio_path: StringProperty(name="Audio", description="Speech WAV (empty: the object's ScanTalk setting)",
-                               subtype="FILE_PATH")
+    audio_path: StringProperty(name="Audio", description="Speech audio file, WAV or any format Blender plays "
+                               "(empty: the object's ScanTalk setting)", subtype="FILE_PATH")
+    sound_strip: StringProperty(name="Sound Strip", description="Animate from this sound strip of the scene: its "
+                                "sound between its handles, from its first visible frame (frame_start is ignored "
+                                "and no strip is added)")
     checkpoint_path: StringProperty(name="Checkpoint", description="Checkpoint (empty: the add-on preference)",
                                     subtype="FILE_PATH")
     style: EnumProperty(name="Style", items=STYLE_ITEMS, default="VOCASET")

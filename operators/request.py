@@ -16,16 +16,17 @@ import bpy
 import numpy as np
 
 from ..scantalk_addon import placement
-from ..scantalk_addon.errors import AlignmentError, AudioError, CheckpointError, MeshError, RegionError, ScanTalkError
+from ..scantalk_addon.errors import AlignmentError, CheckpointError, MeshError, RegionError, ScanTalkError
 from .. import compat
 from ..scantalk_addon import enginepy
 from ..scantalk_addon.paths import find_checkpoint
 from ..scantalk_addon.region import check_strength, region_weights
 from ..ui.properties import ADDON_ID, preferences
+from . import audio_source
 
 #: Operator properties that form the public scripting contract.
 PUBLIC_PROPERTIES = ("audio_path", "checkpoint_path", "style", "output", "align", "align_empty", "vertex_group",
-                     "strength", "frame_start", "add_sound_strip")
+                     "strength", "frame_start", "add_sound_strip", "sound_strip")
 
 _busy: dict[str, str] = {}  # "object": name of the object being animated (one job at a time)
 
@@ -60,6 +61,9 @@ class Request:
     triangles: np.ndarray  # (F, 3) int64 from mesh.loop_triangles
     scene_name: str
     engine: enginepy.EnginePython | None = None  # the worker's interpreter (None: Blender's own)
+    audio_samples: np.ndarray | None = None  # (N, C) float32 decoded by aud at audio_rate; None: the worker reads audio_path
+    audio_rate: int = 0
+    sound_strip: str = ""  # the sound strip the audio comes from (no strip is added then)
 
 
 # ----------------------------------------------------------------------------- reasons
@@ -122,8 +126,9 @@ def disabled_reason(context: bpy.types.Context, settings_too: bool = True) -> st
     if reason or not settings_too:
         return reason
     s = context.active_object.scantalk
-    if not s.audio_path:
-        return "No audio chosen: pick a WAV file for this object"
+    reason = audio_source.settings_reason(context.scene, s)
+    if reason:
+        return reason
     reason = (empty_reason(s.align_empty) if s.align == "EMPTY" else None) or \
         vertex_group_reason(context.active_object, s.vertex_group)
     if reason:
@@ -163,22 +168,6 @@ def _threads(context: bpy.types.Context) -> int:
         return n
     cores = os.cpu_count() or 1
     return cores if bpy.app.background else max(1, cores - 1)
-
-
-def _audio(path: str) -> str:
-    if not path:
-        raise AudioError("no audio chosen: pick a WAV file in the ScanTalk panel (or pass audio_path=)")
-    p = bpy.path.abspath(path)
-    if not os.path.exists(p):
-        raise AudioError(f"audio file not found: {p}; check the path")
-    if not os.path.isfile(p):
-        raise AudioError(f"the audio path is not a file: {p}; choose a WAV file")
-    try:
-        with open(p, "rb"):
-            pass
-    except OSError as exc:
-        raise AudioError(f"cannot read the audio file {p}: {exc.strerror or exc}; check its permissions") from exc
-    return os.path.abspath(p)
 
 
 def mesh_arrays(ob: bpy.types.Object) -> tuple[np.ndarray, np.ndarray]:
@@ -254,7 +243,7 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
     me = ob.data
     if len(me.polygons) == 0:
         raise MeshError(f"the mesh '{ob.name}' has no faces: ScanTalk needs a surface, not loose vertices or edges")
-    audio = _audio(given.get("audio_path") or s.audio_path)
+    audio = audio_source.resolve(context, given, s)  # decodes non-WAV files and sound strips (aud)
     checkpoint = configured_checkpoint(given.get("checkpoint_path", ""), context)
     engine = configured_engine(context)
 
@@ -274,6 +263,8 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
         frame_start = int(given["frame_start"])
     else:
         frame_start = int(scene.frame_start if s.use_scene_start else s.frame_start)
+    if audio.strip:
+        frame_start = int(audio.frame_start)  # the strip's first visible frame
     style = str(given.get("style") or s.style)
     align_mode = str(given.get("align") or s.align).upper()
     align = job_alignment(context, ob, align_mode, str(given.get("align_empty") or s.align_empty))
@@ -284,7 +275,7 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
         raise MeshError(f"the mesh '{ob.name}' has no faces with area to triangulate")
     return Request(
         object_name=ob.name,
-        audio_path=audio,
+        audio_path=audio.path,
         checkpoint_path=checkpoint,
         style=style.lower(),
         align=align,
@@ -293,13 +284,16 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
         strength=strength,
         output=output,
         frame_start=frame_start,
-        add_sound_strip=bool(given.get("add_sound_strip", s.add_sound_strip)),
+        add_sound_strip=bool(given.get("add_sound_strip", s.add_sound_strip)) and not audio.strip,
         threads=_threads(context),
         cache_dir=_cache_dir(),
         vertices=vertices,
         triangles=triangles,
         scene_name=scene.name,
         engine=engine,
+        audio_samples=audio.samples,
+        audio_rate=audio.rate,
+        sound_strip=audio.strip,
     )
 
 

@@ -87,6 +87,20 @@ def _remove_strip(ob: bpy.types.Object) -> bool:
     return removed
 
 
+def adopt_strip(ob: bpy.types.Object, scene: bpy.types.Scene, name: str) -> None:
+    """The artist picked ScanTalk's own sound strip as the audio source: from now on it is theirs,
+    so this re-run (and Clear) leaves it in place instead of removing it with the old result."""
+    s = ob.scantalk
+    if s.result_strip != name or (s.result_strip_scene and s.result_strip_scene != scene.name):
+        return
+    se = scene.sequence_editor
+    strip = compat.strips_all(se).get(name) if se is not None else None
+    if strip is not None and strip.get(OWNED_TAG) == ob.name:
+        del strip[OWNED_TAG]
+    s.result_strip = ""
+    s.result_strip_scene = ""
+
+
 def _remove_shape_keys(ob: bpy.types.Object) -> int:
     s = ob.scantalk
     key = ob.data.shape_keys

@@ -16,7 +16,7 @@ class SCANTALK_PT_animate(bpy.types.Panel):
     bl_category = "ScanTalk"
 
     def draw(self, context: bpy.types.Context) -> None:
-        from ..operators import mouth, request, results  # operators import ui.properties; keep the cycle lazy
+        from ..operators import audio_source, mouth, request, results  # operators import ui.properties; keep the cycle lazy
 
         layout = self.layout
         ob = context.active_object
@@ -29,7 +29,15 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             s = ob.scantalk
             col = layout.column()
             col.enabled = not running
-            col.prop(s, "audio_path")
+            from_strip = s.audio_source == "STRIP"
+            col.row().prop(s, "audio_source", expand=True)
+            if from_strip:
+                col.prop(s, "sound_strip", icon="SOUND")
+                using = audio_source.strip_label(context.scene, s)
+                if using:
+                    col.label(text=using)
+            else:
+                col.prop(s, "audio_path")
             col.prop(s, "style")
             col.prop(s, "output")
             col.prop(s, "align")
@@ -39,11 +47,13 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             col.prop_search(s, "vertex_group", ob, "vertex_groups")
             col.prop(s, "strength", slider=True)
             row = col.row(align=True)
+            row.enabled = not from_strip  # a strip's animation starts at its first visible frame
             row.prop(s, "use_scene_start", text="Scene Start")
             sub = row.row(align=True)
             sub.enabled = not s.use_scene_start
             sub.prop(s, "frame_start", text="Start")
-            col.prop(s, "add_sound_strip")
+            if not from_strip:
+                col.prop(s, "add_sound_strip")
 
             if mouth.lip_line(ob) is not None:
                 box = layout.box()

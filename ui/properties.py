@@ -43,6 +43,21 @@ STRENGTH_MIN, STRENGTH_MAX = 0.0, 2.0
 
 _PATH_OPTIONS = compat.PATH_OPTIONS  # `//`-relative paths, where the running Blender knows the option
 
+AUDIO_SOURCE_ITEMS = [
+    ("FILE", "File", "An audio file: WAV, or any format Blender plays (MP3, FLAC, OGG, Opus, AAC/M4A, a video's sound)"),
+    ("STRIP", "Sound Strip", "A sound strip already in the Sequencer: its sound between its handles, starting the "
+     "animation at its first visible frame"),
+]
+
+
+def sound_strip_names(_self, context: bpy.types.Context, edit_text: str) -> list[str]:
+    """Search list of the Sound Strip field: the scene's sound strips."""
+    se = context.scene.sequence_editor if context.scene is not None else None
+    if se is None:
+        return []
+    names = sorted(st.name for st in compat.strips_all(se) if st.type == "SOUND")
+    return [n for n in names if edit_text.lower() in n.lower()]
+
 
 class ScanTalkPreferences(bpy.types.AddonPreferences):
     bl_idname = ADDON_ID
@@ -87,8 +102,11 @@ class ScanTalkPreferences(bpy.types.AddonPreferences):
 
 
 class ScanTalkObjectSettings(bpy.types.PropertyGroup):
-    audio_path: StringProperty(name="Audio", description="Speech to animate from (WAV)", subtype="FILE_PATH",
-                               options=_PATH_OPTIONS)
+    audio_source: EnumProperty(name="Audio From", items=AUDIO_SOURCE_ITEMS, default="FILE")
+    audio_path: StringProperty(name="Audio", description="Speech to animate from (WAV; other formats where Blender "
+                               "can decode them)", subtype="FILE_PATH", options=_PATH_OPTIONS)
+    sound_strip: StringProperty(name="Sound Strip", description="The sound strip to animate from (empty: the one "
+                                "under the playhead, else the first)", search=sound_strip_names)
     style: EnumProperty(name="Style", items=STYLE_ITEMS, default="VOCASET")
     output: EnumProperty(name="Output", items=OBJECT_OUTPUT_ITEMS, default="DEFAULT")
     align: EnumProperty(name="Alignment", items=ALIGN_ITEMS, default=ALIGN_DEFAULT)

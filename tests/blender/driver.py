@@ -41,12 +41,13 @@ def main() -> int:
         result = {"result": res, "enabled": addon_utils.check("bl_ext.user_default.scantalk")[0],
                   "unpacked": os.path.exists(ext_dir), "version": list(bpy.app.version)}
     else:
+        import audio_scenarios
         import scenarios
         import scenarios_platform
 
         scenarios.enable_addon()
         scenarios.SCENARIOS.update(scenarios_platform.SCENARIOS)
-        result = scenarios.SCENARIOS[name](params)
+        result = {**audio_scenarios.SCENARIOS, **scenarios.SCENARIOS}[name](params)
     print("SCANTALK_RESULT " + json.dumps(result), flush=True)
     return 0
 
