@@ -73,6 +73,7 @@ def test_space_warnings_flag_centimetres_and_far_away_meshes(testdata_dir, oracl
     cm = load_mesh(testdata_dir / "igl_face.obj").vertices  # centimetres, standing height
     warnings = space_warnings(cm)
     assert any("metres" in w and "0.01" in w for w in warnings)
+    assert all("--align auto" in w for w in warnings)  # the fix that needs no arithmetic
     assert any("origin" in w for w in space_warnings(cm * 0.01))  # metres now, but 1.65 m up
     flame = load_mesh(oracle_dir / "FLAME_sample.ply").vertices
     assert any("origin" in w for w in space_warnings(flame + [0.0, 0.0, 1.0]))
