@@ -6,9 +6,9 @@ the six up axes, any yaw, pitch ±20°, roll ±10°, up to 2 m from the origin).
 distance, in the training space, between the face-region vertices (within 0.1 m of the nose tip,
 in front of z = 0) placed by the estimate and by the truth. The real scans have no exact truth: the
 placement of their nose tip and their scale are printed instead. Timing: fit_head on a 25k-vertex
-scan and on a 1M-vertex subdivided copy.
+scan and on copies subdivided to 801k and 3.3M vertices.
 
-    .venv/bin/python bench/bench_alignment.py [--copies 20] [--no-timing]
+    .venv/bin/python bench/bench_alignment.py [--copies 20] [--no-timing | --timing-only]
 """
 
 from __future__ import annotations
@@ -76,10 +76,15 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--copies", type=int, default=20)
     ap.add_argument("--no-timing", action="store_true")
+    ap.add_argument("--timing-only", action="store_true")
     args = ap.parse_args()
     rng = np.random.default_rng(6)
+    if args.timing_only:
+        args.copies, heads, scans = 0, [], []
+    else:
+        heads, scans = TRAINING_HEADS, ["testdata/igl_face.obj", "testdata/decimated-max.obj"]
     print(f"{'mesh':48s} {'as is (mm)':>10s} {'moved: mean':>11s} {'max (mm)':>9s} {'conf':>5s}")
-    for name in TRAINING_HEADS:
+    for name in heads:
         mesh = load_mesh(SHARED / name)
         v, f = mesh.vertices, mesh.triangles
         face = face_region(v)
@@ -102,9 +107,13 @@ def main() -> None:
             errs.append(e)
             confs.append(fit_m.confidence)
         print(f"{name:48s} {err0:10.2f} {np.mean(errs):11.2f} {np.max(errs):9.2f} {min(confs):5.2f}   worst: {worst}")
-    for name in ["testdata/igl_face.obj", "testdata/decimated-max.obj"]:
+    for name in scans:
         mesh = load_mesh(SHARED / name)
-        fit = fit_head(mesh.vertices, mesh.triangles)
+        try:
+            fit = fit_head(mesh.vertices, mesh.triangles)
+        except AlignmentError as exc:
+            print(f"{name:48s} refused: {str(exc)[:90]}")
+            continue
         net = fit.transform.to_network(mesh.vertices)
         nose = net[np.argmax(net[:, 2])]
         print(f"{name:48s} scale {fit.transform.scale:g}, confidence {fit.confidence:.2f}, most forward point at "
@@ -112,20 +121,26 @@ def main() -> None:
     if args.no_timing:
         return
     scan = load_mesh(SHARED / "testdata/igl_face.obj")
-    for label, (v, f) in [("25k-vertex scan (igl_face)", (scan.vertices, scan.triangles)),
-                          ("1M-vertex scan (igl_face subdivided)", _subdivide(scan.vertices, scan.triangles, 1_000_000))]:
-        fit_head(v, f)
-        times = []
+    v, f = scan.vertices, scan.triangles
+    cases = [("25k-vertex scan (igl_face)", v, f)]
+    for times in (2, 3):  # midpoint subdivision: 801k and 3.3M vertices (the 1M target lies between)
+        sv, sf = _subdivide(v, f, times)
+        cases.append((f"igl_face subdivided {times}x", sv, sf))
+    for label, cv, cf in cases:
+        fit_head(cv, cf)
+        walls, cpus = [], []
         for _ in range(3):
-            t0 = time.perf_counter()
-            fit_head(v, f)
-            times.append(time.perf_counter() - t0)
-        print(f"fit_head on {label}, {len(v)} vertices: median {np.median(times):.3f} s of 3")
+            t0, c0 = time.perf_counter(), time.process_time()
+            fit_head(cv, cf)
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
+        print(f"fit_head on {label}, {len(cv)} vertices: median {np.median(walls):.3f} s wall, "
+              f"{np.median(cpus):.3f} s CPU (all threads) of 3")
 
 
-def _subdivide(v: np.ndarray, f: np.ndarray, target: int) -> tuple[np.ndarray, np.ndarray]:
-    """Midpoint subdivision until at least `target` vertices (duplicate edge midpoints are fine for timing)."""
-    while len(v) < target:
+def _subdivide(v: np.ndarray, f: np.ndarray, times: int) -> tuple[np.ndarray, np.ndarray]:
+    """Midpoint subdivision, `times` times (duplicate edge midpoints are fine for timing)."""
+    for _ in range(times):
         a, b, c = f[:, 0], f[:, 1], f[:, 2]
         n = len(v)
         mids = np.concatenate([(v[a] + v[b]) / 2, (v[b] + v[c]) / 2, (v[c] + v[a]) / 2])

@@ -1,20 +1,26 @@
 """Automatic alignment: estimate the similarity that puts a head mesh into the network's training space.
 
-How (docs/alignment.md has the details and the failure cases):
-1. Area-weighted statistics (centre, RMS radius) give a coarse scale, so that everything after is
-   in roughly metres; points are sampled by surface area, so mesh density does not bias anything.
-2. The left/right symmetry plane: the best of many candidate normals (principal axes and a sphere
-   of directions) by how well the mirrored surface lands on itself, refined by pairing mirror points.
-3. Within that plane every facing and up direction (both normal signs x 24 angles) starts an ICP of
-   35 reference points of the face (midline profile, cheeks: FACE_POINTS_M, measured on the
-   training heads) onto the surface, with a free scale; the best fit wins.
-4. The scale is snapped to a real unit (m, dm, cm, mm, inch, ft) when within SNAP_REL_TOL of one,
-   so it is exact; then a rigid point-to-plane ICP on the dense face refines rotation and position.
-5. A fit within IDENTITY_TOL of the identity is the identity (an already aligned head stays put).
+How (docs/alignment.md has the details, the measured accuracy and the failure cases):
+1. Area-weighted centre and RMS radius give a coarse scale, so that everything after works in
+   roughly metres; points are sampled by surface area, so mesh density does not bias anything.
+2. Left/right symmetry planes: the best of many candidate normals (principal axes and directions
+   around them) by how well the mirrored surface lands on itself, refined by pairing mirror points.
+   Up to three are kept (a face-only mask is nearly as symmetric top/bottom).
+3. Within each plane every facing (both normal signs x 16 angles) x 3 start scales starts an ICP
+   of FACE_POINTS_M (51 points of the face measured on the training heads) onto the surface, with
+   a free scale; positions and normals are matched together, so a face point never lands on the
+   back of the head. The best starts go on.
+4. The unit: rigid fits at each real unit's scale (m, dm, cm, mm, inch, ft) near the estimate
+   compete; the best is exact. A mesh no unit fits keeps the estimated scale, with a warning.
+5. The best three distinct poses are refined by point-to-plane ICP on the dense face, and judged by
+   the residual plus the reverse check (the surface's front against the reference's depth map);
+   the winner's residuals and the symmetry give the confidence.
+6. A fit in metres within IDENTITY_TOL_M of the identity is the identity (an aligned head stays put).
 
-Every step is equivariant under similarity transforms of the input (no absolute thresholds, no
-axis-aligned assumptions, a fixed random seed for sampling by index), so a moved copy of a head
-gets the same placement as the head itself. Numpy only: the add-on calls this in Blender.
+Every step is equivariant under similarity transforms of the input (no absolute thresholds before
+the unit is known, search directions in the mesh's own principal frame, random samples drawn by
+vertex index with a fixed seed), so a moved copy of a head gets exactly the placement of the head
+itself. Numpy only: the add-on calls this in Blender's own process.
 """
 
 from __future__ import annotations
