@@ -219,14 +219,14 @@ def _symmetry_planes(x: np.ndarray, keep: int = 3) -> list[tuple[float, np.ndarr
     scores = []
     for n in candidates:
         mirrored = probe - 2.0 * (probe @ n)[:, None] * n
-        scores.append(_trimmed_mean(_nearest(mirrored, x)[1]))
+        scores.append(_trimmed_mean(_nearest(mirrored, x, np.float32)[1]))
     best = []
     half = x[: len(x) // 2]
     for j in np.argsort(scores)[: keep + 1]:
         n, off = candidates[j].copy(), 0.0
         for _ in range(8):
             mirrored = half - 2.0 * (half @ n - off)[:, None] * n
-            i, d = _nearest(mirrored, x)
+            i, d = _nearest(mirrored, x, np.float32)
             inl = d <= np.quantile(d, 0.7)
             u = half[inl] - x[i[inl]]  # a point minus its mirror partner: along the normal
             u = u[np.linalg.norm(u, axis=1) > 1e-12]
@@ -237,7 +237,7 @@ def _symmetry_planes(x: np.ndarray, keep: int = 3) -> list[tuple[float, np.ndarr
             mid = 0.5 * (half[inl] + x[i[inl]])
             n, off = n_new, float(np.mean(mid @ n_new))
         mirrored = x - 2.0 * (x @ n - off)[:, None] * n
-        best.append((float(_trimmed_mean(_nearest(mirrored, x)[1])), n, off))
+        best.append((float(_trimmed_mean(_nearest(mirrored, x, np.float32)[1])), n, off))
     best.sort(key=lambda b: b[0])
     distinct: list[tuple[float, np.ndarray, float]] = []
     for cand in best:
