@@ -42,7 +42,9 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--jobs", help="CSV file: object,audio[,output[,style[,frame_start]]]")
     ap.add_argument("--output", choices=["SHAPE_KEYS", "MESH_CACHE"], default=None, help="default: the preference")
     ap.add_argument("--style", choices=["VOCASET", "MULTIFACE", "BIWI"], default="VOCASET")
-    ap.add_argument("--align", choices=["NONE", "BLENDER"], default="NONE")
+    ap.add_argument("--align", choices=["AUTO", "NONE", "BLENDER", "EMPTY"], default="NONE",
+                    help="EMPTY reads each object's Align Empty setting (default: NONE)")
+    ap.add_argument("--strength", type=float, default=None, help="0..2 (default: each object's setting)")
     ap.add_argument("--checkpoint", default="", help="default: the add-on preference")
     ap.add_argument("--no-sound", action="store_true", help="do not add sound strips")
     save = ap.add_mutually_exclusive_group()
@@ -92,6 +94,8 @@ def run_one(job: dict, args: argparse.Namespace) -> dict:
         return rec
     props = {"audio_path": job["audio"], "style": job.get("style", args.style), "align": args.align,
              "add_sound_strip": not args.no_sound}
+    if args.strength is not None:
+        props["strength"] = args.strength
     output = job.get("output", args.output)
     if output:
         props["output"] = output
