@@ -11,11 +11,27 @@ import sys
 import bpy  # noqa: I001
 import numpy as np
 
-from scenarios import ADDON, addon_module, animate, expect_refusal, flame, fresh_scene, job_dirs_left, no_job_left, snapshot
+from scenarios import (ADDON, FakeLayout, addon_module, animate, expect_refusal, flame, fresh_scene, job_dirs_left,
+                       no_job_left, snapshot)
 
 
 def _prefs():
     return bpy.context.preferences.addons[ADDON].preferences
+
+
+def _preferences_labels() -> list[str]:
+    """The texts of the labels the add-on's preferences draw() shows (recording layout)."""
+    prefs = _prefs()
+    log: list = []
+
+    class Drawn:  # the preferences, with a recording layout
+        layout = FakeLayout(log)
+
+        def __getattr__(self, name):
+            return getattr(prefs, name)
+
+    type(prefs).draw(Drawn(), bpy.context)
+    return [text for kind, text in log if kind == "label"]
 
 
 def _record_popen():
@@ -96,9 +112,11 @@ def s_engine_python_refusals(p: dict) -> dict:
              "old_python": (p["old_python"], "but ScanTalk's engine needs Python 3.11 or newer"),
              "no_torch": (p["bare_python"], "has no torch, numpy, scipy")}
     messages, polls = {}, {}
+    labels = {}
     for name, (path, fragment) in cases.items():
         prefs.engine_python = path
         polls[name] = request.disabled_reason(bpy.context) or ""
+        labels[name] = [t for t in _preferences_labels() if "Engine Python" in t]
         messages[name] = expect_refusal(lambda: animate(p, audio_path=p["short_audio"]), fragment)
         assert snapshot(ob) == before, f"{name}: the object or scene changed"
         no_job_left()
@@ -115,7 +133,8 @@ def s_engine_python_refusals(p: dict) -> dict:
         polls["own_no_torch"] = request.disabled_reason(bpy.context) or ""
     assert snapshot(ob) == before
     assert "torch" not in sys.modules
-    return {"messages": messages, "polls": polls, "own_has_torch": own_has_torch, "job_dirs_left": job_dirs_left()}
+    return {"messages": messages, "polls": polls, "labels": labels, "own_has_torch": own_has_torch,
+            "job_dirs_left": job_dirs_left()}
 
 
 def s_engine_python_runs(p: dict) -> dict:

@@ -43,6 +43,9 @@ def test_a_wrong_engine_python_is_refused_and_changes_nothing(blender, params, b
     assert "does not exist" in polls["missing"] and "Engine Python" in polls["missing"]
     assert "is a folder" in polls["folder"]
     assert polls["not_python"] == polls["old_python"] == polls["no_torch"] == ""
+    # The preferences row under Engine Python shows the same file-level problem.
+    assert any("does not exist" in t for t in info["labels"]["missing"]), info["labels"]
+    assert any("is a folder" in t for t in info["labels"]["folder"]), info["labels"]
     assert "-m pip install torch numpy scipy" in m["no_torch"]
     assert "$SCANTALK_ENGINE_PYTHON" in m["env_missing"] and "unset it" in m["env_missing"]
     # Blender's own Python lacks torch exactly where the zip carries none (linux py313 without the wheel).
