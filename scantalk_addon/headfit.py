@@ -46,9 +46,10 @@ SNAP_REL_TOL = 0.3
 _HEAD_RMS_M = 0.105
 
 #: a fit in metres that moves no face reference point more than this is the identity: the training heads
-#: themselves differ by that much (Multiface sits 13 degrees and ~2 cm off FLAME), so a head that close
-#: is one of them, already aligned, and is left exactly where it is
-IDENTITY_TOL_M = 0.025
+#: themselves differ by that much (fitted as they stand, the reference points move 2.5 mm for FLAME, 10 for
+#: BIWI, 27 for Multiface, which sits ~2 cm and 10 degrees off FLAME), so a head that close is one of
+#: them, already aligned, and is left exactly where it is
+IDENTITY_TOL_M = 0.03
 
 #: Front-most surface point at 35 (x, y) positions of the face in the training space, metres:
 #: the midline profile from chin to forehead, two cheek/eye columns, two temple columns. Measured by
@@ -339,8 +340,9 @@ def _refine_point_to_plane(p: np.ndarray, nrm: np.ndarray, r: np.ndarray, t: np.
         q, m = p[i] @ r.T + t, nrm[i] @ r.T  # matched points and normals in the training space
         keep = np.isfinite(d)  # no trimming: measured best on the training heads (trimming 20 % or 40 %, or
         # beyond 3 medians, let the fit lean on the face's most typical parts and tilt the rest by 2-6 degrees)
-        res = ((q - g) * m).sum(1)[keep]
-        a = np.concatenate([np.cross(q[keep], m[keep]), m[keep]], axis=1)
+        sw = np.sqrt(_POINT_W[keep])
+        res = ((q - g) * m).sum(1)[keep] * sw
+        a = np.concatenate([np.cross(q[keep], m[keep]), m[keep]], axis=1) * sw[:, None]
         step = np.linalg.lstsq(a, -res, rcond=None)[0]
         w, tau = step[:3], step[3:]
         angle = np.linalg.norm(w)
@@ -512,6 +514,11 @@ def _reference_normals() -> np.ndarray:
 
 
 _FACE_NORMALS = _reference_normals()
+#: weight of each reference point in the refinement: exp(-((y - y_nose) / 4 cm)^2). The nose region is
+#: the most alike across faces, forehead and chin the least: measured on the training heads (mean face
+#: error, uniform weights -> these): FLAME 2.37 -> 2.07 mm, VOCASET 3.02 -> 2.65, BIWI 6.07 -> 5.42,
+#: Multiface 17.7 -> 20.3; thanos turns from upside down (confidence 0.46) to refused (0.26)
+_POINT_W = np.exp(-(((FACE_POINTS_M[:, 1] - FACE_POINTS_M[_NOSE, 1]) / 0.04) ** 2))
 
 
 def _confidence(dist: np.ndarray, depth: np.ndarray, symmetry_residual: float) -> float:

@@ -87,8 +87,8 @@ def test_align_into_a_missing_folder_is_an_output_error(moved_flame, tmp_path):
 def test_animate_auto_on_moved_flame_reproduces_the_reference(moved_flame, oracle_dir, tmp_path):
     """issue 6: FLAME in mm, Z up, turned, far away, with --align auto gives the oracle's output mapped back.
 
-    The fit lands FLAME 2.4 mm (mean over the face) from its true place, so the network sees a slightly
-    different input: the frames agree to 0.22 mm on average (max 3.0 mm where the lips move most)."""
+    The fit lands FLAME 2.1 mm (mean over the face) from its true place, so the network sees a slightly
+    different input: the frames agree to 0.15 mm on average (max 2.4 mm where the lips move most)."""
     out = tmp_path / "auto.npy"
     proc = run_cli(["animate", "--mesh", str(moved_flame), "--audio", str(oracle_dir / "speech_b_16k.wav"),
                     "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--align", "auto",
