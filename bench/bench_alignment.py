@@ -88,9 +88,12 @@ def main() -> None:
         mesh = load_mesh(SHARED / name)
         v, f = mesh.vertices, mesh.triangles
         face = face_region(v)
-        fit = fit_head(v, f)
-        err0 = np.linalg.norm(fit.transform.to_network(v)[face] - v[face], axis=1).mean() * 1000
-        errs, confs = [], [fit.confidence]
+        try:
+            fit = fit_head(v, f)
+            err0, confs = np.linalg.norm(fit.transform.to_network(v)[face] - v[face], axis=1).mean() * 1000, [fit.confidence]
+        except AlignmentError:
+            err0, confs = np.inf, []
+        errs: list[float] = []
         worst = ""
         for _ in range(args.copies):
             label, m = random_transform(rng)
@@ -106,7 +109,8 @@ def main() -> None:
                 worst = label
             errs.append(e)
             confs.append(fit_m.confidence)
-        print(f"{name:48s} {err0:10.2f} {np.mean(errs):11.2f} {np.max(errs):9.2f} {min(confs):5.2f}   worst: {worst}")
+        conf = f"{min(confs):5.2f}" if confs else "  -  "
+        print(f"{name:48s} {err0:10.2f} {np.mean(errs):11.2f} {np.max(errs):9.2f} {conf}   worst: {worst[:110]}")
     for name in scans:
         mesh = load_mesh(SHARED / name)
         try:

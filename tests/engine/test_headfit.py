@@ -229,7 +229,7 @@ def test_igl_face_scan_is_centimetres_y_up_facing_z_with_its_nose_on_the_referen
     """README facts: centimetres, Y up, facing +Z; so the scale must be 0.01 and the rotation near the identity.
 
     There is no exact truth for a scan (its head may be tilted a little in its own frame): the fit
-    pitches it by 8.5 degrees, which this test allows (12); the nose must land on the reference nose."""
+    pitches it by 7.6 degrees, which this test allows (12); the nose must land on the reference nose."""
     mesh = head(shared_dir, "testdata/igl_face.obj")
     fit = fit_head(mesh.vertices, mesh.triangles)
     assert fit.transform.scale == pytest.approx(0.01, rel=1e-12)
