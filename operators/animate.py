@@ -202,9 +202,13 @@ class Run:
         for w in warnings:
             self.report({"WARNING"}, f"ScanTalk: {w}")
         what = "shape keys" if req.output == "SHAPE_KEYS" else "Mesh Cache"
+        placed = f"alignment {req.align_mode.capitalize()}"
+        if done.alignment is not None:
+            placed += f" (confidence {float(done.alignment.get('confidence', 0.0)):.2f})"
         self.report(
             {"INFO"},
             f"ScanTalk: animated '{ob.name}': {done.frames} frames ({s.last_seconds:.2f} s at {done.fps} fps) as {what}, "
+            f"{placed}, "
             f"frames {req.frame_start}-{s.last_frame_end}; engine {engine:.1f} s (worker process {s.last_worker_s:.1f} s), "
             f"Blender {t_write:.2f} s, "
             f"total {s.last_total_s:.1f} s",

@@ -18,9 +18,9 @@ def test_vertex_group_empty_auto_and_show_alignment(blender, params):
     # Show Alignment's Empty, used as EMPTY, reproduces AUTO's run (its matrix through float32 world matrices).
     assert info["show_vs_auto_cm"] <= 1e-3, info
     # AUTO on FLAME moved into millimetres, Z up, turned and far away gives, mapped back, the oracle's output
-    # to within 2 mm: the mean vertex distance (the statistic of the alignment targets), worst frame.
+    # to within 2 mm: every vertex at every checked frame.
     moved = info["auto_vs_oracle_mm"]
-    assert moved["mean"] <= 2.0, moved
+    assert moved["max"] <= 2.0, moved
     print(f"\n[scantalk] character: AUTO on moved FLAME vs oracle: mean {moved['mean']:.2f} mm, max {moved['max']:.2f} mm "
           f"(confidence {moved['confidence']:.2f}); "
           f"EMPTY vs oracle {info['empty_vs_oracle_cm']:.2e} cm, Show Alignment vs AUTO "
