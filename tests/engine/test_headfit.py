@@ -222,6 +222,26 @@ def test_an_already_aligned_head_gets_exactly_the_identity(shared_dir, name):
     assert fit.transform.is_identity
 
 
+def test_weights_fit_the_region_only_a_head_on_a_body(shared_dir):
+    """With a region (a vertex group) the body, hat and hair around the head change nothing."""
+    import trimesh
+
+    mesh = head(shared_dir, "oracle/FLAME_sample.ply")
+    v, f = mesh.vertices, mesh.triangles
+    body = trimesh.creation.box(extents=[0.5, 0.7, 0.3])
+    body.apply_translation([0, -0.55, 0])
+    hat = trimesh.creation.cylinder(0.12, 0.1)
+    hat.apply_translation([0, 0.2, 0])
+    all_v = np.vstack([v, body.vertices, hat.vertices])
+    all_f = np.vstack([f, body.faces + len(v), hat.faces + len(v) + len(body.vertices)])
+    weights = np.concatenate([np.clip((v[:, 1] - v[:, 1].min()) / 0.06, 0.25, 1.0), np.zeros(len(all_v) - len(v))])
+    m = mesh_from_training(*GRID[1])  # centimetres, Z down, far away
+    with_body = fit_head(apply(m, all_v), all_f, weights)
+    alone = fit_head(apply(m, v), f)
+    np.testing.assert_allclose(with_body.transform.matrix, alone.transform.matrix, rtol=0, atol=1e-9)
+    assert with_body.confidence == pytest.approx(alone.confidence)
+
+
 # -- real scans: no exact truth ---------------------------------------------------------------------
 
 
