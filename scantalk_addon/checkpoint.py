@@ -245,7 +245,9 @@ def read_checkpoint(path: Path) -> object:
                     f"refused to load {path}: its pickle would import or run code ({names}); nothing was run. "
                     f"{_ALLOWED}; {_WEIGHTS_HINT}"
                 ) from None
-            raise CheckpointError(f"{path} is truncated or corrupt ({detail[:200]}); download it again") from None
+            raise CheckpointError(
+                f"the checkpoint {path} is truncated or corrupt ({detail[:200]}); download it again"
+            ) from None
         except Exception as exc:  # torch raises RuntimeError, EOFError, KeyError, IndexError... for garbage
             raise CheckpointError(
                 f"{path} is not a readable PyTorch checkpoint, or it is truncated "
