@@ -9,7 +9,8 @@ How (docs/alignment.md has the details, the measured accuracy and the failure ca
 3. Within each plane every facing (both normal signs x 16 angles) x 3 start scales starts an ICP
    of FACE_POINTS_M (51 points of the face measured on the training heads) onto the surface, with
    a free scale; positions and normals are matched together, so a face point never lands on the
-   back of the head. The best starts go on.
+   back of the head. Each plane is also tried tilted 12 degrees four ways (a mirror plane found off
+   the face's, as on a bust, leaves no start the ICP can turn upright). The best starts go on.
 4. The unit: rigid fits at each real unit's scale (m, dm, cm, mm, inch, ft) near the estimate
    compete; the best is exact. A mesh no unit fits keeps the estimated scale, with a warning.
 5. The best three distinct poses are refined by point-to-plane ICP on the dense face, and judged by
@@ -126,6 +127,8 @@ _HAND_ALIGN = (
 _N_SYM = 800  # points for the symmetry plane
 _N_FIT = 3000  # points for the hypothesis ICP
 _N_DENSE = 30000  # vertices near the face for the final refinement
+_TILT_DEG = 12.0  # tilt of the extra mirror planes tried around each found one
+_TILT_ANGLES = 8  # in-plane orientations tried per sign of a tilted plane (a divisor of 180 degrees)
 _ANGLES = 16  # in-plane orientations tried per normal sign
 _START_SCALES = np.array([0.7, 1.0, 1.4])  # times the coarse scale from the RMS radius
 
@@ -247,6 +250,20 @@ def _symmetry_planes(x: np.ndarray, keep: int = 3) -> list[tuple[float, np.ndarr
     return distinct[:keep]
 
 
+def _tilts(x: np.ndarray, n: np.ndarray) -> list[np.ndarray]:
+    """n tilted by _TILT_DEG towards +-e1 and +-e2: e1 the principal axis of the points x most in the
+    plane (made perpendicular to n), e2 = n x e1. Both signs of each, so the set moves with the mesh."""
+    if _TILT_DEG <= 0:
+        return []
+    _, axes = np.linalg.eigh(x.T @ x)
+    a0 = axes[:, int(np.argmin(np.abs(axes.T @ n)))]
+    e1 = a0 - (a0 @ n) * n
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    c, s = np.cos(np.radians(_TILT_DEG)), np.sin(np.radians(_TILT_DEG))
+    return [c * n + s * e for e in (e1, -e1, e2, -e2)]
+
+
 def _kabsch_batch(p: np.ndarray, q: np.ndarray, w: np.ndarray, with_scale: bool) -> tuple:
     """Weighted similarity (s, R, t) with s R p + t ~ q, for batches (H, K, 3); Umeyama's method."""
     ws = w.sum(axis=1, keepdims=True)
@@ -268,7 +285,8 @@ def _kabsch_batch(p: np.ndarray, q: np.ndarray, w: np.ndarray, with_scale: bool)
     return s, r, t
 
 
-def _hypotheses(x: np.ndarray, normal: np.ndarray, offset: float) -> tuple[np.ndarray, np.ndarray]:
+def _hypotheses(x: np.ndarray, normal: np.ndarray, offset: float,
+                angles: int = _ANGLES) -> tuple[np.ndarray, np.ndarray]:
     """Initial (R, t) (H, 3, 3), (H, 3) for every facing within the symmetry plane: nose on the reference nose.
 
     The in-plane start direction is the principal axis most in the plane (its sign does not matter:
@@ -283,7 +301,7 @@ def _hypotheses(x: np.ndarray, normal: np.ndarray, offset: float) -> tuple[np.nd
         e1 = a0 - (a0 @ ex) * ex
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(ex, e1)
-        for a in np.arange(_ANGLES) * (2 * np.pi / _ANGLES):
+        for a in np.arange(angles) * (2 * np.pi / angles):
             up = np.cos(a) * e1 + np.sin(a) * e2
             fwd = np.cross(ex, up)
             r = np.stack([ex, up, fwd])  # rows: where the training x, y, z axes point in the input
@@ -401,6 +419,15 @@ def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | 
     nose = FACE_POINTS_M[_NOSE]
     trans = nose + (trans - nose) * scales[:, None]  # scale about the reference nose
     plane_of = np.tile(plane_of, len(_START_SCALES))
+    # each plane also tilted four ways (fewer angles, the coarse scale only): a bust whose mirror plane
+    # is found ~10-15 degrees off (decimated-max) has no start the ICP can turn to its upright pose
+    tilt = [(j, _hypotheses(fit_pts, nt, off, _TILT_ANGLES)) for j, (_, n, off) in enumerate(planes)
+            for nt in _tilts(fit_pts, n)]
+    if tilt:
+        rots = np.concatenate([rots] + [h[0] for _, h in tilt])
+        trans = np.concatenate([trans] + [h[1] for _, h in tilt])
+        scales = np.concatenate([scales, np.ones(sum(len(h[0]) for _, h in tilt))])
+        plane_of = np.concatenate([plane_of] + [np.full(len(h[0]), j) for j, h in tilt])
     # sparse points rank the starts only roughly (the true pose of FLAME came 9th of 288): keep many
     scales, rots, trans, score = _icp_batch(fit_pts[:1000], fit_nrm[:1000], rots, trans, scales, 5, True)
     top = np.argsort(score)[:16]

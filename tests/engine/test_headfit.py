@@ -177,7 +177,8 @@ def test_fit_is_equivariant_under_similarity_transforms(shared_dir):
 _KNOWN_OFF = {
     "testdata/biwi_F1.obj": "5.4 mm: the BIWI mask is tilted ~5 degrees against the FLAME heads",
     "testdata/multiface_20180226.ply": "20.3 mm: Multiface sits ~2 cm higher and 10 degrees tilted vs FLAME",
-    "testdata/thanos.ply": "refused (confidence 0.26): a sculpted jaw unlike the reference face",
+    "testdata/thanos.ply": "refused (confidence 0.16): its face stands ~12 mm in front of the mean face where it "
+                           "sits in the training space, so a face fit (confidence ignored) lands it 17 mm off",
 }
 _HEADS = ["oracle/FLAME_sample.ply", "oracle/flame_decimated.ply", "testdata/vocaset_FaceTalk_170725_00137_TA.ply"] + [
     pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=why)) for name, why in _KNOWN_OFF.items()]
@@ -259,6 +260,39 @@ def test_igl_face_scan_is_centimetres_y_up_facing_z_with_its_nose_on_the_referen
     tip = net[np.argmax(net[:, 2] - 10 * np.abs(net[:, 0]))]
     nose = FACE_POINTS_M[np.argmax(FACE_POINTS_M[:, 2])]
     assert np.linalg.norm(tip - nose) < 0.012  # the most forward point of the face is its nose tip
+
+
+def _width(net: np.ndarray, y: float) -> float:
+    """Left-right extent of the mesh in a 1 cm slab at height y of the training space."""
+    slab = net[np.abs(net[:, 1] - y) < 0.005]
+    return float(np.ptp(slab[:, 0])) if len(slab) else 0.0
+
+
+@pytest.mark.parametrize("move", [None, 0, 2])
+def test_the_max_planck_bust_is_placed_right_side_up_facing_forward(shared_dir, move):
+    """decimated-max (millimetres, face towards -Z and crown towards +Y in its own coordinates, as read off
+    renders of the mesh) was placed upside down and refused before the pose search tried tilted mirror
+    planes. Checked in the fitted space with facts a person would check, not the fit's own residual:
+    the nose tip is the most forward point and sits on the reference nose, the crown is above it and the
+    neck below (the skull is wider 8 cm above the nose than the neck 12 cm below it)."""
+    mesh = head(shared_dir, "testdata/decimated-max.obj")
+    v, m = mesh.vertices, np.eye(4)
+    if move is not None:  # moved by a known similarity; GRID moves are defined from the training space
+        m = mesh_from_training(*GRID[move]) * UNITS[GRID[move][0]]  # the same turn, and the shift in mm
+        m[:3, 3] *= 1000.0
+        m[3, 3] = 1.0
+        v = apply(m, v)
+    fit = fit_head(v, mesh.triangles)
+    assert fit.confidence >= CONFIDENCE_THRESHOLD
+    assert fit.transform.scale == pytest.approx(0.001, rel=1e-12)
+    r = fit.transform.rotation @ m[:3, :3]  # the bust's own frame -> training
+    assert r[1] @ [0, 1, 0] > np.cos(np.radians(10)), "up"
+    assert r[2] @ [0, 0, -1] > np.cos(np.radians(10)), "facing"
+    net = fit.transform.to_network(v)
+    tip = net[np.argmax(net[:, 2])]
+    assert np.linalg.norm(tip - FACE_POINTS_M[np.argmax(FACE_POINTS_M[:, 2])]) < 0.012
+    assert net[:, 1].max() > tip[1] + 0.08  # the crown above the nose
+    assert _width(net, tip[1] + 0.08) > 1.3 * _width(net, tip[1] - 0.12)  # skull above, neck below
 
 
 # -- refusals ----------------------------------------------------------------------------------------
