@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -37,12 +38,8 @@ UPS = [np.eye(3)]  # rotations taking the training +Y to each of the six axes
 
 
 def _rot(axis: int, deg: float) -> np.ndarray:
-    a = np.radians(deg)
-    c, s = np.cos(a), np.sin(a)
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    r = np.eye(3)
-    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
-    return r
+    """Right-handed rotation by `deg` degrees about one axis (0, 1, 2)."""
+    return Rotation.from_euler("xyz"[axis], deg, degrees=True).as_matrix()
 
 
 UP_ROTATIONS = {"+Y": np.eye(3), "-Y": _rot(0, 180), "+Z": _rot(0, 90), "-Z": _rot(0, -90),

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import scipy.io.wavfile
 import trimesh
+from scipy.spatial.transform import Rotation
 
 from scantalk_addon.meshio import load_mesh
 
@@ -26,12 +27,8 @@ def run_cli(args: list[str], cache_dir: Path) -> subprocess.CompletedProcess:
 
 
 def _rot(axis: int, deg: float) -> np.ndarray:
-    a = np.radians(deg)
-    c, s = np.cos(a), np.sin(a)
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    r = np.eye(3)
-    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
-    return r
+    """Right-handed rotation by `deg` degrees about one axis (0, 1, 2)."""
+    return Rotation.from_euler("xyz"[axis], deg, degrees=True).as_matrix()
 
 
 #: FLAME in millimetres, Z up, turned 130 degrees, its centre ~1.7 m from the origin (the issue's case)

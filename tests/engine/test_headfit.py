@@ -11,6 +11,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from scantalk_addon.alignment import (
     CONFIDENCE_THRESHOLD,
@@ -31,12 +32,8 @@ UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
 
 
 def _rot(axis: int, deg: float) -> np.ndarray:
-    a = np.radians(deg)
-    c, s = np.cos(a), np.sin(a)
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    r = np.eye(3)
-    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
-    return r
+    """Right-handed rotation by `deg` degrees about one axis (0, 1, 2)."""
+    return Rotation.from_euler("xyz"[axis], deg, degrees=True).as_matrix()
 
 
 UP = {"+Y": np.eye(3), "-Y": _rot(0, 180), "+Z": _rot(0, 90), "-Z": _rot(0, -90), "+X": _rot(2, -90), "-X": _rot(2, 90)}

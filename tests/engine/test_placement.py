@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from scantalk_addon.errors import AlignmentError
 from scantalk_addon.placement import empty_for_fit, from_empty
@@ -11,11 +12,8 @@ from scantalk_addon.similarity import Similarity
 
 
 def _rot(axis: str, deg: float) -> np.ndarray:
-    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
-    i, j = {"x": (1, 2), "y": (2, 0), "z": (0, 1)}[axis]
-    r = np.eye(3)
-    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
-    return r
+    """Right-handed rotation by `deg` degrees about one axis (x, y, z)."""
+    return Rotation.from_euler(axis, deg, degrees=True).as_matrix()
 
 
 def _world(scale, rot, loc) -> np.ndarray:
