@@ -43,11 +43,7 @@ class SCANTALK_OT_show_alignment(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        reason = request.object_reason(context)
-        if reason:
-            cls.poll_message_set(reason)
-            return False
-        return True
+        return request.poll_result(cls, request.object_reason(context))
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         ob = context.active_object

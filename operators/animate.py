@@ -258,11 +258,7 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
         # scripts pass properties that poll() cannot see, execute() checks them.
         in_panel = context.region is not None and context.region.type == "UI" and \
             context.area is not None and context.area.type == "VIEW_3D"
-        reason = request.disabled_reason(context, settings_too=in_panel)
-        if reason:
-            cls.poll_message_set(reason)
-            return False
-        return True
+        return request.poll_result(cls, request.disabled_reason(context, settings_too=in_panel))
 
     def _given(self) -> dict[str, Any]:
         props = self.properties
@@ -368,10 +364,7 @@ class SCANTALK_OT_clear(bpy.types.Operator):
         reason = request.object_reason(context)
         if reason is None and not results.has_result(context.active_object):
             reason = f"'{context.active_object.name}' has no ScanTalk result"
-        if reason:
-            cls.poll_message_set(reason)
-            return False
-        return True
+        return request.poll_result(cls, reason)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         ob = context.active_object

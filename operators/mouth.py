@@ -14,6 +14,8 @@ import json
 import bmesh
 import bpy
 
+from . import request
+
 
 def lip_line(ob: bpy.types.Object | None) -> list[int] | None:
     """The lip-line vertex indices the last run recorded on `ob`, or None."""
@@ -50,11 +52,7 @@ class SCANTALK_OT_select_lip_line(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        reason = lip_line_reason(context)
-        if reason:
-            cls.poll_message_set(reason)
-            return False
-        return True
+        return request.poll_result(cls, lip_line_reason(context))
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         ob = context.active_object
@@ -86,11 +84,7 @@ class SCANTALK_OT_cut_lip_slit(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        reason = lip_line_reason(context)
-        if reason:
-            cls.poll_message_set(reason)
-            return False
-        return True
+        return request.poll_result(cls, lip_line_reason(context))
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         return context.window_manager.invoke_confirm(self, event)

@@ -115,6 +115,14 @@ def configured_checkpoint(explicit: str = "", context: bpy.types.Context | None 
     return str(find_checkpoint(None))
 
 
+def poll_result(cls: Any, reason: str | None) -> bool:
+    """poll()'s answer: False, with `reason` as the greyed-out button's explanation, or True when there is none."""
+    if reason:
+        cls.poll_message_set(reason)
+        return False
+    return True
+
+
 def disabled_reason(context: bpy.types.Context, settings_too: bool = True) -> str | None:
     """Why the Animate from Audio button is disabled, or None.
 
