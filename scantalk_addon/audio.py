@@ -133,17 +133,7 @@ def read_wav(path: str | os.PathLike[str]) -> tuple[int, np.ndarray]:
     is not WAV or is corrupt, a file with no samples, and NaN/inf samples.
     """
     p = Path(path)
-    if not p.exists():
-        raise AudioError(f"audio file not found: {p}; check the path (a WAV file is expected)")
-    if p.is_dir():
-        raise AudioError(f"{p} is a folder, not an audio file; choose a .wav file inside it")
-    try:
-        with open(p, "rb") as fh:
-            head = fh.read(16)
-    except OSError as exc:
-        raise AudioError(f"cannot open audio file {p}: {exc.strerror or exc}; check that it is readable") from exc
-    if not head:
-        raise AudioError(f"{p} is an empty file (0 bytes); re-export the audio as a WAV file")
+    head = _read_head(p)
 
     import scipy.io.wavfile  # here, not at import: the add-on sniffs formats in Blender's process (numpy only)
 
