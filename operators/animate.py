@@ -21,7 +21,8 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, St
 from ..scantalk_addon import jobs, timing
 from ..scantalk_addon.errors import CancelledError, ScanTalkError
 from ..scantalk_addon.formats import read_pc2
-from ..ui.properties import ALIGN_DEFAULT, ALIGN_ITEMS, OUTPUT_ITEMS, STRENGTH_MAX, STRENGTH_MIN, STYLE_ITEMS
+from ..ui.properties import (ALIGN_DEFAULT, ALIGN_ITEMS, OUTPUT_ITEMS, PROXY_DEFAULT, PROXY_DESCRIPTION, STRENGTH_MAX,
+                             STRENGTH_MIN, STYLE_ITEMS)
 from . import request, results
 
 Report = Callable[[set, str], None]
@@ -53,6 +54,7 @@ class Run:
                 "style": req.style,
                 "align": req.align,
                 "strength": req.strength,
+                "proxy_vertices": req.proxy_vertices,
                 "cache_dir": req.cache_dir,
                 "threads": req.threads,
             },
@@ -245,6 +247,8 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
                                  "the motion ('' = the whole mesh; not given: the object's setting)")
     strength: FloatProperty(name="Strength", description="Scales the whole motion (not given: the object's setting)",
                             default=1.0, min=STRENGTH_MIN, max=STRENGTH_MAX)
+    proxy_vertices: IntProperty(name="Proxy Above", description=PROXY_DESCRIPTION + " (not given: the object's setting)",
+                                default=PROXY_DEFAULT, min=0)
     frame_start: IntProperty(name="Frame Start", description="Scene frame of the first output frame "
                              "(not set: the object's setting, by default the scene start)", default=1)
     add_sound_strip: BoolProperty(name="Add Sound Strip", default=True)

@@ -26,7 +26,7 @@ from . import audio_source
 
 #: Operator properties that form the public scripting contract.
 PUBLIC_PROPERTIES = ("audio_path", "checkpoint_path", "style", "output", "align", "align_empty", "vertex_group",
-                     "strength", "frame_start", "add_sound_strip", "sound_strip")
+                     "strength", "proxy_vertices", "frame_start", "add_sound_strip", "sound_strip")
 
 _busy: dict[str, str] = {}  # "object": name of the object being animated (one job at a time)
 
@@ -52,6 +52,7 @@ class Request:
     align_mode: str  # the setting it came from: AUTO | NONE | BLENDER | EMPTY
     region: np.ndarray | None  # (V,) float32 vertex-group weights, None: the whole mesh
     strength: float
+    proxy_vertices: int  # above this many animated vertices the network runs on a proxy; 0 = off
     output: str  # SHAPE_KEYS | MESH_CACHE
     frame_start: int
     add_sound_strip: bool
@@ -290,6 +291,7 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
         align_mode=align_mode,
         region=region,
         strength=strength,
+        proxy_vertices=max(0, int(given["proxy_vertices"] if "proxy_vertices" in given else s.proxy_vertices)),
         output=output,
         frame_start=frame_start,
         add_sound_strip=bool(given.get("add_sound_strip", s.add_sound_strip)) and not audio.strip,

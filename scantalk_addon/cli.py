@@ -77,6 +77,16 @@ def _strength(value: str) -> float:
     return x
 
 
+def _proxy(value: str) -> int:
+    from .errors import MeshError
+    from .proxy import parse_setting
+
+    try:
+        return parse_setting(value)
+    except MeshError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _align(value: str) -> str:
     """An --align value: a mode name (case-insensitive) or the path of a .json alignment."""
     from .alignment import ALIGN_MODES
@@ -129,6 +139,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "the motion (e.g. the head of a full character, with a falloff at the neck)")
     an.add_argument("--strength", type=_strength, default=1.0, metavar="S",
                     help="scale the whole motion, 0..2 (default: 1)")
+    an.add_argument("--proxy", type=_proxy, default="auto", metavar="{auto,off,N}",
+                    help="high-resolution meshes: above N animated vertices, run the network on a proxy of "
+                         "min(N, 10000) vertices and carry its motion to every vertex; 'auto' = 30000; "
+                         "'off' = always the whole mesh (default: auto)")
     an.add_argument("--output", "-o", metavar="OUT", default=None,
                     help="output file or folder (default: <mesh stem>_<audio stem>.npy in the current directory)")
     an.add_argument("--timings", action="store_true",
@@ -225,7 +239,11 @@ def _animate(args: argparse.Namespace) -> int:
         use_cache=not args.no_cache,
         region=region,
         strength=args.strength,
+        proxy=args.proxy,
     )
+    if anim.proxy_vertices is not None:
+        _say(f"proxy: the network ran on {anim.proxy_vertices} vertices; their motion was carried to all "
+             f"{len(mesh.vertices)} (--proxy off for the whole mesh)")
     if anim.alignment is not None:
         _say(_fit_summary(anim.alignment))
     for warning in anim.warnings:
@@ -244,6 +262,7 @@ def _animate(args: argparse.Namespace) -> int:
             "network": round(float(t.get("network", 0.0)), 4),
             "write": round(t_write, 4),
         }
+        timings.update({k: round(float(t[k]), 4) for k in ("proxy", "transfer") if k in t})
         _say(json.dumps(timings))
     return 0
 

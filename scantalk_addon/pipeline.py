@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import scipy.sparse
 import torch
 
 from .alignment import HeadFit, Similarity, closed_mouth_lip_line, resolve_alignment
@@ -26,6 +27,8 @@ from .errors import AudioError, CancelledError
 from .meshio import validate_mesh
 from .model import ScanTalk
 from .opcache import load_or_compute
+from .proxy import Proxy, proxy_size
+from .proxy import load_or_build as load_or_build_proxy
 from .region import check_strength, region_weights, submesh
 from .styles import canonical_style, style_fps
 
@@ -49,6 +52,7 @@ class Animation:
     warnings: list[str] = field(default_factory=list)
     alignment: HeadFit | None = None  # the fit, when align was "auto"
     lip_line: np.ndarray | None = None  # closed mouth: indices of the lip-line vertices (caller's order)
+    proxy_vertices: int | None = None  # the network ran on a proxy of this many vertices (proxy.py)
 
 
 @contextlib.contextmanager
@@ -106,7 +110,8 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
             style: str = "vocaset", align: str | Similarity = "none", progress: ProgressFn | None = None,
             should_cancel: CancelFn | None = None, use_cache: bool = True,
             cache_dir: str | Path | None = None, threads: int | None = None,
-            region: np.ndarray | None = None, strength: float = 1.0) -> Animation:
+            region: np.ndarray | None = None, strength: float = 1.0,
+            proxy: str | int | None = "auto") -> Animation:
     """Animate a mesh from speech.
 
     vertices (V, 3) and triangles (F, 3) in the caller's space (`align` says which); returns
@@ -114,7 +119,9 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     torch's thread count) is how many frame chunks are decoded at once. `region`: (V,) weights in
     [0, 1] or vertex indices (region.region_weights); only the sub-mesh of weight > 0 is animated
     (operators computed on it alone), others keep their input position exactly, and each
-    displacement is scaled by its vertex's weight times `strength` (0..2).
+    displacement is scaled by its vertex's weight times `strength` (0..2). `proxy`: "auto",
+    "off"/0 or N (proxy.py): a sub-mesh above the size runs the network on a proxy, whose motion is
+    carried to every vertex.
     """
     report = _Reporter(progress, should_cancel)
     timings: dict[str, float] = {}
@@ -124,6 +131,7 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     weights = None if region is None else region_weights(region, len(vertices))
     strength = check_strength(strength)
     sub = submesh(triangles, len(vertices), weights)
+    n_proxy = proxy_size(proxy, int(sub.moving.sum()))
     # "auto" fits the region only; a mesh it cannot place raises AlignmentError before any compute
     transform, fit = resolve_alignment(align, vertices, triangles, weights)
     if fit is not None:
@@ -170,6 +178,12 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
         # HuBERT runs on a pool thread while this thread computes the mesh operators.
         t0 = time.perf_counter()
         latent_future = pool.submit(model.audio_latent, torch.from_numpy(wave), fps)
+        px = None
+        if n_proxy is not None:  # operators and network on the proxy; its motion is carried back below
+            px, _ = load_or_build_proxy(sub_vertices, sub_triangles, n_proxy, cache_dir=cache_dir,
+                                        use_cache=use_cache)
+            timings["proxy"] = time.perf_counter() - t0
+            sub_vertices, sub_triangles = px.vertices.astype(np.float32), px.triangles
         ops_np, _hit = load_or_compute(sub_vertices, sub_triangles, k=min(K_EIG, len(sub_vertices) - 1),
                                        cache_dir=cache_dir, use_cache=use_cache)
         ops = SpectralOperators.from_numpy(ops_np.mass, ops_np.evals, ops_np.evecs, ops_np.grad_x, ops_np.grad_y)
@@ -186,6 +200,12 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     # HuBERT overlapped the operators: "network" is the time the network added beyond them, so
     # operators + network is the wall time of the two stages together.
     timings["network"] = time.perf_counter() - t0 - timings["operators"]
+    if px is not None:
+        t0 = time.perf_counter()
+        frames = _through_proxy(px, disp, vertices, sub.moving, transform, strength, weights, workers)
+        timings["transfer"] = time.perf_counter() - t0
+        return Animation(frames=frames, fps=fps, timings=timings, warnings=warnings, alignment=fit,
+                         lip_line=lip_line, proxy_vertices=len(px.vertices))
 
     scale = np.float32(strength) if weights is None else (strength * weights[moving]).astype(np.float32)[:, None]
     if weights is not None or strength != 1.0:  # x * 1 is exact; skip the pass in the common case
@@ -201,3 +221,35 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
         frames[:, moving] = moved
     return Animation(frames=np.ascontiguousarray(frames, dtype=np.float32), fps=fps,
                      timings=timings, warnings=warnings, alignment=fit, lip_line=lip_line)
+
+
+def _through_proxy(px: Proxy, disp: np.ndarray, vertices: np.ndarray, moving: np.ndarray, transform: Similarity,
+                   strength: float, weights: np.ndarray | None, workers: int) -> np.ndarray:
+    """(T, V, 3) float32 positions in the caller's space: each vertex plus the proxy's motion carried to it.
+
+    disp (T, P, 3) float32 is the proxy's displacement in the network's space; a similarity maps a
+    displacement by its linear part alone. Still vertices (outside the sub-mesh, far from the proxy)
+    keep the caller's own coordinates exactly. Frames are filled in place, a chunk per thread, so the
+    only (T, V, 3) array is the result.
+    """
+    if not transform.is_identity:
+        disp = (transform.from_network(disp) - transform.from_network(np.zeros((1, 3)))).astype(np.float32)
+    scale = np.full(len(px.transfer.indptr) - 1, strength) if weights is None else strength * weights[moving]
+    transfer = (scipy.sparse.diags(scale) @ px.transfer).tocsr()
+    if not moving.all():  # rows of the sub-mesh → rows of the whole mesh; the others stay empty
+        embed = scipy.sparse.csr_matrix((np.ones(int(moving.sum())), (np.flatnonzero(moving),
+                                         np.arange(int(moving.sum())))), shape=(len(moving), int(moving.sum())))
+        transfer = (embed @ transfer).tocsr()
+    transfer = transfer.astype(np.float32)
+    rest = vertices.astype(np.float32)
+    frames = np.empty((disp.shape[0],) + rest.shape, dtype=np.float32)
+
+    def fill(lo: int, hi: int) -> None:
+        for t in range(lo, hi):
+            np.add(rest, transfer @ disp[t], out=frames[t])
+
+    bounds = np.linspace(0, disp.shape[0], max(1, min(workers, disp.shape[0])) + 1).astype(int)
+    with ThreadPoolExecutor(max_workers=len(bounds) - 1) as pool:
+        for f in [pool.submit(fill, lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]:
+            f.result()
+    return frames

@@ -16,6 +16,8 @@ Job file (JSON object; paths absolute):
                    coordinates -> the network's space: a manual alignment, e.g. from an Empty in Blender)
     region         .npy (V,) float32 per-vertex weights in [0, 1] (optional: only these vertices move)
     strength       0..2, scales the whole motion (optional, default 1)
+    proxy_vertices N: above N animated vertices the network runs on a proxy (proxy.py); 0 = off (optional,
+                   default "auto" = 30000)
     cache_dir      operator cache directory or null (engine default)
     threads        CPU threads the engine uses (pipeline.animate threads=), 0 = torch's default
     cancel_file    path; when it exists the run stops at the next check (optional)
@@ -160,6 +162,7 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
         align=job_alignment(job["align"]),
         region=region,
         strength=job.get("strength", 1.0),
+        proxy=job.get("proxy_vertices", "auto"),
         progress=emit.progress,
         should_cancel=should_cancel,
         use_cache=bool(job.get("use_cache", True)),

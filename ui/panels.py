@@ -46,6 +46,7 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             col.operator("scantalk.show_alignment", icon="EMPTY_ARROWS")
             col.prop_search(s, "vertex_group", ob, "vertex_groups")
             col.prop(s, "strength", slider=True)
+            col.prop(s, "proxy_vertices")
             row = col.row(align=True)
             row.enabled = not from_strip  # a strip's animation starts at its first visible frame
             row.prop(s, "use_scene_start", text="Scene Start")

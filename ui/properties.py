@@ -40,6 +40,10 @@ ALIGN_ITEMS = [
 ALIGN_DEFAULT = "AUTO"
 #: Range of the strength setting (scantalk_addon.region.STRENGTH_RANGE).
 STRENGTH_MIN, STRENGTH_MAX = 0.0, 2.0
+#: Default of the proxy setting (scantalk_addon.proxy.AUTO_THRESHOLD, the CLI's `--proxy auto`).
+PROXY_DEFAULT = 30_000
+PROXY_DESCRIPTION = ("High-resolution meshes: above this many animated vertices the network runs on a proxy of at "
+                     "most 10,000 vertices and its motion is carried to every vertex (0 = off: always the whole mesh)")
 
 _PATH_OPTIONS = compat.PATH_OPTIONS  # `//`-relative paths, where the running Blender knows the option
 
@@ -116,6 +120,7 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
                                  "a full character); weights below 1 scale the motion; empty: the whole mesh")
     strength: FloatProperty(name="Strength", description="Scales the whole motion (1 = the network's own)",
                             default=1.0, min=STRENGTH_MIN, max=STRENGTH_MAX, soft_min=STRENGTH_MIN, soft_max=STRENGTH_MAX)
+    proxy_vertices: IntProperty(name="Proxy Above", description=PROXY_DESCRIPTION, default=PROXY_DEFAULT, min=0)
     use_scene_start: BoolProperty(name="Use Scene Start", description="Start at the scene's first frame",
                                   default=True)
     frame_start: IntProperty(name="Frame Start", description="Scene frame of the first output frame", default=1)

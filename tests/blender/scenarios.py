@@ -316,7 +316,7 @@ def s_registered(p: dict) -> dict:
         assert hasattr(prefs, name)
     props = bpy.ops.scantalk.animate_from_audio.get_rna_type().properties
     public = {"audio_path", "checkpoint_path", "style", "output", "align", "align_empty", "vertex_group", "strength",
-              "frame_start", "add_sound_strip", "sound_strip"}
+              "proxy_vertices", "frame_start", "add_sound_strip", "sound_strip"}
     assert public <= {pr.identifier for pr in props}
     assert set(addon_module("operators.request").PUBLIC_PROPERTIES) == public
     assert props["align"].default == "AUTO" and (props["strength"].hard_min, props["strength"].hard_max) == (0.0, 2.0)
