@@ -343,7 +343,9 @@ def s_registered(p: dict) -> dict:
     assert ("operator", "scantalk.animate_from_audio") in drawn["idle"]
     assert ("prop", "audio_path") in drawn["idle"] and ("prop", "output") in drawn["idle"]
     assert ob.scantalk.align == "AUTO" and ("operator", "scantalk.show_alignment") in drawn["idle"]
-    assert {("prop", "vertex_group"), ("prop", "strength")} <= set(drawn["idle"])
+    assert {("prop", "vertex_group"), ("prop", "strength"), ("prop", "proxy_vertices")} <= set(drawn["idle"])
+    assert (props["proxy_vertices"].default, props["proxy_vertices"].hard_min) == (30000, 0)
+    assert ob.scantalk.proxy_vertices == 30000  # scantalk_addon.proxy.AUTO_THRESHOLD, the CLI's --proxy auto
     assert ("prop", "align_empty") not in drawn["idle"]
     ob.scantalk.align = "EMPTY"
     assert ("prop", "align_empty") in draw_panel()
@@ -606,6 +608,9 @@ def s_killed_and_cancelled(p: dict) -> dict:
     reports = []
     req = request.gather(bpy.context, {"audio_path": p["audio"], "checkpoint_path": p["checkpoint"]})
     run = animate_mod.Run(req, lambda kind, text: reports.append((sorted(kind), text)))
+    assert run.job.job["proxy_vertices"] == 30000  # the object's setting reaches the worker's job
+    off = request.gather(bpy.context, {"audio_path": p["audio"], "checkpoint_path": p["checkpoint"], "proxy_vertices": 0})
+    assert off.proxy_vertices == 0
     run.start(bpy.context)
     assert not bpy.ops.scantalk.animate_from_audio.poll(), "a second job could start"
     state = bpy.context.window_manager.scantalk_job
