@@ -88,7 +88,7 @@ def run_timing(mesh_name: str) -> dict:
         t0 = time.perf_counter()
         again = animate(v, f, audio, ckpt, cache_dir=cache)
         hit_wall = time.perf_counter() - t0
-    return {"case": mesh_name, "vertices": int(shape[1]), "frames": int(shape[0]), "proxy": anim.proxy_vertices,
+    return {"case": mesh_name, "vertices": int(shape[1]), "frames": int(shape[0]), "proxy_vertices": anim.proxy_vertices,
             **{k: round(t.get(k, 0.0), 3) for k in ("load", "proxy", "operators", "network", "transfer")},
             "ops_net_transfer": round(t["operators"] + t["network"] + t.get("transfer", 0.0), 3),
             "animate_wall": round(wall, 3), "peak_rss_mb": round(peak),
@@ -122,7 +122,7 @@ def run_fidelity() -> dict:
     del anim.frames
     err = (ours - ref).astype(np.float64)
     ref_rms = float(np.sqrt(np.mean(ref.astype(np.float64) ** 2)))
-    out = {"case": "fidelity_1m", "vertices": len(v), "proxy": len(px.vertices), "frames": int(ref.shape[0]),
+    out = {"case": "fidelity_1m", "vertices": len(v), "proxy_vertices": len(px.vertices), "frames": int(ref.shape[0]),
            "animate_wall": round(wall, 2), "oracle_disp_rms_mm": round(ref_rms * 1e3, 4),
            "oracle_disp_max_mm": round(float(np.abs(ref).max()) * 1e3, 3),
            "err_max_mm": round(float(np.abs(err).max()) * 1e3, 3),

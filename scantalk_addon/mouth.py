@@ -25,8 +25,10 @@ def _boundary_edges(triangles: np.ndarray) -> np.ndarray:
     f = np.asarray(triangles, dtype=np.int64)
     e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
     e = e[e[:, 0] != e[:, 1]]
-    uniq, counts = np.unique(e, axis=0, return_counts=True)
-    return uniq[counts == 1]
+    n = int(e.max()) + 1 if len(e) else 1
+    keys, counts = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)  # 1-D keys: unique(axis=0) is ~20x slower
+    once = keys[counts == 1]
+    return np.stack([once // n, once % n], axis=1)
 
 
 def _in_mouth_box(v: np.ndarray) -> np.ndarray:
@@ -45,7 +47,8 @@ def closed_mouth_lip_line(net_vertices: np.ndarray, triangles: np.ndarray) -> np
     box = _in_mouth_box(v) & used
     if box.sum() < 12:
         return None  # nothing in the mouth region: not a face there, cannot judge
-    edges = _boundary_edges(f)
+    # an edge with both ends in the box lies only in faces touching the box: count those faces alone
+    edges = _boundary_edges(f[box[f].any(axis=1)])
     if len(edges) and (box[edges[:, 0]] & box[edges[:, 1]]).any():
         return None  # a hole between the lips
     # the crease between the lips: the deepest point of the midline's front profile in the box
