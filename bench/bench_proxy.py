@@ -17,8 +17,10 @@ empty cache directory):
   within two rings of the mouth opening, each proxy vertex it takes motion from must be reachable
   along the mesh within 3 proxy edges (a proxy vertex on the other lip is not: the path runs round
   the mouth corner). The plain closest point on the proxy is counted too, for contrast.
-- `first_touch`: the seconds this machine takes to hand a fresh process 1.76 GB (the 1.28M × 115
-  frames output) — page faults, not computation; on this VM they dominate the transfer stage.
+- `first_touch`, `first_touch_small_pages`: the seconds this machine takes to hand a fresh process
+  1.76 GB (the 1.28M × 115 frames output) — page faults, not computation — with numpy's default
+  transparent-huge-page advice and with ordinary pages (`proxy.small_pages`, which the proxy build
+  and the transfer use).
 - `align_1m`: `--align auto`'s head fit on the whole 1.28M mesh and on its proxy.
 """
 
@@ -169,13 +171,19 @@ def run_fidelity() -> dict:
     return out
 
 
-def run_first_touch() -> dict:
+def run_first_touch(small: bool) -> dict:
+    import contextlib
+
     import numpy as np
 
+    from scantalk_addon.proxy import small_pages
+
     t0 = time.perf_counter()
-    a = np.empty((115, 1_277_428, 3), dtype=np.float32)
+    with small_pages() if small else contextlib.nullcontext():
+        a = np.empty((115, 1_277_428, 3), dtype=np.float32)
     a.fill(0.0)
-    return {"case": "first_touch", "gigabytes": round(a.nbytes / 1e9, 2), "seconds": round(time.perf_counter() - t0, 2)}
+    return {"case": "first_touch" + ("_small_pages" if small else ""), "gigabytes": round(a.nbytes / 1e9, 2),
+            "seconds": round(time.perf_counter() - t0, 2)}
 
 
 def run_align() -> dict:
@@ -200,7 +208,8 @@ def run_align() -> dict:
             "scale_ratio": round(float(fit_p.transform.scale / fit.transform.scale), 4)}
 
 
-CASES = {"first_touch": run_first_touch, "face_100k": lambda: run_timing("face_100k"),
+CASES = {"first_touch": lambda: run_first_touch(False), "first_touch_small_pages": lambda: run_first_touch(True),
+         "face_100k": lambda: run_timing("face_100k"),
          "flame_1m": lambda: run_timing("flame_1m"), "fidelity_1m": run_fidelity, "align_1m": run_align}
 
 

@@ -27,7 +27,7 @@ from .errors import AudioError, CancelledError
 from .meshio import validate_mesh
 from .model import ScanTalk
 from .opcache import load_or_compute
-from .proxy import Proxy, proxy_size
+from .proxy import Proxy, proxy_size, small_pages
 from .proxy import load_or_build as load_or_build_proxy
 from .region import check_strength, region_weights, submesh
 from .styles import canonical_style, style_fps
@@ -229,8 +229,8 @@ def _through_proxy(px: Proxy, disp: np.ndarray, vertices: np.ndarray, moving: np
 
     disp (T, P, 3) float32 is the proxy's displacement in the network's space; a similarity maps a
     displacement by its linear part alone. Still vertices (outside the sub-mesh, far from the proxy)
-    keep the caller's own coordinates exactly. Frames are filled in place, a chunk per thread, so the
-    only (T, V, 3) array is the result.
+    keep the caller's own coordinates exactly. Frames are filled in place, a chunk per thread, in
+    ordinary pages (proxy.small_pages: 1.28M vertices × 149 frames is 2.3 GB touched once).
     """
     if not transform.is_identity:
         disp = (transform.from_network(disp) - transform.from_network(np.zeros((1, 3)))).astype(np.float32)
@@ -242,14 +242,14 @@ def _through_proxy(px: Proxy, disp: np.ndarray, vertices: np.ndarray, moving: np
         transfer = (embed @ transfer).tocsr()
     transfer = transfer.astype(np.float32)
     rest = vertices.astype(np.float32)
-    frames = np.empty((disp.shape[0],) + rest.shape, dtype=np.float32)
 
     def fill(lo: int, hi: int) -> None:
         for t in range(lo, hi):
             np.add(rest, transfer @ disp[t], out=frames[t])
 
     bounds = np.linspace(0, disp.shape[0], max(1, min(workers, disp.shape[0])) + 1).astype(int)
-    with ThreadPoolExecutor(max_workers=len(bounds) - 1) as pool:
+    with small_pages(), ThreadPoolExecutor(max_workers=len(bounds) - 1) as pool:
+        frames = np.empty((disp.shape[0],) + rest.shape, dtype=np.float32)  # the only (T, V, 3) array
         for f in [pool.submit(fill, lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]:
             f.result()
     return frames

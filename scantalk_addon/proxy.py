@@ -29,8 +29,10 @@ input, atomic writes, `allow_pickle=False`, anything unreadable is a miss).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,6 +52,31 @@ PROXY_SIZE = 10_000
 MIN_SIZE = 500
 #: Bump whenever the proxy's construction or the stored layout changes (invalidates old files).
 FORMAT_VERSION = 1
+
+
+@contextlib.contextmanager
+def small_pages() -> Iterator[None]:
+    """Let numpy's large arrays use ordinary 4 kB pages for a while.
+
+    numpy asks the kernel for transparent huge pages for every array above 4 MB. Where the kernel's
+    THP `defrag` setting compacts memory at fault time (this project's VMs: `[madvise]`), the first
+    touch of such memory costs ~20 ms per MB: a fresh 1.76 GB array took 40.7 s to fill with huge
+    pages and 5.4 s without (measured side by side, load 8). The proxy build and the transfer
+    touch gigabytes once, in streaming passes that gain nothing from huge pages.
+    """
+    try:
+        from numpy.core.multiarray import _set_madvise_hugepage  # numpy < 2
+    except ImportError:  # pragma: no cover - numpy 2 moved it
+        try:
+            from numpy._core.multiarray import _set_madvise_hugepage
+        except ImportError:
+            yield
+            return
+    previous = _set_madvise_hugepage(False)
+    try:
+        yield
+    finally:
+        _set_madvise_hugepage(previous)
 
 
 def parse_setting(value: str | int | None) -> int:
@@ -113,13 +140,13 @@ def _seeds(vertices: np.ndarray, group: np.ndarray, target: int, area: float) ->
     lo = vertices.min(axis=0)
     h = np.sqrt(area / target)  # a surface of area A crosses ~A / h² voxels of side h
     best = None
-    for _ in range(6):
+    for _ in range(4):
         cell = np.floor((vertices - lo) / h).astype(np.int64)
         dims = cell.max(axis=0) + 1
         key = ((group * dims[0] + cell[:, 0]) * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
         count = len(np.unique(key))
         best = (key, cell)
-        if abs(count - target) <= 0.03 * target:
+        if abs(count - target) <= 0.05 * target:
             break
         h *= np.sqrt(count / target)
     key, cell = best
@@ -164,13 +191,22 @@ def _barycentric(c: np.ndarray, pv: np.ndarray, tri: np.ndarray) -> np.ndarray:
 
 def build_proxy(vertices: np.ndarray, triangles: np.ndarray, target: int) -> Proxy:
     """The proxy of about `target` vertices of the mesh (every vertex in a face) and its transfer."""
+    with small_pages():
+        return _build(vertices, triangles, target)
+
+
+def _build(vertices: np.ndarray, triangles: np.ndarray, target: int) -> Proxy:
     x = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(triangles, dtype=np.int64)
     n = len(x)
     # The half-edges as a directed graph weighted by length; searched as undirected, so a boundary
     # edge (one half-edge) is walkable both ways. No unique(): that sort costs more than the rest.
-    rows, cols = f.reshape(-1), f[:, [1, 2, 0]].reshape(-1)
-    length = np.sqrt(np.sum((x[rows] - x[cols]) ** 2, axis=1))
+    n_faces = len(f)
+    rows, cols = f.T.reshape(-1), f[:, [1, 2, 0]].T.reshape(-1)
+    length = np.empty(3 * n_faces)
+    for k in range(3):  # one (F, 3) difference at a time: big temporaries are what costs here
+        d = x[f[:, (k + 1) % 3]] - x[f[:, k]]
+        length[k * n_faces:(k + 1) * n_faces] = np.sqrt(np.einsum("ij,ij->i", d, d))
     length += 1e-9 * max(float(length.mean()), 1e-12)  # coincident vertices are still neighbours
     graph = scipy.sparse.csr_matrix((length, (rows, cols)), shape=(n, n))
     _, component = csgraph.connected_components(graph, directed=False)
@@ -194,7 +230,8 @@ def build_proxy(vertices: np.ndarray, triangles: np.ndarray, target: int) -> Pro
     _, first = np.unique((s[:, 0] * m + s[:, 1]) * m + s[:, 2], return_index=True)
     dual = dual[np.sort(first)]
     if len(dual) == 0:
-        raise MeshError(f"the mesh ({n} vertices) is too small or too fragmented for a proxy; use --proxy off")
+        raise MeshError(f"the mesh ({n} vertices) is too fragmented for a proxy (no {target}-vertex proxy has a "
+                        "face); animate it whole: --proxy off, or Proxy Above 0 in Blender")
     # Keep the seeds that carry a triangle; clusters without one (specks) are left still.
     used = np.zeros(m, dtype=bool)
     used[dual.reshape(-1)] = True
