@@ -138,31 +138,29 @@ def test_cache_hit_and_corrupt_file(flame, tmp_path: Path) -> None:
 
 def test_pipeline_through_a_proxy(flame, speech, oracle_dir: Path, tmp_path: Path) -> None:
     from scantalk_addon.pipeline import animate
+    from scantalk_addon.region import submesh
 
     v, f = flame
     loose = np.array([[0.3, 0.3, 0.3]])  # in no face
     vv = np.concatenate([v, loose])
+    weights = np.append(np.where(v[:, 1] < np.median(v[:, 1]) - 0.02, 0.0, 1.0), 1.0)  # the lower neck stays
     ckpt = oracle_dir / "scantalk_random.pth.tar"
-    anim = animate(vv, f, speech, ckpt, cache_dir=tmp_path, proxy=2000)
+    anim = animate(vv, f, speech, ckpt, cache_dir=tmp_path, proxy=2000, region=weights)
     assert anim.proxy_vertices is not None and 1600 <= anim.proxy_vertices <= 2400
     t = anim.frames.shape[0]
     assert t > 5 and anim.frames.shape == (t, len(vv), 3) and anim.frames.dtype == np.float32
-    assert np.array_equal(anim.frames[:, -1], np.broadcast_to(loose.astype(np.float32), (t, 3)))
+    still = weights == 0
+    still[-1] = True
+    assert np.array_equal(anim.frames[:, still], np.broadcast_to(vv[still].astype(np.float32), (t, int(still.sum()), 3)))
     assert {"proxy", "transfer"} <= set(anim.timings)
-    px, hit = proxy.load_or_build(v.astype(np.float32), f, 2000, cache_dir=tmp_path)
+    sub = submesh(f, len(vv), weights)
+    px, hit = proxy.load_or_build(vv[sub.moving].astype(np.float32), sub.triangles, 2000, cache_dir=tmp_path)
     assert hit and len(px.vertices) == anim.proxy_vertices
     # The proxy's own vertices move exactly as the network moves the proxy mesh itself.
     direct = animate(px.vertices, px.triangles, speech, ckpt, cache_dir=tmp_path, proxy="off")
     assert direct.proxy_vertices is None
-    np.testing.assert_allclose(anim.frames[:, px.seeds], direct.frames, rtol=0, atol=1e-6)
-    motion = np.linalg.norm(anim.frames - vv[None].astype(np.float32), axis=2)
-    assert motion[:, : len(v)].max() > 1e-4  # it does move
-    # A region: its still part keeps its place exactly, the rest goes through the region's own proxy.
-    weights = np.where(v[:, 1] < np.median(v[:, 1]), 0.0, 1.0)
-    part = animate(v, f, speech, ckpt, cache_dir=tmp_path, proxy=2000, region=weights, strength=0.5)
-    still = weights == 0
-    assert np.array_equal(part.frames[:, still], np.broadcast_to(v[still].astype(np.float32), (t, int(still.sum()), 3)))
-    assert np.linalg.norm(part.frames[:, ~still] - v[~still].astype(np.float32), axis=2).max() > 1e-5
+    np.testing.assert_allclose(anim.frames[:, np.flatnonzero(sub.moving)[px.seeds]], direct.frames, rtol=0, atol=1e-6)
+    assert np.linalg.norm(anim.frames[:, ~still] - vv[~still].astype(np.float32), axis=2).max() > 1e-4  # it moves
 
 
 def test_cli_proxy_flag(oracle_dir: Path, tmp_path: Path) -> None:
