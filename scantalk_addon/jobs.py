@@ -7,11 +7,21 @@ from a modal timer (UI) or blocks in `wait()` (scripts, `--background`). Whateve
 success, a ScanTalkError, Cancel, a crash or a kill — `cleanup()` removes the temp directory; the
 caller only touches Blender data after a `Done` event, so nothing else has to be undone.
 
+`WorkerJob(..., warm=True)` runs the job on a `WarmWorker` instead: one long-lived
+`python -m scantalk_addon.worker --serve` process (torch imported, checkpoint and recent operators
+in memory) that serves one job at a time over its stdin and stays after the job. There is at most
+one; it is replaced when the interpreter or the environment changes, when it died or was killed
+(the job that was on it fails as a crash; the next one starts a fresh worker), and a job sent to a
+worker that went away before taking it is sent once more to a fresh one. It ends after its idle
+timeout (its own, and `stop_idle_warm()` from Blender's timer), on `kill_all()` (unregister), at
+interpreter exit, and when its stdin closes (Blender died).
+
 Importing this module is cheap: stdlib only.
 """
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import queue
@@ -123,9 +133,267 @@ def active_jobs() -> list["WorkerJob"]:
 
 
 def kill_all() -> None:
-    """Kill every running worker and remove its files (add-on unregister, Blender exit)."""
+    """Kill every running worker, the warm one too, and remove their files (add-on unregister, Blender exit)."""
     for job in active_jobs():
         job.cleanup()
+    stop_warm()
+
+
+def _process_environment(sys_path: Sequence[str] | None, isolated: bool) -> dict[str, str]:
+    return worker_environment(sys_path, isolated=isolated)
+
+
+def _popen(argv: list[str], env: dict[str, str], cwd: str, stdin: Any) -> "subprocess.Popen[str]":
+    popen_kw: dict[str, Any] = {}
+    if sys.platform.startswith("win"):
+        popen_kw["creationflags"] = getattr(subprocess, "CREATE_NO_WINDOW", 0)
+    else:
+        popen_kw["start_new_session"] = True  # Ctrl-C in Blender's terminal is ours to handle
+    return subprocess.Popen(argv, stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            encoding="utf-8", errors="replace", bufsize=1, env=env, cwd=cwd, **popen_kw)
+
+
+def _crash_error(rc: int, stderr_tail: Sequence[str]) -> "WorkerCrashedError":
+    if rc < 0:
+        try:
+            how = f"killed by signal {signal.Signals(-rc).name}"
+        except ValueError:
+            how = f"killed by signal {-rc}"
+        hint = " (out of memory?)" if rc == -getattr(signal, "SIGKILL", 9) else ""
+    else:
+        how, hint = f"exited with code {rc}", ""
+    tail = [ln for ln in stderr_tail if ln.strip()][-3:]
+    last = (" Last output: " + " | ".join(tail)) if tail else ""
+    return WorkerCrashedError(f"the ScanTalk worker stopped unexpectedly ({how}{hint}); nothing was changed.{last}")
+
+
+# ----------------------------------------------------------------------------- the warm worker
+
+#: Default of the Blender preference "Keep Engine Loaded" (seconds a warm worker waits for a job).
+WARM_IDLE_TIMEOUT_S = 600.0
+
+
+class WarmWorker:
+    """One `python -m scantalk_addon.worker --serve` process; serves one WorkerJob at a time.
+
+    Its reader threads hand each protocol line to the job it is serving (WorkerJob._on_message)
+    and the end of the process to that job (WorkerJob._on_worker_exit). `key` names what it was
+    started with (interpreter, environment); a different key means a different worker.
+    """
+
+    def __init__(self, python: str, env: dict[str, str], key: tuple, idle_timeout: float,
+                 argv: Sequence[str] | None = None) -> None:
+        self.key = key
+        self.python = python
+        self.idle_timeout = float(idle_timeout)
+        cmd = list(argv) if argv is not None else [python, "-m", "scantalk_addon.worker", "--serve"]
+        cmd += ["--idle-timeout", f"{self.idle_timeout:g}"]
+        self.command = cmd
+        self._lock = threading.Lock()
+        self._job: WorkerJob | None = None
+        self._ended = threading.Event()
+        self.stderr_tail: deque[str] = deque(maxlen=40)
+        self.stderr_sink: Callable[[str], None] | None = None
+        self.jobs_served = 0
+        self.started_at = time.monotonic()
+        self.idle_since = self.started_at
+        try:
+            self._proc = _popen(cmd, env, tempfile.gettempdir(), subprocess.PIPE)
+        except OSError as exc:
+            raise WorkerCrashedError(
+                f"cannot start the ScanTalk worker ({python}): {exc.strerror or exc}") from exc
+        self.pid = self._proc.pid
+        self._err = threading.Thread(target=self._read_stderr, name="scantalk-warm-stderr", daemon=True)
+        self._out = threading.Thread(target=self._read_stdout, name="scantalk-warm-stdout", daemon=True)
+        self._err.start()
+        self._out.start()
+
+    # -- state ------------------------------------------------------------------------------
+
+    @property
+    def alive(self) -> bool:
+        return not self._ended.is_set() and self._proc.poll() is None
+
+    @property
+    def busy(self) -> bool:
+        with self._lock:
+            return self._job is not None
+
+    def serving(self, job: "WorkerJob") -> bool:
+        with self._lock:
+            return self._job is job
+
+    def idle_for(self) -> float:
+        """Seconds since the last job ended (or since start); 0 while a job runs."""
+        return 0.0 if self.busy else time.monotonic() - self.idle_since
+
+    # -- jobs -------------------------------------------------------------------------------
+
+    def submit(self, job: "WorkerJob") -> bool:
+        """Hand `job` (its job file already written) to the process; False if it cannot take it."""
+        with self._lock:
+            if self._job is not None or not self.alive:
+                return False
+            self._job = job
+            if job._stderr_sink is not None:
+                self.stderr_sink = job._stderr_sink
+        line = json.dumps({"type": "job", "file": str(job.job_file), "idle_timeout": self.idle_timeout})
+        try:
+            assert self._proc.stdin is not None
+            self._proc.stdin.write(line + "\n")
+            self._proc.stdin.flush()
+        except (OSError, ValueError):  # it went away (idle timeout, killed): the caller starts a fresh one
+            with self._lock:
+                self._job = None
+            return False
+        return True
+
+    def _read_stderr(self) -> None:
+        assert self._proc.stderr is not None
+        for line in self._proc.stderr:
+            line = line.rstrip("\n")
+            self.stderr_tail.append(line)
+            with self._lock:
+                job = self._job
+            if job is not None:
+                job._stderr_tail.append(line)
+            sink = self.stderr_sink
+            if sink is not None:
+                sink(line)
+
+    def _read_stdout(self) -> None:
+        assert self._proc.stdout is not None
+        for line in self._proc.stdout:
+            try:
+                msg = json.loads(line)
+            except ValueError:
+                self.stderr_tail.append(line.rstrip("\n"))
+                continue
+            if not isinstance(msg, dict) or msg.get("type") in ("ready", "bye"):
+                continue
+            with self._lock:
+                job = self._job
+            if job is None:
+                continue
+            terminal = job._on_message(msg)
+            if terminal is not None:
+                with self._lock:
+                    self._job = None
+                    self.jobs_served += 1
+                    self.idle_since = time.monotonic()
+                job._finish(terminal, None)
+        rc = self._proc.wait()
+        self._err.join(timeout=5)
+        with self._lock:
+            job, self._job = self._job, None
+            self._ended.set()
+        for stream in (self._proc.stdout, self._proc.stderr, self._proc.stdin):
+            try:
+                if stream is not None:
+                    stream.close()
+            except OSError:
+                pass
+        if job is not None:
+            job._on_worker_exit(rc)
+
+    # -- stopping ---------------------------------------------------------------------------
+
+    def kill(self) -> None:
+        if self._proc.poll() is None:
+            try:
+                self._proc.kill()
+            except OSError:
+                pass
+
+    def stop(self, timeout: float = 1.0) -> None:
+        """Ask it to quit (stdin closed), kill it if it has not within `timeout`; reap it."""
+        try:
+            if self._proc.stdin is not None:
+                self._proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self._proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            try:
+                self._proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                pass
+        if threading.current_thread() is not self._out:
+            self._out.join(timeout=5)
+
+
+_WARM: dict[str, WarmWorker] = {}  # "worker": the one warm worker
+_WARM_LOCK = threading.Lock()
+_ATEXIT: list[bool] = []
+
+
+def _warm_key(python: str, env: dict[str, str], argv: Sequence[str] | None) -> tuple:
+    try:
+        st = os.stat(python)
+        stamp: tuple = (st.st_mtime_ns, st.st_size)
+    except OSError:
+        stamp = ()
+    return (python, stamp, tuple(argv or ()), tuple(sorted(env.items())))
+
+
+def warm_worker(python: str, env: dict[str, str], idle_timeout: float,
+                argv: Sequence[str] | None = None) -> WarmWorker | None:
+    """The warm worker for this interpreter and environment, started if needed; None if it is busy.
+
+    A worker started with another interpreter or environment, or whose idle time is (almost)
+    over, is stopped and replaced.
+    """
+    key = _warm_key(python, env, argv)
+    with _WARM_LOCK:
+        w = _WARM.get("worker")
+        if w is not None and w.busy and w.alive:
+            return None  # a job is running on it (scripts may run two at once): this one goes cold
+        if w is not None and (w.key != key or not w.alive
+                              or (w.idle_timeout > 0 and w.idle_for() > w.idle_timeout - 2.0)):
+            w.stop()
+            w = None
+        if w is not None:
+            w.idle_timeout = float(idle_timeout)
+            return w
+        w = WarmWorker(python, env, key, idle_timeout, argv)
+        _WARM["worker"] = w
+        if not _ATEXIT:
+            atexit.register(stop_warm)
+            _ATEXIT.append(True)
+        return w
+
+
+def current_warm() -> WarmWorker | None:
+    """The warm worker if one is alive (for tests, the idle timer and the panel)."""
+    w = _WARM.get("worker")
+    return w if w is not None and w.alive else None
+
+
+def stop_warm() -> None:
+    """Stop the warm worker, if any (unregister, Blender quit, preference changes)."""
+    with _WARM_LOCK:
+        w = _WARM.pop("worker", None)
+    if w is not None:
+        w.stop()
+
+
+def stop_idle_warm(idle_timeout: float) -> bool:
+    """Stop the warm worker if it has been idle longer than `idle_timeout` s (0: stop it when idle);
+    True while a warm worker is left (Blender's timer keeps polling)."""
+    with _WARM_LOCK:
+        w = _WARM.get("worker")
+        if w is None:
+            return False
+        if not w.alive:
+            _WARM.pop("worker", None)
+            return False
+        if w.busy or w.idle_for() < idle_timeout:
+            return True
+        _WARM.pop("worker", None)
+    w.stop()
+    return False
 
 
 class WorkerJob:
@@ -134,7 +402,9 @@ class WorkerJob:
     `job` is the job-file dict without its bookkeeping keys; `vertices`/`triangles` are written
     by `stage_arrays()` or given as paths. `python` runs the worker (default: this interpreter,
     Blender's own); `isolated` for a foreign one (enginepy.EnginePython). `argv` overrides the
-    command (tests use fake workers).
+    command (tests use fake workers). `warm`: run on the warm worker (see WarmWorker), which
+    then waits `idle_timeout` seconds for the next job (0: no limit); a fresh process when the
+    warm one is busy.
     """
 
     def __init__(
@@ -147,6 +417,8 @@ class WorkerJob:
         argv: Sequence[str] | None = None,
         workdir: str | os.PathLike[str] | None = None,
         stderr_sink: Callable[[str], None] | None = None,
+        warm: bool = False,
+        idle_timeout: float = WARM_IDLE_TIMEOUT_S,
     ) -> None:
         self.dir = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="scantalk-job-"))
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -163,6 +435,11 @@ class WorkerJob:
         self._queue: "queue.Queue[Event]" = queue.Queue()
         self._stderr_tail: deque[str] = deque(maxlen=40)
         self._proc: subprocess.Popen[str] | None = None
+        self._warm_wanted = warm
+        self._idle_timeout = float(idle_timeout)
+        self._warm: WarmWorker | None = None  # the warm worker this job runs on
+        self._acknowledged = False  # the warm worker sent "started" for it
+        self._resent = False
         self._threads: list[threading.Thread] = []
         self._terminal: Event | None = None
         self._cancel_requested = False
@@ -204,43 +481,84 @@ class WorkerJob:
             return self._argv + [str(self.job_file)]
         return [self._python, "-m", "scantalk_addon.worker", str(self.job_file)]
 
+    @property
+    def warm(self) -> bool:
+        """This job runs on the warm worker (known after start())."""
+        return self._warm is not None
+
     def start(self) -> "WorkerJob":
-        if self._proc is not None:
+        if self._proc is not None or self._warm is not None:
             raise RuntimeError("job already started")
         self.job_file.write_text(json.dumps(self.job, indent=1), encoding="utf-8")
-        popen_kw: dict[str, Any] = {}
-        if sys.platform.startswith("win"):
-            popen_kw["creationflags"] = getattr(subprocess, "CREATE_NO_WINDOW", 0)
-        else:
-            popen_kw["start_new_session"] = True  # Ctrl-C in Blender's terminal is ours to handle
+        env = _process_environment(self._sys_path, self._isolated)
         try:
-            self._proc = subprocess.Popen(
-                self.command,
-                stdin=subprocess.DEVNULL,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-                encoding="utf-8",
-                errors="replace",
-                bufsize=1,
-                env=worker_environment(self._sys_path, isolated=self._isolated),
-                cwd=str(self.dir),
-                **popen_kw,
-            )
-        except OSError as exc:
+            if not (self._warm_wanted and self._start_warm(env)):
+                self._start_cold(env)
+        except WorkerCrashedError:
             self._remove_dir()
-            raise WorkerCrashedError(
-                f"cannot start the ScanTalk worker ({self._python}): {exc.strerror or exc}"
-            ) from exc
+            raise
         self.started_at = time.monotonic()
         with _ACTIVE_LOCK:
             _ACTIVE.add(self)
+        return self
+
+    def _start_cold(self, env: dict[str, str]) -> None:
+        try:
+            self._proc = _popen(self.command, env, str(self.dir), subprocess.DEVNULL)
+        except OSError as exc:
+            raise WorkerCrashedError(
+                f"cannot start the ScanTalk worker ({self._python}): {exc.strerror or exc}"
+            ) from exc
         out = threading.Thread(target=self._read_stdout, name="scantalk-worker-stdout", daemon=True)
         err = threading.Thread(target=self._read_stderr, name="scantalk-worker-stderr", daemon=True)
         self._threads = [out, err]
         err.start()
         out.start()
-        return self
+
+    def _start_warm(self, env: dict[str, str]) -> bool:
+        """Run on the warm worker (started if needed); False when it is busy with another job."""
+        for _attempt in range(2):  # a worker that went away just now (idle timeout) is replaced once
+            worker = warm_worker(self._python, env, self._idle_timeout, self._argv)
+            if worker is None:
+                return False
+            self._warm = worker
+            if worker.submit(self):
+                return True
+            self._warm = None
+        return False
+
+    # -- the warm worker's side (its reader threads call these) -------------------------
+
+    def _on_message(self, msg: dict[str, Any]) -> Event | None:
+        """One protocol line: progress goes on the queue, a terminal event is returned."""
+        if msg.get("type") == "started":
+            self._acknowledged = True
+        return self._event(msg)
+
+    def _on_worker_exit(self, rc: int) -> None:
+        """The warm worker ended while serving this job."""
+        if not self._acknowledged and not self._resent and not self._cancel_requested:
+            # It went away before taking the job (its idle timeout raced our request): once more.
+            self._resent = True
+            try:
+                worker = warm_worker(self._python, _process_environment(self._sys_path, self._isolated),
+                                     self._idle_timeout, self._argv)
+            except WorkerCrashedError as exc:
+                self._queue.put(Failed(exc))
+                return
+            if worker is not None:
+                self._warm = worker
+                if worker.submit(self):
+                    return
+        self._finish(None, rc)
+
+    def _finish(self, terminal: Event | None, rc: int | None) -> None:
+        """Queue the final event; `rc` None: the worker is still running (warm, after a reply)."""
+        if self._cancel_requested and not isinstance(terminal, Done):
+            terminal = Failed(CancelledError("cancelled; the object was left as it was"))
+        elif terminal is None or (isinstance(terminal, Done) and rc not in (0, None)):
+            terminal = Failed(_crash_error(rc if rc is not None else 0, self._stderr_tail))
+        self._queue.put(terminal)
 
     # -- reader threads (no bpy here, only the queue) -----------------------------------
 
@@ -251,6 +569,28 @@ class WorkerJob:
             self._stderr_tail.append(line)
             if self._stderr_sink is not None:
                 self._stderr_sink(line)
+
+    def _event(self, msg: dict[str, Any]) -> Event | None:
+        """Progress onto the queue; the Done / Failed of a terminal line returned; None otherwise."""
+        kind = msg.get("type")
+        if kind == "progress":
+            self._queue.put(Progress(str(msg.get("stage", "")), float(msg.get("fraction", 0.0))))
+        elif kind == "done":
+            return Done(
+                frames=int(msg["frames"]),
+                vertices=int(msg["vertices"]),
+                fps=int(msg["fps"]),
+                output=str(msg["output"]),
+                timings={k: float(v) for k, v in dict(msg.get("timings", {})).items()},
+                warnings=[str(w) for w in msg.get("warnings", [])],
+                alignment=msg.get("alignment"),
+                lip_line=[int(i) for i in msg["lip_line"]] if msg.get("lip_line") is not None else None,
+            )
+        elif kind == "cancelled":
+            return Failed(CancelledError("cancelled; the object was left as it was"))
+        elif kind == "error":
+            return Failed(_error_from(str(msg.get("kind", "")), str(msg.get("message", ""))))
+        return None
 
     def _read_stdout(self) -> None:
         assert self._proc is not None and self._proc.stdout is not None
@@ -263,53 +603,22 @@ class WorkerJob:
                 continue
             if not isinstance(msg, dict):
                 continue
-            kind = msg.get("type")
-            if kind == "progress":
-                self._queue.put(Progress(str(msg.get("stage", "")), float(msg.get("fraction", 0.0))))
-            elif kind == "done":
-                terminal = Done(
-                    frames=int(msg["frames"]),
-                    vertices=int(msg["vertices"]),
-                    fps=int(msg["fps"]),
-                    output=str(msg["output"]),
-                    timings={k: float(v) for k, v in dict(msg.get("timings", {})).items()},
-                    warnings=[str(w) for w in msg.get("warnings", [])],
-                    alignment=msg.get("alignment"),
-                    lip_line=[int(i) for i in msg["lip_line"]] if msg.get("lip_line") is not None else None,
-                )
-            elif kind == "cancelled":
-                terminal = Failed(CancelledError("cancelled; the object was left as it was"))
-            elif kind == "error":
-                terminal = Failed(_error_from(str(msg.get("kind", "")), str(msg.get("message", ""))))
+            terminal = self._event(msg) or terminal
         rc = self._proc.wait()
         for t in self._threads:
             if t is not threading.current_thread():
                 t.join(timeout=5)
-        if self._cancel_requested and not isinstance(terminal, Done):
-            terminal = Failed(CancelledError("cancelled; the object was left as it was"))
-        elif terminal is None or (isinstance(terminal, Done) and rc != 0):
-            terminal = Failed(self._crash_error(rc))
-        self._queue.put(terminal)
+        self._finish(terminal, rc)
 
     def _crash_error(self, rc: int) -> WorkerCrashedError:
-        if rc < 0:
-            try:
-                how = f"killed by signal {signal.Signals(-rc).name}"
-            except ValueError:
-                how = f"killed by signal {-rc}"
-            hint = " (out of memory?)" if rc == -getattr(signal, "SIGKILL", 9) else ""
-        else:
-            how, hint = f"exited with code {rc}", ""
-        tail = [ln for ln in self._stderr_tail if ln.strip()][-3:]
-        last = (" Last output: " + " | ".join(tail)) if tail else ""
-        return WorkerCrashedError(
-            f"the ScanTalk worker stopped unexpectedly ({how}{hint}); nothing was changed.{last}"
-        )
+        return _crash_error(rc, self._stderr_tail)
 
     # -- polling --------------------------------------------------------------------------
 
     @property
     def pid(self) -> int | None:
+        if self._warm is not None:
+            return self._warm.pid
         return self._proc.pid if self._proc is not None else None
 
     @property
@@ -366,7 +675,7 @@ class WorkerJob:
 
     def cancel(self, grace_s: float = 3.0) -> None:
         """Ask the worker to stop; it is killed if still running `grace_s` later (see events())."""
-        if self._proc is None or self._terminal is not None:
+        if (self._proc is None and self._warm is None) or self._terminal is not None:
             self._cancel_requested = True
             return
         self._cancel_requested = True
@@ -377,7 +686,12 @@ class WorkerJob:
         self._cancel_deadline = time.monotonic() + grace_s
 
     def kill(self) -> None:
-        """Stop the worker now (SIGKILL / TerminateProcess)."""
+        """Stop the worker now (SIGKILL / TerminateProcess); a warm one only while it runs this job
+        (the next job starts a fresh one)."""
+        if self._warm is not None:
+            if self._warm.serving(self):
+                self._warm.kill()
+            return
         if self._proc is not None and self._proc.poll() is None:
             try:
                 self._proc.kill()
@@ -385,7 +699,12 @@ class WorkerJob:
                 pass
 
     def cleanup(self) -> None:
-        """Kill if needed, wait for the reader threads, remove the temp directory."""
+        """Kill if needed, wait for the reader threads, remove the temp directory.
+
+        A warm worker that has finished this job stays; one still running it is killed."""
+        if self._warm is not None and self._warm.serving(self):
+            self._warm.kill()
+            self._warm.stop(timeout=10)
         self.kill()
         if self._proc is not None:
             try:

@@ -12,6 +12,10 @@ Safety rules:
   concurrent writers of one key leave one complete file and readers never see a partial one.
 - Anything wrong with a cached file (truncated, corrupt, wrong shapes) is a miss: recompute and
   overwrite. A cache directory that cannot be created or written is not an error either.
+
+A long-lived process (the warm worker) can also keep recent operator sets in memory
+(`keep_in_memory(max_bytes)`, off by default): same key, checked before the file, and every
+computed or loaded set is still written to / read from disk as above.
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+import threading
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -125,6 +131,58 @@ def _write(path: Path, arrays: dict[str, np.ndarray]) -> bool:
         return False
 
 
+_memory: "OrderedDict[str, Operators]" = OrderedDict()  # key -> operators, most recently used last
+_memory_lock = threading.Lock()
+_memory_budget = 0
+
+
+def _nbytes(ops: Operators) -> int:
+    total = ops.mass.nbytes + ops.evals.nbytes + ops.evecs.nbytes
+    for name in _SPARSE:
+        m = getattr(ops, name)
+        total += m.data.nbytes + m.indices.nbytes + m.indptr.nbytes
+    return int(total)
+
+
+def keep_in_memory(max_bytes: int) -> None:
+    """Keep the most recently used operator sets, up to `max_bytes` in all, in this process
+    (0: none, the default; a set larger than the budget is never kept)."""
+    global _memory_budget
+    with _memory_lock:
+        _memory_budget = max(0, int(max_bytes))
+        _trim()
+
+
+def memory_keys() -> list[str]:
+    """Keys held in memory, least recently used first (for tests)."""
+    with _memory_lock:
+        return list(_memory)
+
+
+def _trim() -> None:
+    total = sum(_nbytes(o) for o in _memory.values())
+    while _memory and total > _memory_budget:
+        _key, old = _memory.popitem(last=False)
+        total -= _nbytes(old)
+
+
+def _remember(key: str, ops: Operators) -> None:
+    with _memory_lock:
+        if _memory_budget <= 0 or _nbytes(ops) > _memory_budget:
+            return
+        _memory[key] = ops
+        _memory.move_to_end(key)
+        _trim()
+
+
+def _recall(key: str) -> Operators | None:
+    with _memory_lock:
+        ops = _memory.get(key)
+        if ops is not None:
+            _memory.move_to_end(key)
+        return ops
+
+
 def load_or_compute(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -146,11 +204,16 @@ def load_or_compute(
     if v.ndim != 2 or f.ndim != 2:
         return compute_operators(vertices, faces, k), False
     key = cache_key(v, f, k)
+    held = _recall(key)
+    if held is not None:
+        return held, True
     directory = Path(cache_dir) if cache_dir is not None else operator_cache_dir()
     path = directory / f"{key}.npz"
     cached = _from_file(path, key, v.shape[0], k)
     if cached is not None:
+        _remember(key, cached)
         return cached, True
     ops = compute_operators(vertices, faces, k)  # validates the caller's arrays itself
     _write(path, _to_arrays(ops, key))
+    _remember(key, ops)
     return ops, False

@@ -29,13 +29,27 @@ Protocol: one JSON object per line on stdout (anything else the libraries print 
     {"type": "cancelled"}                                        exit code 3
     {"type": "error", "kind": "AudioError", "message": "..."}     exit code 2 (ScanTalkError, message verbatim)
     {"type": "error", "kind": "InternalError", "message": "..."}  exit code 1 (a bug; traceback on stderr)
+
+Warm mode, `python -m scantalk_addon.worker --serve [--idle-timeout S]` (jobs.WarmWorker): one
+process serves many jobs, one at a time, so torch stays imported, the checkpoint stays loaded
+(pipeline.load_model) and the operators of recent meshes stay in memory (opcache.keep_in_memory).
+It writes {"type": "ready", "pid": P}, then reads one JSON object per line on stdin:
+    {"type": "job", "file": JOB.json, "idle_timeout": S}   run it: "started", progress, then one
+                                                          terminal line ("done" / "cancelled" / "error")
+    {"type": "quit"}                                      exit 0
+A cancelled job or a ScanTalkError leaves the process serving; after an InternalError or a
+MemoryError it exits with that code (its state is not to be trusted), and the next job starts a
+fresh one. It also exits, with {"type": "bye", "reason": ...}, when stdin closes, when its parent
+goes away, or after `idle_timeout` seconds without a job (0: no limit).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import queue
 import sys
+import threading
 import time
 import traceback
 from pathlib import Path
@@ -83,6 +97,10 @@ class Emitter:
             return
         self._last_progress = (stage, fraction, now)
         self.send(type="progress", stage=stage, fraction=round(float(fraction), 4))
+
+    def reset(self) -> None:
+        """Forget the progress throttle's state (a warm worker's next job)."""
+        self._last_progress = (None, -1.0, 0.0)
 
 
 def read_job(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -188,15 +206,11 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    emit = Emitter(_protocol_stream())
-    t_start = time.perf_counter()
+def _run_one(job_file: str, emit: Emitter, t_start: float, **started: Any) -> int:
+    """Read, run and answer one job file; the exit code the one-shot worker would return."""
     try:
-        if len(args) != 1:
-            raise JobFileError("usage: python -m scantalk_addon.worker JOB.json")
-        job = read_job(args[0])
-        emit.send(type="started", pid=os.getpid())
+        job = read_job(job_file)
+        emit.send(type="started", pid=os.getpid(), **started)
         result = run_job(job, emit)
         result["timings"]["worker_total"] = time.perf_counter() - t_start
         emit.send(type="done", **result)
@@ -217,6 +231,114 @@ def main(argv: list[str] | None = None) -> int:
                   message=f"internal error in the ScanTalk worker: {type(exc).__name__}: {exc} "
                           "(the traceback is in Blender's system console)")
         return EXIT_INTERNAL
+
+
+#: Operator sets a warm worker keeps in memory (bytes, most recently used first; disk cache as well).
+WARM_OPERATOR_MEMORY = 512 * 2**20
+_PARENT_POLL_S = 1.0
+
+
+def _stdin_lines(stream: IO[str]) -> "queue.Queue[str | None]":
+    """Lines of `stream` on a queue (None at end of file), read on a daemon thread: a timed get()
+    works on every platform, unlike select() on a pipe."""
+    q: "queue.Queue[str | None]" = queue.Queue()
+
+    def pump() -> None:
+        try:
+            for line in stream:
+                q.put(line)
+        except (OSError, ValueError):
+            pass
+        q.put(None)
+
+    threading.Thread(target=pump, name="scantalk-worker-stdin", daemon=True).start()
+    return q
+
+
+def serve(emit: Emitter, stdin: IO[str], idle_timeout: float = 0.0) -> int:
+    """Serve jobs from `stdin` until it closes, the parent goes away, "quit" or the idle timeout."""
+    from .opcache import keep_in_memory
+
+    keep_in_memory(WARM_OPERATOR_MEMORY)
+    parent = os.getppid()
+    lines = _stdin_lines(stdin)
+    emit.send(type="ready", pid=os.getpid(), protocol=PROTOCOL)
+    served = 0
+    idle_since = time.monotonic()
+    while True:
+        wait = _PARENT_POLL_S
+        if idle_timeout > 0:
+            left = idle_since + idle_timeout - time.monotonic()
+            if left <= 0:
+                emit.send(type="bye", reason="idle", jobs=served)
+                return EXIT_OK
+            wait = min(wait, left)
+        try:
+            line = lines.get(timeout=wait)
+        except queue.Empty:
+            if os.getppid() != parent:
+                return EXIT_OK  # re-parented: Blender died; nobody reads what we would write
+            continue
+        if line is None:
+            return EXIT_OK  # stdin closed: the parent let go of us (or died)
+        if not line.strip():
+            continue
+        try:
+            msg = json.loads(line)
+            if not isinstance(msg, dict):
+                raise ValueError("not a JSON object")
+        except ValueError as exc:
+            emit.send(type="error", kind="JobFileError", message=f"bad request to the warm worker: {exc}")
+            continue
+        if msg.get("type") == "quit":
+            emit.send(type="bye", reason="quit", jobs=served)
+            return EXIT_OK
+        if msg.get("type") != "job" or not isinstance(msg.get("file"), str):
+            emit.send(type="error", kind="JobFileError",
+                      message=f"bad request to the warm worker: {msg!r} (expected type job with a file)")
+            continue
+        if isinstance(msg.get("idle_timeout"), (int, float)):
+            idle_timeout = max(0.0, float(msg["idle_timeout"]))
+        served += 1
+        emit.reset()
+        code = _run_one(msg["file"], emit, time.perf_counter(), warm=served > 1, jobs=served)
+        if code == EXIT_INTERNAL:
+            return code  # a bug or out of memory: this process's state is not to be trusted
+        idle_since = time.monotonic()
+
+
+def _parse_serve(args: list[str]) -> float:
+    """The --idle-timeout of `--serve [--idle-timeout S]`; raises JobFileError on anything else."""
+    usage = "usage: python -m scantalk_addon.worker JOB.json | --serve [--idle-timeout SECONDS]"
+    rest = args[1:]
+    if not rest:
+        return 0.0
+    if len(rest) == 2 and rest[0] == "--idle-timeout":
+        try:
+            return max(0.0, float(rest[1]))
+        except ValueError:
+            pass
+    raise JobFileError(usage)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    emit = Emitter(_protocol_stream())
+    t_start = time.perf_counter()
+    if args[:1] == ["--serve"]:
+        try:
+            idle_timeout = _parse_serve(args)
+        except JobFileError as exc:
+            emit.send(type="error", kind=type(exc).__name__, message=str(exc))
+            return EXIT_USER_ERROR
+        code = serve(emit, sys.stdin, idle_timeout)
+        sys.stderr.flush()
+        os._exit(code)  # nothing left to tidy (outputs are complete files); tearing torch down takes ~1 s
+    if len(args) != 1:
+        emit.send(type="error", kind="JobFileError",
+                  message="usage: python -m scantalk_addon.worker JOB.json | --serve [--idle-timeout SECONDS]")
+        return EXIT_USER_ERROR
+    return _run_one(args[0], emit, t_start)
 
 
 if __name__ == "__main__":
