@@ -206,3 +206,31 @@ def test_cache_file_is_readable_without_pickle(tmp_path):
         assert int(z["format_version"]) == opcache.FORMAT_VERSION
         assert all(z[name].dtype != object for name in z.files)
     assert os.path.getsize(_only_file(tmp_path)) > 0
+
+
+def test_in_memory_sets_are_hits_without_the_file_and_stay_within_the_budget(tmp_path):
+    a, b = _mesh(1), _mesh(2)
+    try:
+        opcache.keep_in_memory(0)
+        opcache.load_or_compute(*a, k=16, cache_dir=tmp_path)
+        assert opcache.memory_keys() == []  # off by default (the CLI, one-shot workers)
+        ops_a, _ = opcache.load_or_compute(*a, k=16, cache_dir=tmp_path)
+        size_a = opcache._nbytes(ops_a)
+        opcache.keep_in_memory(size_a)  # room for `a` only
+        held, hit = opcache.load_or_compute(*a, k=16, cache_dir=tmp_path)  # from the file, now also held
+        assert hit and opcache.memory_keys() == [opcache.cache_key(*a, 16)]
+        for f in tmp_path.glob("*.npz"):
+            f.unlink()
+        again, hit = opcache.load_or_compute(*a, k=16, cache_dir=tmp_path)
+        assert hit and again is held and not list(tmp_path.glob("*.npz"))  # memory, not the file
+        ops_b, hit = opcache.load_or_compute(*b, k=16, cache_dir=tmp_path)  # bigger than the budget
+        assert not hit and opcache._nbytes(ops_b) > size_a and opcache.memory_keys() == [opcache.cache_key(*a, 16)]
+        opcache.keep_in_memory(size_a + opcache._nbytes(ops_b))
+        opcache.load_or_compute(*b, k=16, cache_dir=tmp_path)
+        assert opcache.memory_keys() == [opcache.cache_key(*a, 16), opcache.cache_key(*b, 16)]
+        opcache.keep_in_memory(opcache._nbytes(ops_b))  # shrinking drops the least recently used
+        assert opcache.memory_keys() == [opcache.cache_key(*b, 16)]
+        _assert_identical(opcache.load_or_compute(*b, k=16, use_cache=False)[0], ops_b)
+    finally:
+        opcache.keep_in_memory(0)
+    assert opcache.memory_keys() == []
