@@ -4,7 +4,7 @@
 import bpy
 
 from ..scantalk_addon import jobs
-from . import alignment, animate, checkpoint, mouth, request, results
+from . import alignment, animate, checkpoint, mouth, request, results, warm
 
 CLASSES = animate.CLASSES + alignment.CLASSES + mouth.CLASSES + checkpoint.CLASSES
 
@@ -18,10 +18,11 @@ def unregister() -> None:
     run = animate.active_run()
     if run is not None:
         run.abort(None)
-    jobs.kill_all()  # never leave a worker running behind a disabled add-on
+    warm.unwatch()
+    jobs.kill_all()  # never leave a worker running behind a disabled add-on, the warm one included
     request.set_busy(None)
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)
 
 
-__all__ = ["alignment", "animate", "checkpoint", "mouth", "request", "results", "register", "unregister"]
+__all__ = ["alignment", "animate", "checkpoint", "mouth", "request", "results", "warm", "register", "unregister"]

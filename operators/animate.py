@@ -23,7 +23,7 @@ from ..scantalk_addon.errors import CancelledError, ScanTalkError
 from ..scantalk_addon.formats import read_pc2
 from ..ui.properties import (ALIGN_DEFAULT, ALIGN_ITEMS, OUTPUT_ITEMS, PROXY_DEFAULT, PROXY_DESCRIPTION, STRENGTH_MAX,
                              STRENGTH_MIN, STYLE_ITEMS)
-from . import request, results
+from . import request, results, warm
 
 Report = Callable[[set, str], None]
 
@@ -61,6 +61,8 @@ class Run:
             python=req.engine.executable if req.engine is not None else None,
             isolated=req.engine is not None and req.engine.isolated,
             stderr_sink=_console,
+            warm=req.keep_loaded_s > 0,
+            idle_timeout=req.keep_loaded_s,
         )
         self._last_printed = ("", -1)
         self.status: set[str] | None = None
@@ -76,6 +78,8 @@ class Run:
         except BaseException:
             self.job.cleanup()
             raise
+        if self.job.warm:
+            warm.watch()
         request.set_busy(self.req.object_name)
         st = context.window_manager.scantalk_job
         st.running, st.object_name, st.stage, st.progress = True, self.req.object_name, "starting", 0.0

@@ -21,7 +21,7 @@ from .. import compat
 from ..scantalk_addon import enginepy
 from ..scantalk_addon.paths import find_checkpoint
 from ..scantalk_addon.region import check_strength, region_weights
-from ..ui.properties import ADDON_ID, preferences
+from ..ui.properties import ADDON_ID, keep_loaded_seconds, preferences
 from . import audio_source
 
 #: Operator properties that form the public scripting contract.
@@ -65,6 +65,7 @@ class Request:
     audio_samples: np.ndarray | None = None  # (N, C) float32 decoded by aud at audio_rate; None: the worker reads audio_path
     audio_rate: int = 0
     sound_strip: str = ""  # the sound strip the audio comes from (no strip is added then)
+    keep_loaded_s: float = 0.0  # the warm worker waits this long for the next job; 0: a fresh worker per run
 
 
 # ----------------------------------------------------------------------------- reasons
@@ -304,6 +305,7 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
         audio_samples=audio.samples,
         audio_rate=audio.rate,
         sound_strip=audio.strip,
+        keep_loaded_s=keep_loaded_seconds(preferences(context)),
     )
 
 

@@ -192,6 +192,7 @@ class WarmWorker:
         self._lock = threading.Lock()
         self._job: WorkerJob | None = None
         self._ended = threading.Event()
+        self.preloaded = threading.Event()  # set when a preload() has been done
         self.stderr_tail: deque[str] = deque(maxlen=40)
         self.stderr_sink: Callable[[str], None] | None = None
         self.jobs_served = 0
@@ -248,6 +249,17 @@ class WarmWorker:
             return False
         return True
 
+    def preload(self, checkpoint: str | None) -> bool:
+        """Have it import the engine and load `checkpoint` now, ahead of the first job."""
+        line = json.dumps({"type": "preload", "checkpoint": checkpoint})
+        try:
+            assert self._proc.stdin is not None
+            self._proc.stdin.write(line + "\n")
+            self._proc.stdin.flush()
+        except (OSError, ValueError):
+            return False
+        return True
+
     def _read_stderr(self) -> None:
         assert self._proc.stderr is not None
         for line in self._proc.stderr:
@@ -270,6 +282,9 @@ class WarmWorker:
                 self.stderr_tail.append(line.rstrip("\n"))
                 continue
             if not isinstance(msg, dict) or msg.get("type") in ("ready", "bye"):
+                continue
+            if msg.get("type") == "preloaded":
+                self.preloaded.set()
                 continue
             with self._lock:
                 job = self._job
@@ -363,6 +378,23 @@ def warm_worker(python: str, env: dict[str, str], idle_timeout: float,
             atexit.register(stop_warm)
             _ATEXIT.append(True)
         return w
+
+
+def prewarm(python: str | None = None, isolated: bool = False, idle_timeout: float = WARM_IDLE_TIMEOUT_S,
+            checkpoint: str | None = None, sys_path: Sequence[str] | None = None) -> WarmWorker | None:
+    """Start the warm worker ahead of a job (torch imported, `checkpoint` loaded), as a
+    WorkerJob(warm=True) with the same interpreter would; None if one is busy. Raises
+    WorkerCrashedError if the interpreter cannot be started."""
+    py = python or sys.executable
+    env = _process_environment(sys_path, isolated)
+    key = _warm_key(py, env, None)
+    w = current_warm()
+    if w is not None and w.key == key:
+        return w
+    w = warm_worker(py, env, idle_timeout)
+    if w is not None:
+        w.preload(checkpoint)
+    return w
 
 
 def current_warm() -> WarmWorker | None:

@@ -36,6 +36,8 @@ process serves many jobs, one at a time, so torch stays imported, the checkpoint
 It writes {"type": "ready", "pid": P}, then reads one JSON object per line on stdin:
     {"type": "job", "file": JOB.json, "idle_timeout": S}   run it: "started", progress, then one
                                                           terminal line ("done" / "cancelled" / "error")
+    {"type": "preload", "checkpoint": path or null}       import the engine (torch) and load the
+                                                          checkpoint ahead of a job: {"type": "preloaded"}
     {"type": "quit"}                                      exit 0
 A cancelled job or a ScanTalkError leaves the process serving; after an InternalError or a
 MemoryError it exits with that code (its state is not to be trusted), and the next job starts a
@@ -293,6 +295,10 @@ def serve(emit: Emitter, stdin: IO[str], idle_timeout: float = 0.0) -> int:
         if msg.get("type") == "quit":
             emit.send(type="bye", reason="quit", jobs=served)
             return EXIT_OK
+        if msg.get("type") == "preload":
+            emit.send(type="preloaded", **_preload(msg.get("checkpoint")))
+            idle_since = time.monotonic()
+            continue
         if msg.get("type") != "job" or not isinstance(msg.get("file"), str):
             emit.send(type="error", kind="JobFileError",
                       message=f"bad request to the warm worker: {msg!r} (expected type job with a file)")
@@ -305,6 +311,23 @@ def serve(emit: Emitter, stdin: IO[str], idle_timeout: float = 0.0) -> int:
         if code == EXIT_INTERNAL:
             return code  # a bug or out of memory: this process's state is not to be trusted
         idle_since = time.monotonic()
+
+
+def _preload(checkpoint: Any) -> dict[str, Any]:
+    """Import what a job needs and load `checkpoint` (cached by pipeline.load_model); a checkpoint
+    that fails to load is left for the job to report."""
+    t0 = time.perf_counter()
+    from .pipeline import load_model  # torch, scipy: the bulk of the start-up
+
+    out: dict[str, Any] = {"imports": time.perf_counter() - t0, "checkpoint": None}
+    if isinstance(checkpoint, str) and checkpoint:
+        try:
+            load_model(checkpoint)
+            out["checkpoint"] = checkpoint
+        except Exception as exc:  # noqa: BLE001 - the job that uses it gets the real error
+            print(f"ScanTalk warm worker: the checkpoint was not preloaded: {exc}", file=sys.stderr)
+    out["seconds"] = time.perf_counter() - t0
+    return out
 
 
 def _parse_serve(args: list[str]) -> float:

@@ -16,7 +16,7 @@ class SCANTALK_PT_animate(bpy.types.Panel):
     bl_category = "ScanTalk"
 
     def draw(self, context: bpy.types.Context) -> None:
-        from ..operators import audio_source, mouth, request, results  # operators import ui.properties; keep the cycle lazy
+        from ..operators import audio_source, mouth, request, results, warm  # operators import ui.properties; keep the cycle lazy
 
         layout = self.layout
         ob = context.active_object
@@ -26,6 +26,8 @@ class SCANTALK_PT_animate(bpy.types.Panel):
         if ob is None or ob.type != "MESH":
             layout.label(text="Select a mesh object", icon="INFO")
         else:
+            if not running:
+                warm.prewarm_soon(context)  # the first click is then a warm one too
             s = ob.scantalk
             col = layout.column()
             col.enabled = not running

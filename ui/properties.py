@@ -1,7 +1,8 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Settings: add-on preferences (user-wide), per-object settings, transient job state.
 
-* `ScanTalkPreferences` (AddonPreferences): checkpoint, CPU threads, default output.
+* `ScanTalkPreferences` (AddonPreferences): checkpoint, CPU threads, default output, Engine Python,
+  how long the engine stays loaded between runs.
 * `Object.scantalk` (ScanTalkObjectSettings): the artist's choices for that character, plus the
   bookkeeping of the ScanTalk result on it (what to replace on re-run and remove on Clear).
 * `WindowManager.scantalk_job` (ScanTalkJobState): progress of the running job; not saved.
@@ -13,7 +14,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from .. import compat
-from ..scantalk_addon import enginepy
+from ..scantalk_addon import enginepy, jobs
 from ..scantalk_addon.paths import OFFICIAL_CHECKPOINT_NAMES, WEIGHTS_URL
 
 #: The extension's module name, e.g. "bl_ext.user_default.scantalk".
@@ -63,6 +64,25 @@ def sound_strip_names(_self, context: bpy.types.Context, edit_text: str) -> list
     return [n for n in names if edit_text.lower() in n.lower()]
 
 
+#: Default and range of "Keep Engine Loaded" (minutes; jobs.WARM_IDLE_TIMEOUT_S is the engine's default).
+KEEP_LOADED_DEFAULT_MIN, KEEP_LOADED_MAX_MIN = jobs.WARM_IDLE_TIMEOUT_S / 60.0, 24 * 60.0
+
+
+def _engine_changed(_self, _context: bpy.types.Context) -> None:
+    # A warm worker of the old interpreter would never be used again: free its memory now.
+    jobs.stop_idle_warm(0.0)
+
+
+def _keep_loaded_changed(self, _context: bpy.types.Context) -> None:
+    jobs.stop_idle_warm(keep_loaded_seconds(self))
+
+
+def keep_loaded_seconds(prefs: "ScanTalkPreferences | None") -> float:
+    """Seconds the warm worker waits for the next job (0: a fresh worker per run)."""
+    minutes = prefs.keep_engine_loaded if prefs is not None else KEEP_LOADED_DEFAULT_MIN
+    return max(0.0, float(minutes)) * 60.0
+
+
 class ScanTalkPreferences(bpy.types.AddonPreferences):
     bl_idname = ADDON_ID
 
@@ -84,6 +104,20 @@ class ScanTalkPreferences(bpy.types.AddonPreferences):
         description="Python that runs the network, with torch, numpy and scipy (a studio's managed environment). "
                     "Empty: $SCANTALK_ENGINE_PYTHON, else Blender's own Python with the extension's wheels",
         subtype="FILE_PATH",
+        update=_engine_changed,
+    )
+    keep_engine_loaded: FloatProperty(
+        name="Keep Engine Loaded",
+        description="Minutes the engine process stays loaded after a run (torch, the checkpoint and the last "
+                    "meshes' operators in memory), so the next Animate skips its start-up; showing the ScanTalk "
+                    "tab starts it ahead of the first click. It uses memory meanwhile. 0: a fresh process for "
+                    "every run",
+        default=KEEP_LOADED_DEFAULT_MIN,
+        min=0.0,
+        max=KEEP_LOADED_MAX_MIN,
+        soft_max=120.0,
+        precision=1,
+        update=_keep_loaded_changed,
     )
 
     def draw(self, context: bpy.types.Context) -> None:
@@ -97,6 +131,7 @@ class ScanTalkPreferences(bpy.types.AddonPreferences):
         layout.prop(self, "threads")
         layout.prop(self, "default_output")
         layout.prop(self, "engine_python")
+        layout.prop(self, "keep_engine_loaded")
         problem = enginepy.quick_problem(bpy.path.abspath(self.engine_python))
         where = enginepy.configured(bpy.path.abspath(self.engine_python))
         if problem:

@@ -921,4 +921,57 @@ def s_check_checkpoint(p: dict) -> dict:
     return {**out, "messages": msgs, "marker_exists": Path(p["marker"]).exists()}
 
 
+def s_warm_worker(p: dict) -> dict:
+    """Two clicks on one mesh run on one warm worker; disabling the add-on stops it."""
+    fresh_scene(30)
+    jobs = addon_module("scantalk_addon.jobs")
+    warm = addon_module("operators.warm")
+    prefs = bpy.context.preferences.addons[ADDON].preferences
+    assert prefs.keep_engine_loaded == 10.0, prefs.keep_engine_loaded  # the default: 10 minutes
+    ob = flame(p)
+    clicks = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        animate(p, audio_path=p["short_audio"])
+        w = jobs.current_warm()
+        assert w is not None, "no warm worker after a click"
+        clicks.append({"pid": w.pid, "s": round(time.perf_counter() - t0, 3),
+                       "timings": json.loads(ob.scantalk.last_timings)})
+        no_job_left()
+    assert ob.scantalk.result_output == "SHAPE_KEYS" and ob.data.shape_keys is not None
+    assert bpy.app.timers.is_registered(warm._tick)
+    pid = clicks[0]["pid"]
+    assert Path(f"/proc/{pid}").exists()
+    addon_utils.disable(ADDON, default_set=False)
+    deadline = time.monotonic() + 10
+    while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    gone = not Path(f"/proc/{pid}").exists()
+    left = jobs.current_warm()
+    timer_left = bpy.app.timers.is_registered(warm._tick)
+    # Enabled again: the tab's draw() asks for a worker ahead of the first click (its timer does not
+    # run in the bpy module: run its function as the timer would); the click then runs on it. That
+    # worker is left running when this process ends with os._exit (no atexit): the test checks
+    # that it notices its stdin closing.
+    enable_addon()
+    jobs = addon_module("scantalk_addon.jobs")
+    warm = addon_module("operators.warm")
+    fresh_scene(30)
+    ob = flame(p)
+    prefs = bpy.context.preferences.addons[ADDON].preferences
+    prefs.checkpoint_path = p["checkpoint"]
+    draw_panel()
+    assert bpy.app.timers.is_registered(warm.prewarm), "showing the tab did not ask for a warm worker"
+    bpy.app.timers.unregister(warm.prewarm)
+    warm.prewarm()
+    pre = jobs.current_warm()
+    assert pre is not None and pre.pid != pid
+    animate(p, audio_path=p["short_audio"])
+    assert jobs.current_warm().pid == pre.pid
+    prewarmed = json.loads(ob.scantalk.last_timings)
+    prefs.checkpoint_path = ""
+    return {"clicks": clicks, "gone_after_disable": gone, "warm_left": left is not None,
+            "timer_left": timer_left, "left_running": pre.pid, "prewarmed_timings": prewarmed}
+
+
 SCENARIOS = {name[2:]: fn for name, fn in globals().items() if name.startswith("s_")}

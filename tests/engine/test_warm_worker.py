@@ -189,6 +189,13 @@ def _serve(*args):
     return proc
 
 
+def test_prewarm_starts_the_worker_that_the_next_job_uses(tmp_path, flame, short_wav):
+    w = jobs.prewarm(idle_timeout=60, checkpoint=str(ORACLE / "scantalk_random.pth.tar"))
+    assert w is not None and jobs.prewarm(idle_timeout=60) is w  # once
+    done, pid = _run(_job(tmp_path, flame, short_wav, "after-prewarm"))
+    assert pid == w.pid and done.timings["imports"] < 0.05 and done.timings["load"] < 0.05, done.timings
+
+
 def test_closing_stdin_ends_the_worker_and_bad_requests_are_answered():
     proc = _serve()
     proc.stdin.write("not json\n")
@@ -214,6 +221,9 @@ def test_idle_timeout_argument_and_quit():
     assert bye == {"type": "bye", "reason": "idle", "jobs": 0}
     assert proc.wait(timeout=15) == 0 and time.monotonic() - t0 < 10
     proc = _serve()
+    proc.stdin.write(json.dumps({"type": "preload", "checkpoint": str(ORACLE / "scantalk_random.pth.tar")}) + "\n")
     proc.stdin.write(json.dumps({"type": "quit"}) + "\n")
     proc.stdin.flush()
+    pre = json.loads(proc.stdout.readline())
+    assert pre["type"] == "preloaded" and pre["checkpoint"].endswith("scantalk_random.pth.tar"), pre
     assert json.loads(proc.stdout.readline())["reason"] == "quit" and proc.wait(timeout=15) == 0
