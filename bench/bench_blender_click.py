@@ -178,9 +178,11 @@ def main() -> None:
     ap.add_argument("--checkpoints", nargs="+", default=["oracle", "hubert_base"], choices=["oracle", "hubert_base"])
     ap.add_argument("--cold", action="store_true", help="also time Keep Engine Loaded = 0 (a worker per click)")
     ap.add_argument("--batch-pairs", type=int, default=4)
+    ap.add_argument("--user-resources", default=None,
+                    help="a BLENDER_USER_RESOURCES with the extension installed already (e.g. a test session's)")
     args = ap.parse_args()
     bpy_python = os.path.abspath(args.bpy_python)
-    userres = _installed(bpy_python, args.engine_python)
+    userres = Path(args.user_resources) if args.user_resources else _installed(bpy_python, args.engine_python)
     env = _env(userres, args.engine_python)
     ckpts = {"oracle": str(ORACLE / "scantalk_random.pth.tar")}
     if "hubert_base" in args.checkpoints:

@@ -317,6 +317,9 @@ def _preload(checkpoint: Any) -> dict[str, Any]:
     """Import what a job needs and load `checkpoint` (cached by pipeline.load_model); a checkpoint
     that fails to load is left for the job to report."""
     t0 = time.perf_counter()
+    import scipy.io.wavfile  # noqa: F401 - audio.py imports these at first use (resampling: ~0.9 s)
+    import scipy.signal  # noqa: F401
+
     from .pipeline import load_model  # torch, scipy: the bulk of the start-up
 
     out: dict[str, Any] = {"imports": time.perf_counter() - t0, "checkpoint": None}
