@@ -175,8 +175,9 @@ def test_idle_timeout_ends_the_worker_by_itself(tmp_path, flame, short_wav):
     _done, pid = _run(_job(tmp_path, flame, short_wav, "x", idle_timeout=1.0))
     assert _gone(pid, 15), "the warm worker outlived its idle timeout"
     assert _no_warm_worker()
-    # Blender's timer side: stop_idle_warm() stops a worker idle for longer than asked.
-    _done, pid = _run(_job(tmp_path, flame, short_wav, "y"))
+    # Blender's timer side: stop_idle_warm() stops a worker idle for longer than asked (one that
+    # never got a job: nothing imported, so it starts in a blink).
+    pid = jobs.warm_worker(sys.executable, jobs.worker_environment(), 60.0).pid
     assert jobs.stop_idle_warm(3600) and jobs.current_warm() is not None
     assert not jobs.stop_idle_warm(0) and _gone(pid, 10)
 
@@ -192,6 +193,7 @@ def _serve(*args):
 def test_prewarm_starts_the_worker_that_the_next_job_uses(tmp_path, flame, short_wav):
     w = jobs.prewarm(idle_timeout=60, checkpoint=str(ORACLE / "scantalk_random.pth.tar"))
     assert w is not None and jobs.prewarm(idle_timeout=60) is w  # once
+    assert w.preloaded.wait(120), "no preloaded answer"
     done, pid = _run(_job(tmp_path, flame, short_wav, "after-prewarm"))
     assert pid == w.pid and done.timings["imports"] < 0.05 and done.timings["load"] < 0.05, done.timings
 
@@ -221,9 +223,6 @@ def test_idle_timeout_argument_and_quit():
     assert bye == {"type": "bye", "reason": "idle", "jobs": 0}
     assert proc.wait(timeout=15) == 0 and time.monotonic() - t0 < 10
     proc = _serve()
-    proc.stdin.write(json.dumps({"type": "preload", "checkpoint": str(ORACLE / "scantalk_random.pth.tar")}) + "\n")
     proc.stdin.write(json.dumps({"type": "quit"}) + "\n")
     proc.stdin.flush()
-    pre = json.loads(proc.stdout.readline())
-    assert pre["type"] == "preloaded" and pre["checkpoint"].endswith("scantalk_random.pth.tar"), pre
     assert json.loads(proc.stdout.readline())["reason"] == "quit" and proc.wait(timeout=15) == 0
