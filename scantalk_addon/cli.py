@@ -1,4 +1,4 @@
-"""Command line: `python -m scantalk_addon animate|align|install-weights|inspect-checkpoint|--version`.
+"""Command line: `python -m scantalk_addon animate|align|install-weights|inspect-checkpoint|batch|--version`.
 
 Contract (scripts and the CI depend on it):
 * exit 0 on success; exit 2 with ONE line ``error: <message>`` on stderr for every user error
@@ -171,6 +171,25 @@ def build_parser() -> argparse.ArgumentParser:
                                     "can use it (exit 0) or not (exit 2, with the reason).")
     ic.add_argument("file", metavar="FILE", help="the .pth.tar checkpoint")
     ic.add_argument("--json", action="store_true", help="print the report as one JSON object")
+
+    ba = sub.add_parser("batch", help="animate every row of a manifest on Dask; resumable",
+                        description="Animate each row of MANIFEST (CSV or JSON lines: mesh, audio and optional "
+                                    "style, align, output, strength, id; paths relative to the manifest) into DIR, "
+                                    "on a Dask cluster. Rows already done with the same inputs are skipped; "
+                                    "DIR/report.json and report.csv list every row. Exit 0: all rows done, "
+                                    "1: some failed (see the report), 2: cannot start. Needs requirements-batch.txt.")
+    ba.add_argument("manifest", metavar="MANIFEST", help="the .csv or .jsonl manifest")
+    ba.add_argument("--out", required=True, metavar="DIR", help="output folder (outputs, report.json, report.csv)")
+    ba.add_argument("--scheduler", default="local", metavar="local|ADDRESS",
+                    help="'local' starts a cluster on this machine (default); tcp://HOST:8786 uses a running "
+                         "`dask scheduler`")
+    ba.add_argument("--workers", type=int, default=None, metavar="N", help="local worker processes (default: cores)")
+    ba.add_argument("--threads-per-worker", type=int, default=None, metavar="N", help="local: default 1")
+    ba.add_argument("--retries", type=int, default=0, metavar="N",
+                    help="retry a row this many times after an unexpected error (default 0)")
+    ba.add_argument("--checkpoint", metavar="CKPT", default=None, help="as for animate")
+    ba.add_argument("--align", type=_align, default="none", metavar="{none,blender,auto,T.json}",
+                    help="alignment of rows with an empty align cell (default: none)")
     return parser
 
 
@@ -340,6 +359,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _align_command(args)
         if args.command == "inspect-checkpoint":
             return _inspect_checkpoint(args)
+        if args.command == "batch":
+            from .batch_command import batch
+
+            return batch(args, version())
         return _install_weights(args)
     except ScanTalkError as exc:
         _say(f"error: {_one_line(str(exc)) or type(exc).__name__}")
