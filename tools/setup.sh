@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Set up everything this repository needs, from nothing, in virtual environments at its root:
-#   .venv        engine + tests: torch (CPU), scipy, trimesh, libigl, pytest, bpy 5.0.1, transformers (Python 3.11)
+#   .venv        engine + tests: torch (CPU), scipy, trimesh, libigl, pytest, bpy 5.0.1, transformers (Python 3.11),
+#                and the CLI batch's Dask + tqdm (requirements-batch.txt: .venv/bin/dask scheduler|worker)
 #   .venv-bpy42  Blender 4.2 LTS as a Python module (Python 3.11)  }
 #   .venv-bpy45  Blender 4.5 LTS (Python 3.11)                     } with --blender-lines (or --bpy42, its
 #   .venv-bpy52  Blender 5.2 LTS (Python 3.13)                     }   old name): the integration tests' lines
@@ -31,7 +32,7 @@ venv() {  # venv DIR PYTHON REQUIREMENTS...
 
 PY311=$(pick 3.11 "${PYTHON:-}" python3.11 python3) || {
     echo "error: Python 3.11 is required (bpy 4.2-5.0 are built for it); set PYTHON=/path/to/python3.11" >&2; exit 2; }
-step ".venv" venv .venv "$PY311" requirements.txt requirements-test.txt
+step ".venv" venv .venv "$PY311" requirements.txt requirements-test.txt requirements-batch.txt
 
 case "${1:-}" in
     --blender-lines|--bpy42)
