@@ -7,6 +7,15 @@ Inside Blender (the extension installed and enabled):
 With the bpy module (python with `import bpy`), open the file with --blend:
     python tools/batch_animate.py --blend scene.blend --pair FaceA a.wav --jobs more.csv --save-as out.blend
 
+With a manifest (the CLI batch's format, `blend, object` columns instead of `mesh`; see README):
+    python tools/batch_animate.py --manifest shots.csv --out animated/ [--in-place]
+    manifest columns: blend, object, audio [, style, align, output, strength, id]; paths relative to
+    the manifest; `output` is the output mode (SHAPE_KEYS or MESH_CACHE, default: --output or the
+    preference), `align` one of auto, none, blender, empty. Each .blend is opened once, its rows run,
+    and it is saved as animated/<stem>/<name>.blend (Mesh Cache files in animated/<stem>/scantalk/),
+    or over itself with --in-place. A bad row is reported and the others run; animated/report.json
+    and report.csv list every row.
+
 --jobs FILE: CSV lines `object,audio[,output[,style[,frame_start]]]` (# comments allowed).
 Each pair runs `bpy.ops.scantalk.animate_from_audio` on that object; a failing pair is reported
 and the others still run. With --save/--save-as the file is saved (--save-as happens BEFORE the
@@ -18,9 +27,11 @@ from __future__ import annotations
 
 import argparse
 import csv
+import importlib
 import json
 import sys
 import time
+from pathlib import Path
 
 import bpy  # noqa: I001  (bpy first: it puts addon_utils on sys.path)
 import addon_utils
@@ -47,6 +58,10 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--strength", type=float, default=None, help="0..2 (default: each object's setting)")
     ap.add_argument("--checkpoint", default="", help="default: the add-on preference")
     ap.add_argument("--no-sound", action="store_true", help="do not add sound strips")
+    ap.add_argument("--manifest", help="CSV or JSON-lines manifest: blend, object, audio[, style, align, output, "
+                                       "strength, id] (the CLI batch's format with blend, object for mesh)")
+    ap.add_argument("--out", help="with --manifest: folder for the saved copies and report.json")
+    ap.add_argument("--in-place", action="store_true", help="with --manifest: save each .blend over itself")
     save = ap.add_mutually_exclusive_group()
     save.add_argument("--save", action="store_true", help="save the .blend in place at the end")
     save.add_argument("--save-as", help="save to this .blend (before the runs) and again at the end")
@@ -92,10 +107,11 @@ def run_one(job: dict, args: argparse.Namespace) -> dict:
     if ob is None:
         rec["error"] = f"no object named {job['object']!r} in {bpy.data.filepath or 'the file'}"
         return rec
-    props = {"audio_path": job["audio"], "style": job.get("style", args.style), "align": args.align,
+    props = {"audio_path": job["audio"], "style": job.get("style", args.style), "align": job.get("align", args.align),
              "add_sound_strip": not args.no_sound}
-    if args.strength is not None:
-        props["strength"] = args.strength
+    strength = job.get("strength", args.strength)
+    if strength is not None:
+        props["strength"] = strength
     output = job.get("output", args.output)
     if output:
         props["output"] = output
@@ -122,11 +138,96 @@ def run_one(job: dict, args: argparse.Namespace) -> dict:
     return rec
 
 
+def row_job(row) -> tuple[dict, str | None]:
+    """A manifest row as a run_one job, or the reason the row cannot run in Blender."""
+    job: dict = {"object": row.object, "audio": str(row.audio), "style": row.style.upper()}
+    if row.error:
+        return job, row.error
+    if row.align:
+        if row.align.upper() not in ("AUTO", "NONE", "BLENDER", "EMPTY"):
+            return job, (f"align {row.align!r} is not a Blender alignment; use auto, none, blender or empty "
+                         "(empty: the object's Align Empty; a T.json is for the command line)")
+        job["align"] = row.align.upper()
+    if row.output:
+        if row.output.upper() not in ("SHAPE_KEYS", "MESH_CACHE"):
+            return job, f"output {row.output!r} is not an output mode; use SHAPE_KEYS or MESH_CACHE"
+        job["output"] = row.output.upper()
+    if row.strength is not None:
+        job["strength"] = row.strength
+    return job, None
+
+
+def run_manifest(args: argparse.Namespace) -> int:
+    """Every row of a `blend, object, audio` manifest; each .blend opened once and saved (a copy by default)."""
+    if not args.out and not args.in_place:
+        print("batch_animate: --manifest needs --out DIR (saved copies) or --in-place", file=sys.stderr)
+        return 2
+    addon = ensure_addon()
+    engine = addon + ".scantalk_addon"  # the extension's own engine: the same code path as the add-on
+    manifest = importlib.import_module(engine + ".batch_manifest")
+    task = importlib.import_module(engine + ".batch_task")
+    try:
+        rows = manifest.read_manifest(args.manifest, source="blend")
+    except manifest.ManifestError as exc:
+        print(f"batch_animate: error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out).resolve() if args.out else None
+    by_blend: dict[Path, list] = {}
+    for row in rows:
+        by_blend.setdefault(row.blend, []).append(row)
+    stems = [b.stem for b in by_blend]
+    if not args.in_place and len(set(stems)) < len(stems):
+        print("batch_animate: error: two .blend files share a name; --out keeps one folder per name: "
+              "rename one, or use --in-place", file=sys.stderr)
+        return 2
+    done: dict[str, object] = {}
+    results = []
+    for blend, blend_rows in by_blend.items():
+        target = blend if args.in_place else out / blend.stem / blend.name
+        opened = None
+        if not blend.is_file():
+            opened = f"blend file not found: {blend}; check the blend cell"
+        else:
+            bpy.ops.wm.open_mainfile(filepath=str(blend))
+            ensure_addon()
+            if not args.in_place:  # first, so Mesh Cache files land next to the copy (//scantalk/)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                bpy.ops.wm.save_as_mainfile(filepath=str(target))
+        for row in blend_rows:
+            job, problem = row_job(row)
+            rec = ({"object": row.object, "audio": str(row.audio), "ok": False, "error": opened or problem}
+                   if opened or problem else run_one(job, args))
+            rec.update(id=row.id, blend=str(blend), saved=str(target))
+            results.append(rec)
+            status = "ok" if rec["ok"] else f"FAILED: {rec['error']}"
+            print(f"batch_animate: {row.label} {blend.name}:{row.object} <- {row.audio}: {status}", flush=True)
+            done[row.id] = task.Result(id=row.id, status="done" if rec["ok"] else "failed", error=rec.get("error"),
+                                       output=str(target) if rec["ok"] else "", frames=int(rec.get("frames", 0)),
+                                       seconds={"wall": rec.get("seconds", 0.0), "engine": rec.get("engine_s", 0.0),
+                                                "write": rec.get("write_s", 0.0)})
+        if opened is None:
+            bpy.ops.wm.save_mainfile()
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        report = importlib.import_module(engine + ".batch_report")
+        report.write_report(out, {"manifest": str(Path(args.manifest).resolve()), "in_place": args.in_place},
+                            [(row.line, done[row.id]) for row in rows])
+    ok = all(r["ok"] for r in results)
+    print("SCANTALK_BATCH " + json.dumps({"ok": ok, "results": results}), flush=True)
+    return 0 if ok else 1
+
+
 def main() -> int:
     try:
         args = parse(_argv())
     except SystemExit as exc:
         return 2 if exc.code else 0
+    if args.manifest:
+        if args.pair or args.jobs or args.blend or args.save or args.save_as:
+            print("batch_animate: --manifest names its .blend files itself; do not mix it with "
+                  "--pair/--jobs/--blend/--save/--save-as", file=sys.stderr)
+            return 2
+        return run_manifest(args)
     if args.blend:
         bpy.ops.wm.open_mainfile(filepath=args.blend)
     jobs = [{"object": o, "audio": a} for o, a in args.pair]

@@ -39,3 +39,27 @@ def test_batch_bad_arguments_exit_2(blender):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2, r.stdout + r.stderr
     assert "nothing to do" in r.stderr
+
+
+def test_batch_manifest_saves_a_copy_with_both_output_modes(blender, params, session_dir):
+    """The CLI batch's manifest (blend, object instead of mesh): results in a saved copy, the source untouched."""
+    work = session_dir / "batch_manifest"
+    work.mkdir(exist_ok=True)
+    src = work / "faces.blend"
+    blender.run("make_batch_blend", blend=str(src), **params)
+    before = src.read_bytes()
+    manifest = work / "shots.csv"
+    manifest.write_text(f"blend,object,audio,output,id\nfaces.blend,FaceA,{params['short_audio']},mesh_cache,a\n"
+                        f"faces.blend,FaceB,{params['short_audio']},SHAPE_KEYS,b\n")
+    out = work / "animated"
+    cmd = [blender.python, str(REPO / "tools" / "batch_animate.py"), "--manifest", str(manifest), "--out", str(out),
+           "--checkpoint", params["checkpoint"]]
+    r = subprocess.run(cmd, cwd=work, env=blender.env(), capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]
+    copy = out / "faces" / "faces.blend"
+    report = json.loads((out / "report.json").read_text())
+    assert [(row["id"], row["status"], row["output"]) for row in report["rows"]] == [
+        ("a", "done", str(copy)), ("b", "done", str(copy))]
+    assert src.read_bytes() == before, "without --in-place the source .blend must stay as it was"
+    info = blender.run("check_batch_blend", blend=str(copy), **params)
+    assert info["FaceA"]["moved"] > 1e-4 and info["FaceB"]["moved"] > 1e-4
