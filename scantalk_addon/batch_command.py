@@ -18,9 +18,13 @@ def _say(msg: str) -> None:
 
 def batch(args: argparse.Namespace, engine_version: str) -> int:
     from .batch_manifest import read_manifest
-    from .batch_run import run_batch
+    from .batch_run import BatchError, run_batch
     from .paths import find_checkpoint
 
+    for flag, value, least in (("--workers", args.workers, 1), ("--threads-per-worker", args.threads_per_worker, 1),
+                               ("--retries", args.retries, 0)):
+        if value is not None and value < least:
+            raise BatchError(f"{flag} {value} is below {least}; give {flag} {least} or more")
     rows = read_manifest(args.manifest)
     checkpoint = find_checkpoint(args.checkpoint)
     out = Path(args.out).expanduser().resolve()
