@@ -30,6 +30,13 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("SCANTALK_SHARED_DIR", REPO.parent / "shared"))
 ORACLE = SHARED / "oracle"
 RATE = 16000
+sys.path.insert(0, str(REPO))
+
+
+def read_pc2(path: Path) -> np.ndarray:
+    from scantalk_addon.formats import read_pc2 as read
+
+    return read(path)[0]
 
 
 def clips(folder: Path, n: int, seconds: float) -> list[Path]:
@@ -86,8 +93,6 @@ def main() -> int:
     t_batch = run(batch, env)
     load_after = os.getloadavg()
 
-    from scantalk_addon.formats import read_pc2
-
     same = diff = 0
     worst = 0.0
     for m, a in rows:
@@ -97,7 +102,7 @@ def main() -> int:
             same += 1
         else:
             diff += 1
-            worst = max(worst, float(np.abs(read_pc2(work / "loop" / name)[0] - read_pc2(work / "batch" / name)[0]).max()))
+            worst = max(worst, float(np.abs(read_pc2(work / "loop" / name) - read_pc2(work / "batch" / name)).max()))
     n = len(rows)
     print(f"rows: {n} ({len(meshes)} meshes × {args.clips} clips of {args.seconds:g} s); "
           f"meshes {', '.join(m.name for m in meshes)}; {os.cpu_count()} cores")

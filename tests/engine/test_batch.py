@@ -220,6 +220,10 @@ def test_local_cluster_equals_animate_and_reports_bad_rows(material, checkpoint,
         assert_same_output(out / name.rstrip("/"), want)
         assert status[rid]["frames"] == frame_count(want) and status[rid]["fps"] == (25 if style == "BIWI" else 30)
     assert not leftovers(out, {n.rstrip("/") for *_, n, _ in expected.values()})
+    done = [status[rid] for rid in expected]
+    workers = {row["worker"] for row in done}
+    assert sum(row["seconds"]["load"] > 0.05 for row in done) <= len(workers), "the checkpoint loads once per worker"
+    assert len(list((tmp_path / "c" / "operators").glob("*.npz"))) == 2, "one operator file per mesh"
     csv_lines = (out / "report.csv").read_text().splitlines()
     assert len(csv_lines) == 9 and csv_lines[0].startswith("id,line,status,error,output,frames")
     assert "Dask dashboard: http" in r.stderr
