@@ -1,17 +1,29 @@
 """Headless batch: tools/batch_animate.py in a bpy subprocess on a saved .blend with two faces."""
 
 import json
+import shutil
 import subprocess
 from pathlib import Path
+
+import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def test_batch_animate_many_pairs(blender, params, session_dir):
+@pytest.fixture(scope="module")
+def faces_blend(blender, oracle, short_audio, session_dir) -> Path:
+    """A saved .blend with two FLAME heads, FaceA and FaceB (made once; the tests never write it)."""
+    src = session_dir / "batch_source" / "faces.blend"
+    src.parent.mkdir(exist_ok=True)
+    blender.run("make_batch_blend", blend=str(src), **dict(oracle, short_audio=short_audio))
+    return src
+
+
+def test_batch_animate_many_pairs(blender, params, session_dir, faces_blend):
     work = session_dir / "batch"
     work.mkdir(exist_ok=True)
     src = work / "faces.blend"
-    blender.run("make_batch_blend", blend=str(src), **params)
+    shutil.copy(faces_blend, src)
     jobs = work / "jobs.csv"
     jobs.write_text(f"# object,audio,output\nFaceB,{params['short_audio']},SHAPE_KEYS\n")
     out = work / "out" / "animated.blend"
@@ -41,12 +53,12 @@ def test_batch_bad_arguments_exit_2(blender):
     assert "nothing to do" in r.stderr
 
 
-def test_batch_manifest_saves_a_copy_with_both_output_modes(blender, params, session_dir):
+def test_batch_manifest_saves_a_copy_with_both_output_modes(blender, params, session_dir, faces_blend):
     """The CLI batch's manifest (blend, object instead of mesh): results in a saved copy, the source untouched."""
     work = session_dir / "batch_manifest"
     work.mkdir(exist_ok=True)
     src = work / "faces.blend"
-    blender.run("make_batch_blend", blend=str(src), **params)
+    shutil.copy(faces_blend, src)
     before = src.read_bytes()
     manifest = work / "shots.csv"
     manifest.write_text(f"blend,object,audio,output,id\nfaces.blend,FaceA,{params['short_audio']},mesh_cache,a\n"
