@@ -65,6 +65,11 @@ def connect(scheduler: str, workers: int | None, threads: int | None) -> Iterato
                          "`.venv/bin/dask scheduler` (and workers with `.venv/bin/dask worker ADDRESS`) "
                          "or use --scheduler local") from None
     with client:
+        try:
+            client.wait_for_workers(1, timeout=60)
+        except TimeoutError:
+            raise BatchError(f"no Dask worker joined the scheduler at {scheduler} within 60 s; start workers "
+                             f"with `.venv/bin/dask worker {scheduler}` where `import scantalk_addon` works") from None
         yield client
 
 
