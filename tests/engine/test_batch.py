@@ -1,12 +1,12 @@
 """`python -m scantalk_addon batch` on real Dask clusters (no mocks), against single `animate` runs.
 
-* a LocalCluster: every good row's output equals, byte for byte, what `animate` writes for that
-  row alone; 3 bad rows (missing file, corrupt WAV, a sphere under --align auto) are reported
-  with their error and the others are done; exit 1;
+* a LocalCluster batch SIGKILLed after its first row, then the same command again: the rows
+  recorded before the kill are skipped (their files untouched), the others done, each output equal,
+  byte for byte, to what `animate` writes for that row alone, no partial or extra file; 3 bad rows
+  (missing file, corrupt WAV, a sphere under --align auto) reported with their error; exit 1
+  (one test, so the suite starts one LocalCluster twice, not three times);
 * a `dask scheduler` + 2 `dask worker` processes on 127.0.0.1: one worker SIGKILLed mid-batch,
-  the batch still finishes every row, each equal to `animate`;
-* the batch process SIGKILLed mid-batch, then the same command again: every row done, the rows
-  recorded before the kill skipped (their files untouched), no partial or extra file left.
+  the batch still finishes every row, each equal to `animate`.
 Plus the manifest's own checks (no cluster). The references are `animate` runs in this process
 (cli.main) with one torch thread, the Dask workers' setting: frames are decoded in chunks sized by
 the thread count, and another chunking moves the last frame by ~1e-7.
@@ -188,7 +188,9 @@ def test_two_rows_writing_one_output_stop_the_batch_before_any_work(tmp_path, ch
 # ---------------------------------------------------------------- on real clusters
 
 
-def test_local_cluster_equals_animate_and_reports_bad_rows(material, checkpoint, reference, tmp_path):
+def test_local_cluster_sigkilled_then_rerun_equals_animate_and_reports_bad_rows(material, checkpoint, reference,
+                                                                               tmp_path):
+    """One LocalCluster batch SIGKILLed after its first row, then the same command again (one test: two runs)."""
     manifest = material / "local.csv"
     manifest.write_text(
         "id,mesh,audio,style,output,align\n"
@@ -197,35 +199,56 @@ def test_local_cluster_equals_animate_and_reports_bad_rows(material, checkpoint,
         "s2,sphere.ply,clip2.wav,multiface,s2.npy,\n"
         "b0,blob.ply,clip0.wav,biwi,b0.npy,\n"
         "b1,blob.ply,clip3.wav,,b1_frames/,\n"
+        "b2,blob.ply,clip1.wav,,b2.pc2,\n"
         "missing,sphere.ply,nowhere.wav,,,\n"
         "corrupt,sphere.ply,corrupt.wav,,,\n"
         "nohead,sphere.ply,clip0.wav,,nohead.pc2,auto\n")
+    expected = {"s0": ("sphere.ply", "clip0.wav", "s0.pc2", "vocaset"), "s1": ("sphere.ply", "clip1.wav", "s1.pc2", "vocaset"),
+                "s2": ("sphere.ply", "clip2.wav", "s2.npy", "multiface"), "b0": ("blob.ply", "clip0.wav", "b0.npy", "BIWI"),
+                "b1": ("blob.ply", "clip3.wav", "b1_frames/", "vocaset"), "b2": ("blob.ply", "clip1.wav", "b2.pc2", "vocaset")}
+    names = {n.rstrip("/") for *_, n, _ in expected.values()}
     out = tmp_path / "out"
-    r = subprocess.run(batch_cmd(manifest, out, checkpoint, "--workers", "2"), cwd=REPO, env=env(tmp_path / "c"),
-                       capture_output=True, text=True, timeout=600)
-    assert r.returncode == 1, r.stderr[-3000:]  # some rows failed
+    e = env(tmp_path / "c")
+    cmd = batch_cmd(manifest, out, checkpoint, "--workers", "2")
+
+    first = subprocess.Popen(cmd, cwd=REPO, env=e, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wait_for_records(out, first)
+    family = psutil.Process(first.pid).children(recursive=True)
+    first.send_signal(signal.SIGKILL)
+    first.communicate(timeout=60)
+    _, alive = psutil.wait_procs(family, timeout=60)
+    assert not alive, "the killed batch's worker processes must not outlive it (they could still write)"
+    recorded = {json.loads(p.read_text())["id"] for p in (out / ".batch").glob("[!.]*.json")}
+    assert 1 <= len(recorded) < len(expected)
+    before = {rid: (out / expected[rid][2].rstrip("/")).stat().st_mtime_ns for rid in recorded}
+
+    r = subprocess.run(cmd, cwd=REPO, env=e, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 1, r.stderr[-3000:]  # the bad rows failed
     rep = report(out)
     status = {row["id"]: row for row in rep["rows"]}
-    assert [row["id"] for row in rep["rows"]] == ["s0", "s1", "s2", "b0", "b1", "missing", "corrupt", "nohead"]
-    assert rep["counts"] == {"done": 5, "skipped": 0, "failed": 3, "pending": 0} and not rep["ok"]
+    assert [row["id"] for row in rep["rows"]] == list(expected) + ["missing", "corrupt", "nohead"]
+    assert {rid: row["status"] for rid, row in status.items()} == dict(
+        {rid: "skipped" if rid in recorded else "done" for rid in expected},
+        missing="failed", corrupt="failed", nohead="failed")
     assert "audio file not found" in status["missing"]["error"]
     assert "not a readable WAV" in status["corrupt"]["error"]
     assert "cannot place the mesh as a head" in status["nohead"]["error"]
-    expected = {"s0": ("sphere.ply", "clip0.wav", "s0.pc2", "vocaset"), "s1": ("sphere.ply", "clip1.wav", "s1.pc2", "vocaset"),
-                "s2": ("sphere.ply", "clip2.wav", "s2.npy", "multiface"), "b0": ("blob.ply", "clip0.wav", "b0.npy", "BIWI"),
-                "b1": ("blob.ply", "clip3.wav", "b1_frames/", "vocaset")}
+    assert not rep["ok"]
+    assert {rid: (out / expected[rid][2].rstrip("/")).stat().st_mtime_ns for rid in recorded} == before, \
+        "a row finished before the kill was written again"
     for rid, (mesh, clip, name, style) in expected.items():
-        assert status[rid]["status"] == "done" and status[rid]["output"] == name
         want = reference(mesh, clip, name, style)
         assert_same_output(out / name.rstrip("/"), want)
+        assert status[rid]["output"] == name
         assert status[rid]["frames"] == frame_count(want) and status[rid]["fps"] == (25 if style == "BIWI" else 30)
-    assert not leftovers(out, {n.rstrip("/") for *_, n, _ in expected.values()})
-    done = [status[rid] for rid in expected]
+    assert not leftovers(out, names), "partial files left behind"
+    assert len(list((out / ".batch").glob("[!.]*.json"))) == len(expected), "one record per finished row"
+    done = [row for row in rep["rows"] if row["status"] == "done"]
     workers = {row["worker"] for row in done}
     assert sum(row["seconds"]["load"] > 0.05 for row in done) <= len(workers), "the checkpoint loads once per worker"
     assert len(list((tmp_path / "c" / "operators").glob("*.npz"))) == 2, "one operator file per mesh"
     csv_lines = (out / "report.csv").read_text().splitlines()
-    assert len(csv_lines) == 9 and csv_lines[0].startswith("id,line,status,error,output,frames")
+    assert len(csv_lines) == 1 + len(rep["rows"]) and csv_lines[0].startswith("id,line,status,error,output,frames")
     assert "Dask dashboard: http" in r.stderr
 
 
@@ -275,33 +298,3 @@ def test_scheduler_and_two_workers_survive_a_killed_worker(material, checkpoint,
                 except subprocess.TimeoutExpired:
                     p.kill()
         logs.close()
-
-
-def test_sigkilled_batch_rerun_finishes_each_row_once(material, checkpoint, reference, tmp_path):
-    names = [f"k{i}.pc2" for i in range(6)]
-    rows = [("sphere.ply" if i < 3 else "blob.ply", f"clip{i % 3}.wav") for i in range(6)]
-    manifest = material / "kill.csv"
-    manifest.write_text("mesh,audio,output\n" + "".join(f"{m},{a},{n}\n" for (m, a), n in zip(rows, names)))
-    out = tmp_path / "out"
-    e = env(tmp_path / "c")
-    cmd = batch_cmd(manifest, out, checkpoint, "--workers", "2")
-    first = subprocess.Popen(cmd, cwd=REPO, env=e, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    wait_for_records(out, first)
-    family = psutil.Process(first.pid).children(recursive=True)
-    first.send_signal(signal.SIGKILL)
-    first.communicate(timeout=60)
-    _, alive = psutil.wait_procs(family, timeout=60)
-    assert not alive, "the killed batch's worker processes must not outlive it (they could still write)"
-    recorded = {json.loads(p.read_text())["output"] for p in (out / ".batch").glob("[!.]*.json")}
-    assert 1 <= len(recorded) < len(rows)
-    before = {n: (out / n).stat().st_mtime_ns for n in recorded}
-    second = subprocess.run(cmd, cwd=REPO, env=e, capture_output=True, text=True, timeout=600)
-    assert second.returncode == 0, second.stderr[-3000:]
-    rep = report(out)
-    status = {row["output"]: row["status"] for row in rep["rows"]}
-    assert status == {n: "skipped" if n in recorded else "done" for n in names}
-    assert {n: (out / n).stat().st_mtime_ns for n in recorded} == before, "a finished row was written twice"
-    for (mesh, clip), name in zip(rows, names):
-        assert_same_output(out / name, reference(mesh, clip, name))
-    assert not leftovers(out, set(names)), "partial files left behind"
-    assert len(list((out / ".batch").glob("[!.]*.json"))) == len(rows)
