@@ -2,7 +2,8 @@
 
 Contract (scripts and the CI depend on it):
 * exit 0 on success; exit 2 with ONE line ``error: <message>`` on stderr for every user error
-  (`ScanTalkError`, bad arguments) — never a traceback for those; 130 when interrupted.
+  (`ScanTalkError`, bad arguments) — never a traceback for those; 130 when interrupted;
+  `batch` exits 1 when some rows failed (batch_command.py).
 * nothing is written unless the whole run succeeds (formats.py writes atomically).
 * with ``--timings`` the last line on stderr is one JSON object
   ``{"load", "audio", "operators", "network", "write"}`` in seconds.
@@ -350,7 +351,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_usage(sys.stderr)
-        _say("error: a command is required: animate, align, install-weights or inspect-checkpoint")
+        _say("error: a command is required: animate, align, batch, install-weights or inspect-checkpoint")
         return 2
     try:
         if args.command == "animate":
