@@ -116,7 +116,7 @@ def plan(rows: list[Row], out_dir: Path, checkpoint: Path, align: str,
         assert row.mesh is not None and row.audio is not None
         row_align = row.align or align
         try:
-            output = out_dir / name
+            output = os.path.join(out_dir, name)  # keeps a trailing slash: "take.v2/" is a folder
             check_output_path(output)
             parts = {"mesh": hasher(row.mesh, "mesh"), "audio": hasher(row.audio, "audio"), "style": row.style,
                      "align": (row_align if not row_align.lower().endswith(".json")
@@ -130,7 +130,7 @@ def plan(rows: list[Row], out_dir: Path, checkpoint: Path, align: str,
         group = hashlib.sha256(f"{parts['mesh']};{parts['align']}".encode()).hexdigest()[:16]
         tasks.append(Task(id=row.id, line=row.line, mesh=str(row.mesh), audio=str(row.audio), style=row.style,
                           align=row_align, strength=float(1.0 if row.strength is None else row.strength),
-                          checkpoint=str(checkpoint), output=str(output), output_name=name,
+                          checkpoint=str(checkpoint), output=output, output_name=name,
                           record=str(record_path(out_dir, row.id)), input_hash=digest, group=group))
     return tasks, errors
 
