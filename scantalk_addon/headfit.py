@@ -52,62 +52,62 @@ _HEAD_RMS_M = 0.105
 #: them, already aligned, and is left exactly where it is
 IDENTITY_TOL_M = 0.03
 
-#: Front-most surface point at 35 (x, y) positions of the face in the training space, metres:
-#: the midline profile from chin to forehead, two cheek/eye columns, two temple columns. Measured by
-#: tools/measure_face_points.py as the mean over the FLAME sample, a VOCASET identity and a BIWI
-#: mask (left and right averaged). Numbers, not a mesh: nothing else of FLAME ships.
+#: Front-most surface point at 51 (x, y) positions of the face in the training space, metres:
+#: the midline profile from chin to forehead (every 5 mm), two cheek/eye columns, two temple columns.
+#: Measured by tools/measure_face_points.py as the mean over the FLAME sample and a VOCASET identity
+#: (left and right averaged). Numbers, not a mesh: nothing else of FLAME ships.
 FACE_POINTS_M: np.ndarray = np.array([
-    [+0.000, -0.090, +0.0503],
-    [+0.000, -0.085, +0.0540],
-    [+0.000, -0.080, +0.0556],
-    [+0.000, -0.075, +0.0557],
-    [+0.000, -0.070, +0.0548],
-    [+0.000, -0.065, +0.0545],
-    [+0.000, -0.060, +0.0560],
-    [+0.000, -0.055, +0.0573],
-    [+0.000, -0.050, +0.0578],
+    [+0.000, -0.090, +0.0505],
+    [+0.000, -0.085, +0.0544],
+    [+0.000, -0.080, +0.0561],
+    [+0.000, -0.075, +0.0562],
+    [+0.000, -0.070, +0.0556],
+    [+0.000, -0.065, +0.0556],
+    [+0.000, -0.060, +0.0568],
+    [+0.000, -0.055, +0.0572],
+    [+0.000, -0.050, +0.0575],
     [+0.000, -0.045, +0.0589],
-    [+0.000, -0.040, +0.0615],
-    [+0.000, -0.035, +0.0615],
-    [+0.000, -0.030, +0.0604],
-    [+0.000, -0.025, +0.0609],
-    [+0.000, -0.020, +0.0642],
-    [+0.000, -0.015, +0.0737],
-    [+0.000, -0.010, +0.0765],
-    [+0.000, -0.005, +0.0760],
-    [+0.000, +0.000, +0.0731],
-    [+0.000, +0.005, +0.0692],
-    [+0.000, +0.010, +0.0648],
-    [+0.000, +0.015, +0.0605],
+    [+0.000, -0.040, +0.0614],
+    [+0.000, -0.035, +0.0614],
+    [+0.000, -0.030, +0.0606],
+    [+0.000, -0.025, +0.0611],
+    [+0.000, -0.020, +0.0647],
+    [+0.000, -0.015, +0.0753],
+    [+0.000, -0.010, +0.0773],
+    [+0.000, -0.005, +0.0761],
+    [+0.000, +0.000, +0.0721],
+    [+0.000, +0.005, +0.0676],
+    [+0.000, +0.010, +0.0633],
+    [+0.000, +0.015, +0.0599],
     [+0.000, +0.020, +0.0566],
-    [+0.000, +0.025, +0.0526],
-    [+0.000, +0.030, +0.0496],
-    [+0.000, +0.035, +0.0493],
-    [+0.000, +0.040, +0.0498],
-    [+0.000, +0.045, +0.0498],
-    [+0.000, +0.050, +0.0491],
-    [+0.000, +0.055, +0.0478],
-    [+0.000, +0.060, +0.0460],
-    [+0.000, +0.065, +0.0441],
-    [+0.000, +0.070, +0.0422],
-    [-0.030, -0.060, +0.0428],
-    [-0.030, -0.040, +0.0464],
-    [-0.030, -0.020, +0.0473],
-    [-0.030, +0.000, +0.0412],
-    [-0.030, +0.020, +0.0372],
-    [-0.030, +0.060, +0.0393],
-    [+0.030, -0.060, +0.0428],
-    [+0.030, -0.040, +0.0464],
-    [+0.030, -0.020, +0.0473],
-    [+0.030, +0.000, +0.0412],
-    [+0.030, +0.020, +0.0372],
-    [+0.030, +0.060, +0.0393],
-    [-0.055, -0.040, +0.0264],
-    [-0.055, +0.000, +0.0269],
-    [-0.055, +0.040, +0.0207],
-    [+0.055, -0.040, +0.0264],
-    [+0.055, +0.000, +0.0269],
-    [+0.055, +0.040, +0.0207],
+    [+0.000, +0.025, +0.0532],
+    [+0.000, +0.030, +0.0509],
+    [+0.000, +0.035, +0.0514],
+    [+0.000, +0.040, +0.0523],
+    [+0.000, +0.045, +0.0525],
+    [+0.000, +0.050, +0.0518],
+    [+0.000, +0.055, +0.0503],
+    [+0.000, +0.060, +0.0483],
+    [+0.000, +0.065, +0.0464],
+    [+0.000, +0.070, +0.0445],
+    [-0.030, -0.060, +0.0427],
+    [-0.030, -0.040, +0.0462],
+    [-0.030, -0.020, +0.0477],
+    [-0.030, +0.000, +0.0416],
+    [-0.030, +0.020, +0.0377],
+    [-0.030, +0.060, +0.0410],
+    [+0.030, -0.060, +0.0427],
+    [+0.030, -0.040, +0.0462],
+    [+0.030, -0.020, +0.0477],
+    [+0.030, +0.000, +0.0416],
+    [+0.030, +0.020, +0.0377],
+    [+0.030, +0.060, +0.0410],
+    [-0.055, -0.040, +0.0242],
+    [-0.055, +0.000, +0.0260],
+    [-0.055, +0.040, +0.0193],
+    [+0.055, -0.040, +0.0242],
+    [+0.055, +0.000, +0.0260],
+    [+0.055, +0.040, +0.0193],
 ], dtype=np.float64)
 
 #: the nose tip among FACE_POINTS_M (the profile's most forward point)
@@ -124,6 +124,9 @@ _HAND_ALIGN = (
     "or a T.json file (see docs/alignment.md)"
 )
 
+#: the confidence falls linearly to 0 as the best pose turned > 60 degrees from the winner scores within
+#: this fraction of it
+_AMBIGUOUS_MARGIN = 0.25
 _N_SYM = 800  # points for the symmetry plane
 _N_FIT = 3000  # points for the hypothesis ICP
 _N_DENSE = 30000  # vertices near the face for the final refinement
@@ -347,9 +350,17 @@ def _icp_batch(x: np.ndarray, xn: np.ndarray, rots: np.ndarray, trans: np.ndarra
     return scales, rots, trans, score
 
 
+#: the unknowns of a point-to-plane step: rotation about x, y, z, then translation along x, y, z
+_ALL_DOF = np.arange(6)
+#: once the mirror plane is x = 0: only pitch (rotation about x) and the shift in y and z are left
+_PROFILE_DOF = np.array([0, 4, 5])
+
+
 def _refine_point_to_plane(p: np.ndarray, nrm: np.ndarray, r: np.ndarray, t: np.ndarray,
-                           iters: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rigid ICP, FACE_POINTS_M onto the dense surface p (metres, unit normals nrm); returns R, t, distances."""
+                           iters: int = 12, dof: np.ndarray = _ALL_DOF) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rigid ICP, FACE_POINTS_M onto the dense surface p (metres, unit normals nrm); returns R, t, distances.
+
+    dof: which of the six unknowns may move (the training-space axes; see _PROFILE_DOF)."""
     g = FACE_POINTS_M
     d = np.zeros(len(g))
     for _ in range(iters):
@@ -361,7 +372,8 @@ def _refine_point_to_plane(p: np.ndarray, nrm: np.ndarray, r: np.ndarray, t: np.
         sw = np.sqrt(_POINT_W[keep])
         res = ((q - g) * m).sum(1)[keep] * sw
         a = np.concatenate([np.cross(q[keep], m[keep]), m[keep]], axis=1) * sw[:, None]
-        step = np.linalg.lstsq(a, -res, rcond=None)[0]
+        step = np.zeros(6)
+        step[dof] = np.linalg.lstsq(a[:, dof], -res, rcond=None)[0]
         w, tau = step[:3], step[3:]
         angle = np.linalg.norm(w)
         if angle > 1e-12:
@@ -463,12 +475,18 @@ def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | 
         if len(distinct) == 3:
             break
     results = [_refine(v, unit_normals, idx, c, cand) for cand in distinct]
-    scale, r, t, dist, depth = min(results, key=lambda res: float(np.median(res[3]) + np.median(res[4])))
+    scores = [float(np.median(res[3]) + np.median(res[4])) for res in results]
+    best = int(np.argmin(scores))
+    scale, r, t, dist, depth = results[best]
+    # a pose turned far from the winner that scores nearly as well: the fit cannot tell up from down
+    # (thanos: upside down 10.0 vs upright 11.0 mm; the heads placed right have no rival within 1.5x)
+    rivals = [sc for res, sc in zip(results, scores) if np.trace(res[1] @ r.T) < 1 + 2 * np.cos(np.radians(60))]
+    margin = min(rivals) / scores[best] if rivals else np.inf
     transform = Similarity.from_parts(scale, r, t)
     moved = np.linalg.norm(FACE_POINTS_M @ (scale * r).T + t - FACE_POINTS_M, axis=1).max()
     if scale == 1.0 and moved <= IDENTITY_TOL_M:
         transform = Similarity.identity()
-    confidence = _confidence(dist, depth, sym_res / s0 * scale)
+    confidence = _confidence(dist, depth, sym_res / s0 * scale) * min(1.0, (margin - 1.0) / _AMBIGUOUS_MARGIN)
     if confidence < CONFIDENCE_THRESHOLD:
         raise AlignmentError(
             f"cannot place the mesh as a head: confidence {confidence:.2f} is below {CONFIDENCE_THRESHOLD} "
@@ -494,8 +512,71 @@ def _refine(v: np.ndarray, normals: np.ndarray, idx: np.ndarray, c: np.ndarray,
     if len(face) > _N_DENSE:
         face = np.sort(np.random.default_rng(7).choice(face, _N_DENSE, replace=False))
     r, t, dist = _refine_point_to_plane(scale * v[face], normals[face], r, t)
+    if _MIRROR:
+        r, t = _onto_mirror_plane(scale * v[face] @ r.T + t, normals[face] @ r.T, r, t)
+        r, t, dist = _refine_point_to_plane(scale * v[face], normals[face], r, t, dof=_PROFILE_DOF)
     depth = _depth_residuals(scale * v[face] @ r.T + t)
     return scale, r, t, dist, depth
+
+
+_MIRROR = True
+_N_MIRROR_QUERY = 1000  # points mirrored per step
+_N_MIRROR_TARGET = 5000  # points they are paired with
+
+
+def _mirror_plane(p: np.ndarray, pn: np.ndarray, iters: int = 10) -> tuple[np.ndarray, float]:
+    """(n, d): the plane n.x = d that mirrors the surface (points p, unit normals pn; training space,
+    metres) best onto itself, started from x = 0 (where the coarse fit put the face's plane).
+
+    Point-to-plane ICP of the mirror image: each step pairs every mirrored point with the surface
+    point nearest it (position and normal, the normal mirrored too), and moves the plane to bring the
+    mirrored points onto the partners' tangent planes; pairs beyond 3 median distances are left out."""
+    rng = np.random.default_rng(11)  # the points come in vertex order: a fixed draw keeps the fit equivariant
+    pick = rng.choice(len(p), min(len(p), _N_MIRROR_TARGET), replace=False)
+    target, tn = p[pick], pn[pick]
+    query, qn = target[: _N_MIRROR_QUERY], tn[: _N_MIRROR_QUERY]
+    aug = np.concatenate([target, _REFINE_NORMAL_W * tn], axis=1)
+    n, d = np.array([1.0, 0.0, 0.0]), 0.0
+    for _ in range(iters):
+        h = query @ n - d
+        mirrored = query - 2.0 * h[:, None] * n
+        mn = qn - 2.0 * (qn @ n)[:, None] * n
+        i, dist = _nearest(np.concatenate([mirrored, _REFINE_NORMAL_W * mn], axis=1), aug, np.float32)
+        m = tn[i]
+        keep = dist <= 3.0 * np.median(dist)
+        res = ((mirrored - target[i]) * m).sum(1)
+        # d(mirrored) = -2 [(query . dn - dd) n + h dn], dn = a e1 + b e2 (perpendicular to n)
+        e1 = np.cross(n, [0.0, 1.0, 0.0] if abs(n[1]) < 0.9 else [0.0, 0.0, 1.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        mn_dot = m @ n
+        cols = [-2.0 * ((query @ e) * mn_dot + h * (m @ e)) for e in (e1, e2)] + [2.0 * mn_dot]
+        a = np.stack(cols, axis=1)[keep]
+        step = np.linalg.lstsq(a, -res[keep], rcond=None)[0]
+        n = n + step[0] * e1 + step[1] * e2
+        n /= np.linalg.norm(n)
+        d += step[2]
+        if np.hypot(step[0], step[1]) < 1e-5 and abs(step[2]) < 1e-6:
+            break
+    return n, d
+
+
+def _onto_mirror_plane(placed: np.ndarray, placed_normals: np.ndarray, r: np.ndarray,
+                       t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pose turned and shifted (least turn) so that the face's own mirror plane is exactly x = 0.
+
+    The training heads' mirror planes lie within 0.1-1.2 degrees and 0.2 mm of x = 0 (measured), so
+    this fixes yaw, roll and the sideways shift from the whole surface instead of the reference points."""
+    n, d = _mirror_plane(placed, placed_normals)
+    ex = np.array([1.0, 0.0, 0.0])
+    axis = np.cross(n, ex)
+    sin, cos = np.linalg.norm(axis), float(n @ ex)
+    if sin < 1e-12:
+        return r, t - d * ex
+    k = axis / sin
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    turn = np.eye(3) + sin * kx + (1 - cos) * kx @ kx  # takes n to +x
+    return turn @ r, turn @ t - d * ex
 
 
 def _reference_depth(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -545,7 +626,8 @@ _FACE_NORMALS = _reference_normals()
 #: the most alike across faces, forehead and chin the least: measured on the training heads (mean face
 #: error, uniform weights -> these): FLAME 2.37 -> 2.07 mm, VOCASET 3.02 -> 2.65, BIWI 6.07 -> 5.42,
 #: Multiface 17.7 -> 20.3; thanos turns from upside down (confidence 0.46) to refused (0.26)
-_POINT_W = np.exp(-(((FACE_POINTS_M[:, 1] - FACE_POINTS_M[_NOSE, 1]) / 0.04) ** 2))
+_POINT_W = np.where(FACE_POINTS_M[:, 0] == 0.0,
+                    np.exp(-(((FACE_POINTS_M[:, 1] - FACE_POINTS_M[_NOSE, 1]) / 0.03) ** 2)), 1.0)
 
 
 def _confidence(dist: np.ndarray, depth: np.ndarray, symmetry_residual: float) -> float:

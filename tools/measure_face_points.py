@@ -1,9 +1,8 @@
 """Measure the face reference points that scantalk_addon/headfit.py ships (run from the repo root).
 
-For each training-space head in ../shared (FLAME sample, VOCASET identity, BIWI mask, Multiface
-head), the front-most surface point on a ray along -Z at each (x, y) of a coarse grid (midline,
+For each head of HEADS (the FLAME sample and a VOCASET identity, in the training space), the front-most surface point on a ray along -Z at each (x, y) of a coarse grid (midline,
 cheeks, eye corners) is found; the printed numbers are the per-point means over the heads. These
-are 35 measured positions, not a mesh: no FLAME geometry ships beyond these averages.
+are 51 measured positions, not a mesh: no FLAME geometry ships beyond these averages.
 
     .venv/bin/python tools/measure_face_points.py
 """
@@ -22,12 +21,12 @@ sys.path.insert(0, str(REPO))
 from scantalk_addon.meshio import load_mesh  # noqa: E402
 
 SHARED = Path(os.environ.get("SCANTALK_SHARED_DIR", REPO.parent / "shared"))
-#: heads placed alike in the training space (Multiface sits ~2 cm higher, thanos ~1.5 cm further forward:
-#: averaging them in would bias the fit of the others; bench/bench_alignment.py reports all of them)
-HEADS = {"oracle/FLAME_sample.ply": 1.0, "testdata/vocaset_FaceTalk_170725_00137_TA.ply": 1.0,
-         "testdata/biwi_F1.obj": 0.5}
-#: BIWI counts half: its mask is tilted ~5 degrees against the two FLAME-topology heads (VOCASET's own
-#: space), which the default style and the reference outputs use
+#: the two FLAME-topology heads: VOCASET's own space, which the default style and the reference outputs
+#: use. The others sit differently in the training space (BIWI ~5 degrees pitched and its nose ~1 cm
+#: higher, Multiface ~2 cm higher, thanos ~1.2 cm further forward): averaging them in biases the fit of
+#: the FLAME heads (BIWI at weight 1/2: FLAME 2.0 -> 1.5 mm with it left out, BIWI itself 4.4 mm either
+#: way; bench/bench_alignment.py reports all of them)
+HEADS = {"oracle/FLAME_sample.ply": 1.0, "testdata/vocaset_FaceTalk_170725_00137_TA.ply": 1.0}
 
 GRID = ([(0.0, y) for y in np.arange(-0.09, 0.0701, 0.005)]
         + [(sx * 0.03, y) for sx in (-1, 1) for y in (-0.06, -0.04, -0.02, 0.0, 0.02, 0.06)]  # 0.04: eye sockets

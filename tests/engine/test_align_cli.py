@@ -82,10 +82,11 @@ def test_align_into_a_missing_folder_is_an_output_error(moved_flame, tmp_path):
 
 
 def test_animate_auto_on_moved_flame_reproduces_the_reference(moved_flame, oracle_dir, tmp_path):
-    """issue 6: FLAME in mm, Z up, turned, far away, with --align auto gives the oracle's output mapped back.
+    """issue 6: FLAME in mm, Z up, turned, far away, with --align auto gives the oracle's output mapped back
+    to within 2 mm at every vertex of every frame.
 
-    The fit lands FLAME 2.1 mm (mean over the face) from its true place, so the network sees a slightly
-    different input: the frames agree to 0.15 mm on average (max 2.4 mm where the lips move most)."""
+    The fit lands FLAME 1.5 mm (mean over the face) from its true place, so the network sees a slightly
+    different input: the frames agree to 0.11 mm on average, 1.47 mm at worst (where the lips move most)."""
     out = tmp_path / "auto.npy"
     proc = run_cli(["animate", "--mesh", str(moved_flame), "--audio", str(oracle_dir / "speech_b_16k.wav"),
                     "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--align", "auto",
@@ -97,7 +98,7 @@ def test_animate_auto_on_moved_flame_reproduces_the_reference(moved_flame, oracl
     expected = np.load(oracle_dir / "flame_speech_b_expected.npy").astype(np.float64)
     dist = np.linalg.norm(back - expected, axis=2)
     assert dist.mean() <= 0.002, f"mean {dist.mean() * 1000:.2f} mm"
-    assert np.percentile(dist, 99) <= 0.002, f"99th percentile {np.percentile(dist, 99) * 1000:.2f} mm"
+    assert dist.max() <= 0.002, f"max {dist.max() * 1000:.2f} mm"
 
 
 def test_animate_with_a_json_alignment_uses_exactly_that_transform(oracle_dir, tmp_path):

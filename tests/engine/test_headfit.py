@@ -172,10 +172,10 @@ def test_fit_is_equivariant_under_similarity_transforms(shared_dir):
 # reference face: the fit lands them consistently, but not within the 3 mm target. strict: a fix
 # that meets the target turns these into failures, so the list cannot go stale.
 _KNOWN_OFF = {
-    "testdata/biwi_F1.obj": "5.4 mm: the BIWI mask is tilted ~5 degrees against the FLAME heads",
-    "testdata/multiface_20180226.ply": "20.3 mm: Multiface sits ~2 cm higher and 10 degrees tilted vs FLAME",
-    "testdata/thanos.ply": "refused (confidence 0.16): its face stands ~12 mm in front of the mean face where it "
-                           "sits in the training space, so a face fit (confidence ignored) lands it 17 mm off",
+    "testdata/biwi_F1.obj": "4.4 mm: the BIWI mask sits ~5 degrees pitched and its nose ~1 cm higher than the FLAME heads",
+    "testdata/multiface_20180226.ply": "17.0 mm: Multiface sits ~2 cm higher and 10 degrees tilted vs FLAME",
+    "testdata/thanos.ply": "refused (confidence 0.10): its face stands ~12 mm in front of the mean face where it "
+                           "sits in the training space, and upside down it fits about as well as upright",
 }
 _HEADS = ["oracle/FLAME_sample.ply", "oracle/flame_decimated.ply", "testdata/vocaset_FaceTalk_170725_00137_TA.ply"] + [
     pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=why)) for name, why in _KNOWN_OFF.items()]
@@ -207,7 +207,7 @@ def test_other_training_heads_are_placed_the_right_way_up_with_the_right_unit(sh
         residual = fit.transform.matrix @ m  # training -> training: the identity for a perfect fit
         r = residual[:3, :3]
         angle = np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1)))
-        assert angle < 16.0, f"{g}: off by {angle:.1f} degrees"  # Multiface: 13.6 (its own placement)
+        assert angle < 16.0, f"{g}: off by {angle:.1f} degrees"  # Multiface: 10.8 (its own placement)
         err = np.linalg.norm(apply(residual, mesh.vertices)[face] - mesh.vertices[face], axis=1).mean()
         assert err < 0.025
 
