@@ -13,9 +13,12 @@ How (docs/alignment.md has the details, the measured accuracy and the failure ca
    the face's, as on a bust, leaves no start the ICP can turn upright). The best starts go on.
 4. The unit: rigid fits at each real unit's scale (m, dm, cm, mm, inch, ft) near the estimate
    compete; the best is exact. A mesh no unit fits keeps the estimated scale, with a warning.
-5. The best three distinct poses are refined by point-to-plane ICP on the dense face, and judged by
-   the residual plus the reverse check (the surface's front against the reference's depth map);
-   the winner's residuals and the symmetry give the confidence.
+5. The best three distinct poses are refined by point-to-plane ICP on the dense face; then the
+   face's own mirror plane (a point-to-plane ICP of the surface onto its mirror image) is made
+   exactly x = 0, which fixes yaw, roll and the sideways shift, and pitch with the shift in y and z
+   is refitted alone. The poses are judged by the residual plus the reverse check (the surface's
+   front against the reference's depth map); the winner's residuals, the symmetry and the margin
+   to a rival pose turned far from it (upside down) give the confidence.
 6. A fit in metres within IDENTITY_TOL_M of the identity is the identity (an aligned head stays put).
 
 Every step is equivariant under similarity transforms of the input (no absolute thresholds before
@@ -497,7 +500,9 @@ def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | 
 
 def _refine(v: np.ndarray, normals: np.ndarray, idx: np.ndarray, c: np.ndarray,
             cand: tuple[float, np.ndarray, np.ndarray]) -> tuple:
-    """Rigid point-to-plane refinement of one candidate on the face's vertices: (scale, R, t, residuals, depth).
+    """Refinement of one candidate on the face's vertices: (scale, R, t, residuals, depth). A rigid
+    point-to-plane fit of the reference points, then the face's own mirror plane made x = 0 (yaw, roll
+    and the sideways shift from the whole surface), then pitch and the shift in y and z alone refitted.
 
     (Points sampled uniformly on the triangles instead were tried: 1.3 mm worse on FLAME, whose
     vertices are densest on the face, and no help on the coarse decimated-max bust.)"""
@@ -512,14 +517,12 @@ def _refine(v: np.ndarray, normals: np.ndarray, idx: np.ndarray, c: np.ndarray,
     if len(face) > _N_DENSE:
         face = np.sort(np.random.default_rng(7).choice(face, _N_DENSE, replace=False))
     r, t, dist = _refine_point_to_plane(scale * v[face], normals[face], r, t)
-    if _MIRROR:
-        r, t = _onto_mirror_plane(scale * v[face] @ r.T + t, normals[face] @ r.T, r, t)
-        r, t, dist = _refine_point_to_plane(scale * v[face], normals[face], r, t, dof=_PROFILE_DOF)
+    r, t = _onto_mirror_plane(scale * v[face] @ r.T + t, normals[face] @ r.T, r, t)
+    r, t, dist = _refine_point_to_plane(scale * v[face], normals[face], r, t, dof=_PROFILE_DOF)
     depth = _depth_residuals(scale * v[face] @ r.T + t)
     return scale, r, t, dist, depth
 
 
-_MIRROR = True
 _N_MIRROR_QUERY = 1000  # points mirrored per step
 _N_MIRROR_TARGET = 5000  # points they are paired with
 

@@ -194,6 +194,26 @@ def test_training_heads_moved_anywhere_come_back_within_3_mm(shared_dir, name):
         assert CONFIDENCE_THRESHOLD <= fit.confidence <= 1.0
 
 
+@pytest.mark.parametrize("name", ["oracle/FLAME_sample.ply", "testdata/biwi_F1.obj"])
+def test_the_mirror_stage_puts_the_face_own_mirror_plane_on_x_0(shared_dir, name):
+    """A face turned 4 degrees (yaw), rolled 3 and shifted 6 mm sideways in the training space comes back to
+    within 1.5 degrees and 1 mm in those three: the mirror plane, not the reference points, fixes them (the
+    heads' own mirror planes lie 0.1-1.2 degrees off x = 0: BIWI comes back 0.5 / 1.1 degrees off)."""
+    from scantalk_addon.headfit import _face_geometry, _onto_mirror_plane
+
+    mesh = head(shared_dir, name)
+    v = mesh.vertices
+    areas, normals = _face_geometry(v, mesh.triangles)
+    used = (areas > 0) & (np.abs(v[:, 0]) < 0.12) & (v[:, 1] > -0.14) & (v[:, 1] < 0.12) & (v[:, 2] > -0.03)
+    n = normals[used] / np.maximum(np.linalg.norm(normals[used], axis=1, keepdims=True), 1e-300)  # as fit_head
+    r0, t0 = _rot(1, 4.0) @ _rot(2, 3.0), np.array([0.006, 0.002, -0.003])
+    r, t = _onto_mirror_plane(v[used] @ r0.T + t0, n @ r0.T, r0, t0)
+    placed = v[used] @ r.T + t  # training -> training: what is left of the move
+    yaw, roll = np.degrees(np.arctan2(r[0, 2], r[2, 2])), np.degrees(np.arctan2(r[1, 0], r[1, 1]))
+    assert abs(yaw) < 1.5 and abs(roll) < 1.5, (yaw, roll)
+    assert abs(np.mean(placed[:, 0] - v[used, 0])) < 0.001
+
+
 @pytest.mark.parametrize("name", ["testdata/vocaset_FaceTalk_170725_00137_TA.ply", "testdata/biwi_F1.obj",
                                   "testdata/multiface_20180226.ply"])
 def test_other_training_heads_are_placed_the_right_way_up_with_the_right_unit(shared_dir, name):
