@@ -50,8 +50,8 @@ SNAP_REL_TOL = 0.3
 _HEAD_RMS_M = 0.105
 
 #: a fit in metres that moves no face reference point more than this is the identity: the training heads
-#: themselves differ by that much (fitted as they stand, the reference points move 2.5 mm for FLAME, 10 for
-#: BIWI, 27 for Multiface, which sits ~2 cm and 10 degrees off FLAME), so a head that close is one of
+#: themselves differ by that much (fitted as they stand, the reference points move 1.9 mm for FLAME, 7.7 for
+#: BIWI, 24 for Multiface, which sits ~2 cm and 10 degrees off FLAME), so a head that close is one of
 #: them, already aligned, and is left exactly where it is
 IDENTITY_TOL_M = 0.03
 
@@ -625,10 +625,11 @@ def _reference_normals() -> np.ndarray:
 
 
 _FACE_NORMALS = _reference_normals()
-#: weight of each reference point in the refinement: exp(-((y - y_nose) / 4 cm)^2). The nose region is
-#: the most alike across faces, forehead and chin the least: measured on the training heads (mean face
-#: error, uniform weights -> these): FLAME 2.37 -> 2.07 mm, VOCASET 3.02 -> 2.65, BIWI 6.07 -> 5.42,
-#: Multiface 17.7 -> 20.3; thanos turns from upside down (confidence 0.46) to refused (0.26)
+#: weight of each reference point in the refinement: 1 on the eye/cheek and temple columns, exp(-((y -
+#: y_nose) / 3 cm)^2) on the midline (chin and forehead of the profile differ most between faces).
+#: Measured on the training heads with the mirror stage (mean face error): midline nose-weighted at 4 cm
+#: and columns alike (the weights before): FLAME 2.02, VOCASET 2.28, BIWI 4.37 mm (reference with BIWI);
+#: these: FLAME 1.54, VOCASET 2.34, BIWI 4.41; midline x 0.5: 1.10, 1.82, 8.7; midline x 2: 1.76, 2.66, 5.23
 _POINT_W = np.where(FACE_POINTS_M[:, 0] == 0.0,
                     np.exp(-(((FACE_POINTS_M[:, 1] - FACE_POINTS_M[_NOSE, 1]) / 0.03) ** 2)), 1.0)
 
