@@ -172,10 +172,10 @@ def test_fit_is_equivariant_under_similarity_transforms(shared_dir):
 # reference face: the fit lands them consistently, but not within the 3 mm target. strict: a fix
 # that meets the target turns these into failures, so the list cannot go stale.
 _KNOWN_OFF = {
-    "testdata/biwi_F1.obj": "5.4 mm: the BIWI mask is tilted ~5 degrees against the FLAME heads",
-    "testdata/multiface_20180226.ply": "20.3 mm: Multiface sits ~2 cm higher and 10 degrees tilted vs FLAME",
-    "testdata/thanos.ply": "refused (confidence 0.16): its face stands ~12 mm in front of the mean face where it "
-                           "sits in the training space, so a face fit (confidence ignored) lands it 17 mm off",
+    "testdata/biwi_F1.obj": "4.4 mm: the BIWI mask sits ~5 degrees pitched and its nose ~1 cm higher than the FLAME heads",
+    "testdata/multiface_20180226.ply": "17.0 mm: Multiface sits ~2 cm higher and 10 degrees tilted vs FLAME",
+    "testdata/thanos.ply": "refused (confidence 0.10): its face stands ~12 mm in front of the mean face where it "
+                           "sits in the training space, and upside down it fits about as well as upright",
 }
 _HEADS = ["oracle/FLAME_sample.ply", "oracle/flame_decimated.ply", "testdata/vocaset_FaceTalk_170725_00137_TA.ply"] + [
     pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=why)) for name, why in _KNOWN_OFF.items()]
@@ -194,6 +194,26 @@ def test_training_heads_moved_anywhere_come_back_within_3_mm(shared_dir, name):
         assert CONFIDENCE_THRESHOLD <= fit.confidence <= 1.0
 
 
+@pytest.mark.parametrize("name", ["oracle/FLAME_sample.ply", "testdata/biwi_F1.obj"])
+def test_the_mirror_stage_puts_the_face_own_mirror_plane_on_x_0(shared_dir, name):
+    """A face turned 4 degrees (yaw), rolled 3 and shifted 6 mm sideways in the training space comes back to
+    within 1.5 degrees and 1 mm in those three: the mirror plane, not the reference points, fixes them (the
+    heads' own mirror planes lie 0.1-1.2 degrees off x = 0: BIWI comes back 0.5 / 1.1 degrees off)."""
+    from scantalk_addon.headfit import _face_geometry, _onto_mirror_plane
+
+    mesh = head(shared_dir, name)
+    v = mesh.vertices
+    areas, normals = _face_geometry(v, mesh.triangles)
+    used = (areas > 0) & (np.abs(v[:, 0]) < 0.12) & (v[:, 1] > -0.14) & (v[:, 1] < 0.12) & (v[:, 2] > -0.03)
+    n = normals[used] / np.maximum(np.linalg.norm(normals[used], axis=1, keepdims=True), 1e-300)  # as fit_head
+    r0, t0 = _rot(1, 4.0) @ _rot(2, 3.0), np.array([0.006, 0.002, -0.003])
+    r, t = _onto_mirror_plane(v[used] @ r0.T + t0, n @ r0.T, r0, t0)
+    placed = v[used] @ r.T + t  # training -> training: what is left of the move
+    yaw, roll = np.degrees(np.arctan2(r[0, 2], r[2, 2])), np.degrees(np.arctan2(r[1, 0], r[1, 1]))
+    assert abs(yaw) < 1.5 and abs(roll) < 1.5, (yaw, roll)
+    assert abs(np.mean(placed[:, 0] - v[used, 0])) < 0.001
+
+
 @pytest.mark.parametrize("name", ["testdata/vocaset_FaceTalk_170725_00137_TA.ply", "testdata/biwi_F1.obj",
                                   "testdata/multiface_20180226.ply"])
 def test_other_training_heads_are_placed_the_right_way_up_with_the_right_unit(shared_dir, name):
@@ -207,7 +227,7 @@ def test_other_training_heads_are_placed_the_right_way_up_with_the_right_unit(sh
         residual = fit.transform.matrix @ m  # training -> training: the identity for a perfect fit
         r = residual[:3, :3]
         angle = np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1)))
-        assert angle < 16.0, f"{g}: off by {angle:.1f} degrees"  # Multiface: 13.6 (its own placement)
+        assert angle < 16.0, f"{g}: off by {angle:.1f} degrees"  # Multiface: 10.8 (its own placement)
         err = np.linalg.norm(apply(residual, mesh.vertices)[face] - mesh.vertices[face], axis=1).mean()
         assert err < 0.025
 
