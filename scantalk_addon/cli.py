@@ -347,6 +347,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         _say("error: interrupted; nothing was written")
         return 130
+    except Exception as exc:  # MemoryError, or torch's RuntimeError for a failed allocation
+        from .errors import OUT_OF_MEMORY_HINT, is_out_of_memory
+
+        if not is_out_of_memory(exc):
+            raise  # a bug: keep its traceback
+        _say(f"error: out of memory: {OUT_OF_MEMORY_HINT}")
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

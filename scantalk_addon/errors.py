@@ -41,3 +41,19 @@ class RegionError(ScanTalkError):
 
 class AlignmentError(ScanTalkError):
     """The mesh cannot be placed in the network's space as a head, or a manual alignment is invalid."""
+
+
+#: What the CLI and the worker say when memory runs out, after "out of memory".
+OUT_OF_MEMORY_HINT = ("the clip is too long or the mesh too large for the memory free now; close other programs, "
+                      "or use a shorter clip or a lighter mesh (nothing was written)")
+
+# How torch words a failed allocation: its CPU allocator ("DefaultCPUAllocator: can't allocate
+# memory: you tried to allocate N bytes"), and torch.OutOfMemoryError for an accelerator.
+_OOM_WORDS = ("can't allocate memory", "cannot allocate memory", "out of memory")
+
+
+def is_out_of_memory(exc: BaseException) -> bool:
+    """True for an allocation failure: MemoryError (Python, NumPy, SciPy) or torch's RuntimeError."""
+    if isinstance(exc, MemoryError):
+        return True
+    return isinstance(exc, RuntimeError) and any(w in str(exc).lower() for w in _OOM_WORDS)

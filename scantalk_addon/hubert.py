@@ -20,7 +20,11 @@ Everything is float32 and inference only (no dropout, no masking, no autograd).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import math
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import TypeVar
 
 import torch
 import torch.nn.functional as F
@@ -28,10 +32,25 @@ from torch import Tensor, nn
 
 from .errors import AudioError, CheckpointError
 
-__all__ = ["Hubert", "frame_count", "resample_features", "FEATURE_RATE"]
+__all__ = ["Hubert", "frame_count", "resample_features", "attention", "window_frames", "window_starts",
+           "window_weights", "FEATURE_RATE", "EXACT_SECONDS", "OVERLAP_SECONDS"]
 
 #: Frame rate (Hz) of the conv feature extractor's output for 16 kHz input (total stride 320).
 FEATURE_RATE: int = 50
+
+#: Clips up to this long (seconds) are encoded with attention over the whole clip, exactly as the
+#: reference; longer ones in windows of this length, cross-faded (`Hubert.encode`).
+EXACT_SECONDS: float = 64.0
+#: Least overlap (seconds) of consecutive windows; the cross-fade ramps run over this length.
+OVERLAP_SECONDS: float = 8.0
+#: 50 Hz frames the conv feature extractor computes at once (10 s: ~130 MB of layer-0 activations).
+FEATURE_CHUNK: int = 500
+
+_R = TypeVar("_R")
+_STATS_ROWS = 1 << 16  # layer-0 frames per piece of the GroupNorm statistics (5 MB of float64)
+_DENSE_ROWS = 256  # up to this many frames, attention as two dense batched products (H x T x T)
+_POS_ROWS = 2048  # frames per block of the positional conv
+_FFN_ROWS = 1024  # frames per feed-forward block: (1024, 3072) float32 = 12 MB
 
 # Strides are not visible in the weights; HuBERT's 7-layer extractor always uses these.
 _STRIDES_7 = (5, 2, 2, 2, 2, 2, 2)
@@ -331,11 +350,18 @@ class Hubert(nn.Module):
 
     # ------------------------------------------------------------------------------- forward
     @torch.no_grad()
-    def extract_features(self, wave: Tensor) -> Tensor:
+    def extract_features(self, wave: Tensor, chunk: int = FEATURE_CHUNK, workers: int = 1) -> Tensor:
         """Conv feature extractor: float32 waveform (N,) at 16 kHz -> features (T50, C) float32.
 
         T50 = number of 50 Hz frames (for 7 layers: floor((N - 400) / 320) + 1); the result is
         contiguous in (T50, C) layout, the layout `encode` works in. A NumPy array is accepted too.
+
+        Memory is bounded by `chunk` (output frames computed at once, default 10 s) whatever N is,
+        and the result is the same as in one piece: chunk i reads the samples its frames see (its
+        frames times the total stride plus the receptive field), every start is a multiple of the
+        total stride so every layer's frames line up with the whole clip's, and layer 0's
+        GroupNorm statistics (over the whole clip) are accumulated first, chunk by chunk.
+        `workers` > 1 computes that many chunks at once on threads.
         """
         x = torch.as_tensor(wave, dtype=torch.float32).contiguous()
         if x.ndim != 1:
@@ -345,27 +371,58 @@ class Hubert(nn.Module):
                 f"the audio is too short for HuBERT: {x.shape[0]} samples at 16 kHz, at least "
                 f"{self.receptive_field} needed; use a longer clip"
             )
-        # Convolutions as matrix products in (T, C) layout: on 2 cores, as fast as F.conv1d for the
-        # two long early layers and 1.5-4x faster for the short late ones (no per-call reorder).
-        # Layer 0 (one input channel) with its GroupNorm folded in. GroupNorm normalises each output
-        # channel over time; the output is linear in the frames, so its per-channel mean and variance
-        # follow exactly from the frames' mean and k x k covariance (float64, tiny). Folding the
-        # normalisation into the weights gives one product straight into (T, C) layout: no
-        # separate norm pass over the (C, T) activations and no transpose copy afterwards.
-        w0, k0, s0 = self.conv_mats[0][0], self.conv_kernels[0], self.conv_strides[0]
-        t = (x.shape[0] - k0) // s0 + 1
-        frames = x.as_strided((t, k0), (s0, 1))  # (T, k): frames[t, j] = x[t * s + j]
-        f64 = frames.double()
-        mu = f64.mean(0)
-        centred = f64 - mu
-        cov = centred.t() @ centred / t  # (k, k)
-        w64 = w0.double()  # (C, k)
+        if chunk < 1:
+            raise ValueError(f"chunk must be >= 1 frame, got {chunk}")
+        w_fold, b_fold = self._conv0_folded(x)
+        stride = math.prod(self.conv_strides)
+        t50 = (x.shape[0] - self.receptive_field) // stride + 1
+        out = torch.empty((t50, self.conv_dim))
+
+        def run(a: int) -> None:
+            b = min(t50, a + chunk)
+            out[a:b] = self._conv_stack(x[a * stride:(b - 1) * stride + self.receptive_field], w_fold, b_fold)
+
+        _run_all(run, range(0, t50, chunk), workers)
+        return out
+
+    def _conv0_frames(self, x: Tensor) -> Tensor:
+        """Layer 0's input windows as a (T0, k) view of the waveform: frames[t, j] = x[t * s + j]."""
+        k0, s0 = self.conv_kernels[0], self.conv_strides[0]
+        return x.as_strided(((x.shape[0] - k0) // s0 + 1, k0), (s0, 1))
+
+    def _conv0_folded(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Layer 0's kernel (k, C) and bias (C,) with its GroupNorm over the whole clip folded in.
+
+        GroupNorm normalises each output channel over time; the output is linear in the frames, so
+        its per-channel mean and variance follow exactly from the frames' mean and k x k covariance
+        (float64, tiny; two passes in pieces of _STATS_ROWS frames, so no (T0, k) float64 copy).
+        Folding the normalisation into the weights gives one product straight into (T, C) layout:
+        no separate norm pass over the (C, T) activations and no transpose copy afterwards.
+        """
+        frames = self._conv0_frames(x)
+        t, k0 = frames.shape
+        total = torch.zeros(k0, dtype=torch.float64)
+        for a in range(0, t, _STATS_ROWS):
+            total += frames[a:a + _STATS_ROWS].double().sum(0)
+        mu = total / t
+        cov = torch.zeros((k0, k0), dtype=torch.float64)
+        for a in range(0, t, _STATS_ROWS):
+            centred = frames[a:a + _STATS_ROWS].double() - mu
+            cov.addmm_(centred.t(), centred)
+        cov /= t  # (k, k)
+        w64 = self.conv_mats[0][0].double()  # (C, k)
         mean = w64 @ mu  # (C,)
         var = ((w64 @ cov) * w64).sum(1)  # (C,) population variance, as GroupNorm
         scale = self.conv0_norm_weight.double() / torch.sqrt(var + _EPS)
         w_fold = (w64 * scale[:, None]).t().float()  # (k, C)
         b_fold = (self.conv0_norm_bias.double() - mean * scale).float()
-        y = F.gelu(torch.addmm(b_fold, frames, w_fold))  # (T, C) from here on
+        return w_fold, b_fold
+
+    def _conv_stack(self, x: Tensor, w_fold: Tensor, b_fold: Tensor) -> Tensor:
+        """The conv layers on one stretch of waveform (N',) -> (T', C), layer 0's norm given folded."""
+        # Convolutions as matrix products in (T, C) layout: on 2 cores, as fast as F.conv1d for the
+        # two long early layers and 1.5-4x faster for the short late ones (no per-call reorder).
+        y = F.gelu(torch.addmm(b_fold, self._conv0_frames(x), w_fold))  # (T, C) from here on
         for mats, k, st in zip(self.conv_mats[1:], self.conv_kernels[1:], self.conv_strides[1:]):
             t_in, c_in = y.shape
             t = (t_in - k) // st + 1
@@ -380,42 +437,161 @@ class Hubert(nn.Module):
         return y
 
     @torch.no_grad()
-    def encode(self, features: Tensor) -> Tensor:
+    def encode(self, features: Tensor, window: int | None = None, overlap: int = 0, workers: int = 1) -> Tensor:
         """Feature projection + transformer: features (T, C) float32 -> hidden states (T, D=768) float32.
 
         T is whatever frame count the caller chose (the pipeline passes features already
-        interpolated to the animation frame rate). Attention is over the whole clip, no mask.
+        interpolated to the animation frame rate). With `window` None or T <= `window`, attention is
+        over the whole clip, no mask (the reference's global attention, exact). Longer clips are
+        encoded in windows of `window` frames spread evenly from start to end, consecutive ones
+        overlapping by at least `overlap` frames, and cross-faded (see `window_starts`,
+        `window_weights`). Memory is bounded either way: attention is computed block-wise (no
+        T x T matrix) and the feed-forward layers in row blocks. `workers` > 1 encodes that many
+        windows at once on threads.
         """
         x = torch.as_tensor(features, dtype=torch.float32)
         if x.ndim != 2 or x.shape[1] != self.conv_dim:
             raise ValueError(f"features must have shape (T, {self.conv_dim}), got {tuple(x.shape)}")
-        t, d, h = x.shape[0], self.hidden_size, self.num_heads
+        t = x.shape[0]
+        if window is None or t <= window:
+            return self._encode_window(x)
+        starts = window_starts(t, window, overlap)
+        weights = window_weights(len(starts), window, overlap)  # (n, window)
+        out = torch.zeros((t, self.hidden_size))
+        total = torch.zeros((t, 1))
+        # Results are blended on this thread, in order, as they come (at most 2 * workers in flight).
+        for a, w, hidden in _ordered(lambda a: self._encode_window(x[a:a + window]), starts, weights, workers):
+            out[a:a + window].addcmul_(hidden, w[:, None])
+            total[a:a + window, 0] += w
+        return out.div_(total)
 
+    def _encode_window(self, x: Tensor) -> Tensor:
+        """Projection, positional conv and transformer over all of x (T, C) -> (T, D), one context."""
+        t, d, h = x.shape[0], self.hidden_size, self.num_heads
         x = F.layer_norm(x, (self.conv_dim,), self.proj_norm_weight, self.proj_norm_bias, _EPS)
         x = F.linear(x, self.proj_weight, self.proj_bias)  # (T, D)
 
-        k = self.pos_kernel
-        pos = F.conv1d(x.t().unsqueeze(0), self.pos_weight, self.pos_bias, padding=k // 2, groups=self.pos_groups)
-        if k % 2 == 0:
-            pos = pos[:, :, :-1]  # "same" length for an even kernel: drop the last frame
-        pos = F.gelu(pos)[0].t()  # (T, D)
-        x = F.layer_norm(x + pos, (d,), self.enc_norm_weight, self.enc_norm_bias, _EPS)
+        x = F.layer_norm(x + self._positional(x), (d,), self.enc_norm_weight, self.enc_norm_bias, _EPS)
 
         for lw in self.layers:
-            # Plain batched matmuls: fewer ops than SDPA's CPU math path (which adds masking and
-            # scaling ops), and each op is a thread barrier on a 2-core machine.
             qkv = F.linear(x, lw.qkv_weight, lw.qkv_bias).view(t, 3, h, d // h).permute(1, 2, 0, 3)
-            probs = torch.bmm(qkv[0], qkv[1].transpose(1, 2)).softmax(-1)  # (H, T, T), q pre-scaled
-            att = torch.bmm(probs, qkv[2])  # (H, T, hd)
+            att = attention(qkv[0], qkv[1], qkv[2])  # (H, T, hd), q pre-scaled
             att = F.linear(att.transpose(0, 1).reshape(t, d), lw.out_weight, lw.out_bias)
             x = F.layer_norm(att.add_(x), (d,), lw.ln1_weight, lw.ln1_bias, _EPS)
-            ff = F.linear(F.gelu(F.linear(x, lw.ff1_weight, lw.ff1_bias)), lw.ff2_weight, lw.ff2_bias)
-            x = F.layer_norm(ff.add_(x), (d,), lw.ln2_weight, lw.ln2_bias, _EPS)
+            for a in range(0, t, _FFN_ROWS):  # (rows, FFN) at a time, not (T, FFN); rows are independent
+                xa = x[a:a + _FFN_ROWS]
+                ff = F.linear(F.gelu(F.linear(xa, lw.ff1_weight, lw.ff1_bias)), lw.ff2_weight, lw.ff2_bias)
+                xa.copy_(F.layer_norm(ff.add_(xa), (d,), lw.ln2_weight, lw.ln2_bias, _EPS))
         return x
 
+    def _positional(self, x: Tensor) -> Tensor:
+        """GELU(grouped conv) positional embedding of x (T, D) -> (T, D), "same" length.
+
+        As one conv with k // 2 zeros each side (for an even kernel the last output is dropped),
+        but over blocks of _POS_ROWS output frames: output t reads padded frames t .. t + k - 1, so
+        block [a, b) is a padding-free conv over padded[a : b + k - 1]; the conv's unfolded input
+        stays (D/groups * k) x block instead of x T.
+        """
+        t, k = x.shape[0], self.pos_kernel
+        padded = F.pad(x.t(), (k // 2, k // 2))  # (D, T + 2 * (k // 2))
+        out = torch.empty_like(x)
+        for a in range(0, t, _POS_ROWS):
+            b = min(t, a + _POS_ROWS)
+            pos = F.conv1d(padded[None, :, a:b + k - 1], self.pos_weight, self.pos_bias, groups=self.pos_groups)
+            out[a:b] = F.gelu(pos[0]).t()
+        return out
+
     def forward(self, wave: Tensor, fps: int | None = None) -> Tensor:
-        """Waveform (N,) -> hidden states (T, 768); with `fps`, interpolated to that frame rate first."""
+        """Waveform (N,) -> hidden states (T, 768); with `fps`, interpolated to that frame rate and
+        encoded in windows of `EXACT_SECONDS` (see `encode`)."""
         feats = self.extract_features(wave)
-        if fps is not None:
-            feats = resample_features(feats, frame_count(feats.shape[0], fps))
-        return self.encode(feats)
+        if fps is None:
+            return self.encode(feats)
+        feats = resample_features(feats, frame_count(feats.shape[0], fps))
+        return self.encode(feats, *window_frames(fps))
+
+
+def attention(q: Tensor, k: Tensor, v: Tensor) -> Tensor:
+    """softmax(q k^T) v per head, q already scaled: (H, T, hd) x3 -> (H, T, hd) float32.
+
+    Never holds the (H, T, T) scores at once beyond a short clip: up to _DENSE_ROWS frames the plain
+    two batched products (fewest ops; each op is a thread barrier on a 2-core machine; short clips
+    keep exactly the numbers they had); above, torch's scaled_dot_product_attention, whose CPU
+    kernel is the block-wise (flash) algorithm with an online softmax — the same result to float32
+    rounding (~1e-7 relative), memory O(T), and 2-3x faster than the dense products at T = 1,000-2,000.
+    """
+    t = q.shape[1]
+    if t <= _DENSE_ROWS:
+        return torch.bmm(torch.bmm(q, k.transpose(1, 2)).softmax(-1), v)
+    return F.scaled_dot_product_attention(q[None], k[None], v[None], scale=1.0)[0]
+
+
+def window_frames(fps: int) -> tuple[int, int]:
+    """(window, overlap) in frames at `fps`: EXACT_SECONDS and OVERLAP_SECONDS rounded down."""
+    return int(EXACT_SECONDS * fps), int(OVERLAP_SECONDS * fps)
+
+
+def window_starts(t: int, window: int, overlap: int) -> list[int]:
+    """First frames of the fewest windows of `window` frames that cover t frames with consecutive
+    windows overlapping by >= `overlap`, spread evenly from 0 to t - window (all full length)."""
+    if not 0 <= 2 * overlap < window:
+        raise ValueError(f"overlap must be in [0, window / 2), got {overlap} for a window of {window}")
+    if t <= window:
+        return [0]
+    n = math.ceil((t - overlap) / (window - overlap))
+    return [round(i * (t - window) / (n - 1)) for i in range(n)]
+
+
+def window_weights(n: int, window: int, overlap: int) -> Tensor:
+    """(n, window) cross-fade weights: linear ramps over the first and last `overlap` frames of each
+    window, none at the clip's two ends; a frame's result is the weighted mean over its windows."""
+    j = torch.arange(window, dtype=torch.float32)
+    ramp = torch.clamp(torch.minimum(j + 1, window - j) / (overlap + 1), max=1.0)
+    w = ramp.repeat(n, 1)
+    w[0, : window // 2] = 1.0
+    w[-1, window // 2:] = 1.0
+    return w
+
+
+def _in_callers_mode(fn: Callable[[int], _R]) -> Callable[[int], _R]:
+    """fn, run on another thread under this thread's inference mode (it is thread-local)."""
+    inference = torch.is_inference_mode_enabled()
+
+    def call(item: int) -> _R:
+        with torch.inference_mode(inference), torch.no_grad():
+            return fn(item)
+
+    return call
+
+
+def _run_all(fn: Callable[[int], None], items: Sequence[int], workers: int) -> None:
+    """fn(item) for every item, on `workers` threads when > 1 (torch releases the GIL)."""
+    if workers <= 1 or len(items) <= 1:
+        for item in items:
+            fn(item)
+        return
+    fn = _in_callers_mode(fn)
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for f in [pool.submit(fn, item) for item in items]:
+            f.result()
+
+
+def _ordered(fn: Callable[[int], Tensor], starts: Sequence[int], weights: Tensor,
+             workers: int) -> Iterator[tuple[int, Tensor, Tensor]]:
+    """(start, weights[i], fn(start)) in order, with at most 2 * workers results computed ahead."""
+    if workers <= 1:
+        for a, w in zip(starts, weights):
+            yield a, w, fn(a)
+        return
+    fn = _in_callers_mode(fn)
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        pending: deque[Future[Tensor]] = deque()
+        for i, a in enumerate(starts):
+            pending.append(pool.submit(fn, a))
+            if len(pending) >= 2 * workers:
+                j = i - len(pending) + 1
+                yield starts[j], weights[j], pending.popleft().result()
+        j = len(starts) - len(pending)
+        while pending:
+            yield starts[j], weights[j], pending.popleft().result()
+            j += 1

@@ -7,6 +7,7 @@ displacement_t = decoder(cat[f, a_t]); output = vertices + displacement. The dec
 
 from __future__ import annotations
 
+import os
 from concurrent.futures import Executor
 from pathlib import Path
 from typing import Callable
@@ -16,7 +17,15 @@ import torch
 from .checkpoint import ScanTalkWeights, load_checkpoint
 from .diffusion_net import DiffusionNet, FrameDecoder, SpectralOperators, decode_frames
 from .errors import AudioError
-from .hubert import Hubert, frame_count, resample_features
+from .hubert import Hubert, frame_count, resample_features, window_frames
+
+
+def _usable_cpus() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
 
 class ScanTalk:
     """Weights of one checkpoint, arranged for fast CPU inference."""
@@ -40,13 +49,18 @@ class ScanTalk:
         return cls(load_checkpoint(path))
 
     @torch.inference_mode()
-    def audio_latent(self, wave: torch.Tensor, fps: int) -> torch.Tensor:
+    def audio_latent(self, wave: torch.Tensor, fps: int, workers: int | None = None) -> torch.Tensor:
         """(N,) normalised 16 kHz samples → (T, h) per-frame latents at `fps`.
 
         The conv features (50 Hz) are interpolated to T = int(T50 / 50 · fps) frames *before*
-        the transformer, as in the reference.
+        the transformer, as in the reference. Clips up to `hubert.EXACT_SECONDS` get attention
+        over the whole clip (exact); longer ones windows of that length, cross-faded. Memory is
+        O(T) either way. `workers` (default: the CPUs this process may use) is how many feature
+        chunks / windows run at once on threads; a short clip is one of each.
         """
-        features = self.hubert.extract_features(wave)
+        if workers is None:
+            workers = _usable_cpus()
+        features = self.hubert.extract_features(wave, workers=workers)
         n_frames = frame_count(int(features.shape[0]), fps)
         if n_frames < 1:
             seconds = wave.shape[0] / 16000
@@ -54,7 +68,10 @@ class ScanTalk:
                 f"the audio is too short ({seconds:.3f} s) to give one frame at {fps} fps; "
                 "use a clip of at least 0.1 s"
             )
-        hidden = self.hubert.encode(resample_features(features, n_frames))  # (T, 768)
+        features = resample_features(features, n_frames)
+        window, overlap = window_frames(fps)
+        hidden = self.hubert.encode(features, window, overlap, workers=workers)  # (T, 768)
+        del features
         embedded = torch.addmm(self.embed_b, hidden, self.embed_w)  # (T, h)
         latent, _ = self.lstm(embedded[None])
         return latent[0]

@@ -57,7 +57,7 @@ import traceback
 from pathlib import Path
 from typing import IO, Any
 
-from .errors import CancelledError, ScanTalkError
+from .errors import OUT_OF_MEMORY_HINT, CancelledError, ScanTalkError, is_out_of_memory
 
 PROTOCOL = 1
 EXIT_OK, EXIT_INTERNAL, EXIT_USER_ERROR, EXIT_CANCELLED = 0, 1, 2, 3
@@ -223,11 +223,10 @@ def _run_one(job_file: str, emit: Emitter, t_start: float, **started: Any) -> in
     except ScanTalkError as exc:
         emit.send(type="error", kind=type(exc).__name__, message=str(exc))
         return EXIT_USER_ERROR
-    except MemoryError:
-        emit.send(type="error", kind="MemoryError",
-                  message="the ScanTalk worker ran out of memory; close other programs or use a lighter mesh")
-        return EXIT_INTERNAL
     except Exception as exc:  # a bug: keep the traceback for the console, send a summary
+        if is_out_of_memory(exc):  # MemoryError, or torch's RuntimeError for a failed allocation
+            emit.send(type="error", kind="MemoryError", message=f"the ScanTalk worker ran out of memory: {OUT_OF_MEMORY_HINT}")
+            return EXIT_INTERNAL
         traceback.print_exc(file=sys.stderr)
         emit.send(type="error", kind="InternalError",
                   message=f"internal error in the ScanTalk worker: {type(exc).__name__}: {exc} "
