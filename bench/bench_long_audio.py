@@ -68,8 +68,8 @@ def long_speech(minutes: int) -> Path:
     return path
 
 
-def run_timed(cmd: list[str]) -> tuple[int, float, float, str, str]:
-    """Run cmd in a fresh child: (exit status, wall seconds, peak RSS MB, stdout, stderr)."""
+def run_timed(cmd: list[str]) -> tuple[int, float, float, float, str, str]:
+    """Run cmd in a fresh child: (exit status, wall s, CPU s (user + system), peak RSS MB, stdout, stderr)."""
     with open(WORK / "child.out", "w+") as out, open(WORK / "child.err", "w+") as err:
         t0 = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=out, stderr=err, cwd=REPO)
@@ -78,7 +78,8 @@ def run_timed(cmd: list[str]) -> tuple[int, float, float, str, str]:
         proc.returncode = os.waitstatus_to_exitcode(status)
         out.seek(0)
         err.seek(0)
-        return proc.returncode, wall, usage.ru_maxrss / 1024, out.read(), err.read()
+        cpu = usage.ru_utime + usage.ru_stime
+        return proc.returncode, wall, cpu, usage.ru_maxrss / 1024, out.read(), err.read()
 
 
 def seam_figures(frames_path: Path, fps: int) -> dict[str, float]:
@@ -125,12 +126,13 @@ def main() -> None:
             out_path = WORK / f"out_{name}.npy"
             cmd = [sys.executable, "-m", "scantalk_addon", "animate", "--mesh", str(mesh), "--audio", str(audio),
                    "--checkpoint", str(ckpt), "-o", str(out_path), "--timings", "--no-cache"]
-        rc, wall, rss, out, err = run_timed(cmd)
+        rc, wall, cpu, rss, out, err = run_timed(cmd)
         load = os.getloadavg()[0]
         if rc != 0:
             print(f"{name} ({args.stage}): exit {rc} after {wall:.1f} s, peak RSS {rss:.0f} MB\n{err[-2000:]}", flush=True)
             continue
-        line = f"{name} ({args.stage}): wall {wall:.1f} s, peak RSS {rss:.0f} MB, load average at end {load:.2f}"
+        line = (f"{name} ({args.stage}): wall {wall:.1f} s, CPU {cpu:.1f} s, peak RSS {rss:.0f} MB, "
+                f"load average at end {load:.2f}")
         if args.stage == "audio":
             line += " | " + out.strip().splitlines()[-1]
         else:

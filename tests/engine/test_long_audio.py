@@ -211,33 +211,60 @@ def test_failed_torch_allocation_counts_as_out_of_memory() -> None:
     assert not is_out_of_memory(RuntimeError("shape mismatch"))
 
 
-_LIMITED_CLI = textwrap.dedent("""
-    import resource, sys
+_LIMITED = textwrap.dedent("""
+    import importlib, resource, sys
     import scantalk_addon.pipeline, scantalk_addon.geometry, scipy.sparse.linalg  # imports before the limit
-    from scantalk_addon.cli import main
+    main = importlib.import_module(sys.argv[1]).main
     vm = [int(line.split()[1]) * 1024 for line in open("/proc/self/status") if line.startswith("VmSize")][0]
-    limit = vm + int(sys.argv[1]) * 2**20
+    limit = vm + int(sys.argv[2]) * 2**20
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-    sys.exit(main(sys.argv[2:]))
+    sys.exit(main(sys.argv[3:]))
 """)
+# Address space left after the imports. Below ~400 MB SuperLU (the eigensolve's factorisation)
+# can spin instead of failing when HuBERT holds memory beside it; 500 MB gets past the operators.
+SPARE_MB = "500"
 
 
-def test_cli_out_of_memory_is_one_error_line_exit_2_and_nothing_written(oracle_dir, speech, tmp_path) -> None:
-    # 5 minutes on FLAME: (9,000 frames, 5,023 vertices, 3) float32 = 540 MB of output alone,
-    # with 400 MB of address space to spare after the imports.
-    audio = tmp_path / "long.wav"
-    n = 16000 * 300
+@pytest.fixture(scope="module")
+def six_minutes(speech, tmp_path_factory) -> Path:
+    """6 min of speech: on FLAME (10,800 frames, 5,023 vertices, 3) float32 = 650 MB of output alone."""
+    audio = tmp_path_factory.mktemp("long") / "long.wav"
+    n = 16000 * 360
     wavfile.write(audio, 16000, np.tile(speech, n // len(speech) + 1)[:n])
+    return audio
+
+
+def test_cli_out_of_memory_is_one_error_line_exit_2_and_nothing_written(oracle_dir, six_minutes, tmp_path) -> None:
     out = tmp_path / "out" / "anim.npy"
     out.parent.mkdir()
-    args = ["animate", "--mesh", str(oracle_dir / "FLAME_sample.ply"), "--audio", str(audio),
+    args = ["animate", "--mesh", str(oracle_dir / "FLAME_sample.ply"), "--audio", str(six_minutes),
             "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "-o", str(out), "--no-cache"]
-    proc = subprocess.run([sys.executable, "-c", _LIMITED_CLI, "400", *args], capture_output=True, text=True,
-                          cwd=REPO, env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "2"},
-                          timeout=300)
+    proc = subprocess.run([sys.executable, "-c", _LIMITED, "scantalk_addon.cli", SPARE_MB, *args],
+                          capture_output=True, text=True, cwd=REPO, timeout=300,
+                          env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "2"})
     last = proc.stderr.strip().splitlines()[-1]
     assert proc.returncode == 2, proc.stderr[-3000:]
     assert last.startswith("error: out of memory: ") and "nothing was written" in last
     assert "Traceback" not in proc.stderr
     assert list(out.parent.iterdir()) == []
 
+
+def test_worker_out_of_memory_is_a_clean_error_event(oracle_dir, six_minutes, tmp_path) -> None:
+    from scantalk_addon import jobs
+    from scantalk_addon.meshio import load_mesh
+
+    mesh = load_mesh(oracle_dir / "FLAME_sample.ply")
+    out = tmp_path / "out" / "anim.pc2"
+    out.parent.mkdir()
+    spec = {"audio": str(six_minutes), "checkpoint": str(oracle_dir / "scantalk_random.pth.tar"),
+            "style": "vocaset", "align": "none", "use_cache": False, "threads": 2, "output": str(out)}
+    job = jobs.WorkerJob(spec, workdir=tmp_path / "job",
+                         argv=[sys.executable, "-c", _LIMITED, "scantalk_addon.worker", SPARE_MB])
+    job.stage_arrays(mesh.vertices, mesh.triangles)
+    job.start()
+    try:
+        with pytest.raises(jobs.WorkerCrashedError, match="ran out of memory: the clip is too long"):
+            job.wait(timeout=300)
+    finally:
+        job.cleanup()
+    assert list(out.parent.iterdir()) == []
