@@ -146,6 +146,17 @@ def test_windows_cover_the_clip_with_the_overlap_and_weights_sum_to_one_in_joins
         window_starts(5000, 100, 50)
 
 
+def test_windows_on_threads_give_the_same_result_and_one_window_is_global_attention(hub) -> None:
+    feats = torch.randn(700, 64, generator=torch.Generator().manual_seed(5))
+    one = hub.encode(feats, workers=1)
+    torch.testing.assert_close(hub.encode(feats, window=700, overlap=100), one, rtol=0, atol=0)
+    windowed = hub.encode(feats, window=150, overlap=30, workers=1)  # 6 windows
+    torch.testing.assert_close(hub.encode(feats, window=150, overlap=30, workers=2), windowed, rtol=0, atol=0)
+    # Inside the first window, away from its cross-fade, each frame is that window encoded alone.
+    torch.testing.assert_close(windowed[:100], hub.encode(feats[:150])[:100], rtol=0, atol=0)
+    assert (windowed - one).abs().max() > 1e-3  # a window sees less context than the whole clip
+
+
 def _steps(disp: np.ndarray) -> np.ndarray:
     """Frame-to-frame motion: RMS over vertices of x[t + 1] - x[t], (T - 1,) metres."""
     return np.sqrt((np.diff(disp.astype(np.float64), axis=0) ** 2).sum(-1).mean(-1))
