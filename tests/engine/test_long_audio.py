@@ -52,6 +52,16 @@ def speech(oracle_dir) -> np.ndarray:
     return np.concatenate(parts)
 
 
+@pytest.fixture
+def one_thread():
+    """torch ops on one thread, as the engine runs them: two OpenMP threads per op stall whenever
+    another process wants a core (this machine is shared)."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
 def _normalised(x: np.ndarray) -> torch.Tensor:
     x = x.astype(np.float64)
     return torch.from_numpy(((x - x.mean()) / np.sqrt(x.var() + 1e-7)).astype(np.float32))
@@ -87,7 +97,7 @@ def test_sdpa_path_does_not_hold_the_score_matrix() -> None:
     assert grown_mb < 200, f"peak RSS grew by {grown_mb:.0f} MB"
 
 
-def test_clip_of_the_exact_length_equals_transformers_global_attention(hub, oracle_sd, speech) -> None:
+def test_clip_of_the_exact_length_equals_transformers_global_attention(hub, oracle_sd, speech, one_thread) -> None:
     # EXACT_SECONDS (64 s) of speech at 30 fps: 1,919 frames, one window, attention over all of them.
     config = transformers.HubertConfig(
         num_hidden_layers=2, hidden_size=768, num_attention_heads=12, intermediate_size=256, conv_dim=(64,) * 7,
@@ -172,7 +182,7 @@ def _joins(t: int) -> np.ndarray:
     return inside
 
 
-def test_windowed_clip_has_no_seam_at_the_joins(oracle_dir, speech, monkeypatch) -> None:
+def test_windowed_clip_has_no_seam_at_the_joins(oracle_dir, speech, monkeypatch, one_thread) -> None:
     """Windows of 3 s overlapping 1 s (instead of 64 s / 8 s) on 12 s through the whole network.
 
     Speech: the largest frame-to-frame motion in and around the cross-fades is no larger than the
