@@ -66,11 +66,16 @@ def test_second_run_on_the_same_mesh_hits_the_operator_cache(oracle_dir: Path, t
     args = ["animate", "--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", str(oracle_dir / "speech_a_16k.wav"),
             "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--style", "BIWI", "--timings"]
     first = run_cli([*args, "--output", str(tmp_path / "a.npy")], tmp_path / "cache")
+    assert first.returncode == 0, first.stderr
+    cached = sorted((tmp_path / "cache").rglob("*.npz"))
+    assert len(cached) == 1, cached
+    written = cached[0].stat().st_mtime_ns
     second = run_cli([*args, "--output", str(tmp_path / "b.npy")], tmp_path / "cache")
-    assert first.returncode == 0 and second.returncode == 0, first.stderr + second.stderr
-    assert timings_of(second)["operators"] <= 0.05 < timings_of(first)["operators"]
+    assert second.returncode == 0, second.stderr
+    # a hit reads the file and writes nothing (no wall-clock bound: this machine is shared)
+    assert sorted((tmp_path / "cache").rglob("*.npz")) == cached
+    assert cached[0].stat().st_mtime_ns == written
     np.testing.assert_array_equal(np.load(tmp_path / "a.npy"), np.load(tmp_path / "b.npy"))
-    assert any((tmp_path / "cache").rglob("*.npz"))
 
 
 def test_no_cache_flag_leaves_the_cache_empty(oracle_dir: Path, tmp_path: Path) -> None:
