@@ -62,6 +62,12 @@ class SpectralOperators:
         return torch.from_numpy(self.grad @ x.contiguous().numpy())
 
 
+#: Diffusion factors below this are dropped (see `_Block.coefficients`): 2⁻¹⁰⁰ ≈ 7.9e-31, far
+#: above float32's smallest normal number (1.2e-38), so a product with a kept factor is normal
+#: unless the spectral coefficient itself is below ~1e-8 of its scale.
+_NEGLIGIBLE_FACTOR = 2.0 ** -100
+
+
 class _Block:
     """One DiffusionNet block's weights, pre-transposed for right-multiplication."""
 
@@ -85,8 +91,19 @@ class _Block:
         self.b3 = w["mlp.miniMLP_mlp_layer_002.bias"]
 
     def coefficients(self, evals: torch.Tensor) -> torch.Tensor:
-        """(K, C) heat-diffusion factors exp(−λ t)."""
-        return torch.exp(-evals[:, None] * self.time[None, :])
+        """(K, C) heat-diffusion factors exp(−λ t), those below 2⁻¹⁰⁰ set to exactly 0.
+
+        Where λ·t > 87 the float32 exp is subnormal, and every product with a subnormal operand
+        takes a slow path in the CPU (a microcode assist). λ_k grows as k / area: thanos (0.093 m²)
+        has λ₁₂₈ = 15,400 against FLAME's (0.18 m²) 7,600, so the decoder's longest diffusion
+        times give it 19–83 subnormal factors per block (FLAME none); its dense matrix products
+        ran 8× slower and the whole decoder 2.2×, and the network took longer for 10k vertices
+        than for 20k. Dropping a
+        factor below 2⁻¹⁰⁰ moves a diffused value by at most 2⁻¹⁰⁰ of the largest spectral
+        coefficient times ‖φ‖, 2⁻⁷⁷ of float32's rounding step: the output is unchanged.
+        """
+        coef = torch.exp(-evals[:, None] * self.time[None, :])
+        return coef.masked_fill_(coef < _NEGLIGIBLE_FACTOR, 0.0)
 
     def diffuse(self, x: torch.Tensor, ops: SpectralOperators, coef: torch.Tensor) -> torch.Tensor:
         """(V, N, C) → (V, N, C): Φ (exp(−λt) ⊙ Φᵀ(mass ⊙ x))."""

@@ -143,3 +143,35 @@ def test_chunks_respect_the_memory_budget_and_balance_the_workers() -> None:
     assert frames_per_chunk(100_000, 32, 150, workers=2) == 1  # 100k vertices: one frame at a time
     step = frames_per_chunk(5023, 32, 115, workers=2)
     assert step * 5023 * 32 <= 1 << 21 and -(-115 // step) >= 8
+
+
+
+
+def test_diffusion_factors_are_never_subnormal_and_dropping_them_changes_nothing(
+        oracle_dir: Path, setup, monkeypatch) -> None:
+    """A small head (the decimated FLAME at 0.3 scale: λ ×11) makes exp(−λt) fall below float32's
+    normal range in every block; those factors are dropped (products with subnormal operands run
+    ~10× slower), and the decoded frames equal those decoded with every factor kept."""
+    import scantalk_addon.diffusion_net as dn
+
+    vertices, _, weights = setup
+    faces = np.asarray(trimesh.load(oracle_dir / "flame_decimated.ply", process=False).faces)
+    small = vertices * np.float32(0.3)
+    ops = compute_operators(small, faces, k=64)
+    so = SpectralOperators.from_numpy(ops.mass, ops.evals, ops.evecs, ops.grad_x, ops.grad_y)
+    net = DiffusionNet(weights.group("decoder."), weights.decoder)
+    tiny = float(np.finfo(np.float32).tiny)
+    for block in net.blocks:
+        exact = torch.exp(-so.evals[:, None] * block.time[None, :])
+        assert int(((exact > 0) & (exact < tiny)).sum()) > 0  # the case is real: plain exp is subnormal
+        coef = block.coefficients(so.evals)
+        assert int(((coef > 0) & (coef < tiny)).sum()) == 0
+        kept = coef > 0
+        assert torch.equal(coef[kept], exact[kept]) and float(exact[~kept].max()) < 2.0 ** -100
+    torch.manual_seed(2)
+    features = torch.randn(len(small), weights.latent)
+    latent = torch.randn(3, weights.latent)
+    dropped = decode_frames(FrameDecoder(net, features, so), latent)
+    monkeypatch.setattr(dn, "_NEGLIGIBLE_FACTOR", 0.0)
+    every = decode_frames(FrameDecoder(net, features, so), latent)
+    assert float((dropped - every).abs().max()) <= 1e-7 * float(every.abs().max())
