@@ -62,6 +62,13 @@ _V0_SEED = 0
 _EIG_TOL = 1e-12
 #: How many times a failed eigensolve is retried with a larger diagonal shift (as the reference).
 _EIG_RETRIES = 4
+#: ARPACK's shift-invert point as a fraction of Weyl's estimate of λ_k (4πk / area). ARPACK
+#: returns the k eigenvalues nearest the shift; with the shift inside the wanted band instead of
+#: at 0 the band's top converges sooner (one implicit restart fewer: 258 operator applications
+#: instead of 323 on FLAME, decimated FLAME, BIWI, thanos and FLAME subdivided; 20-35 % less
+#: time). λ_k / Weyl is 0.84-0.94 on those heads, so 0.35 keeps the shift under λ_k / 2, which
+#: is what makes the k nearest the shift the k smallest (checked after each solve).
+_SHIFT_OF_WEYL = 0.35
 
 
 @dataclass(frozen=True)
@@ -211,15 +218,29 @@ def _v0(n: int) -> np.ndarray:
 def _eig_once(a: scipy.sparse.csc_matrix, mass: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """One solve. ARPACK keeps SciPy's default basis (ncv = 2k + 1): a smaller one (1.5k) was
     ~25 % faster on FLAME but 3× slower, or did not converge at all, on meshes with repeated
-    components (two identical spheres: every eigenvalue doubled), like a pair of eyeballs."""
+    components (two identical spheres: every eigenvalue doubled), like a pair of eyeballs.
+
+    Shift-invert at σ = 0.35 · 4πk/area (see _SHIFT_OF_WEYL) gives the k eigenvalues nearest σ;
+    they are the k smallest when the largest of them is ≥ 2σ (then every eigenvalue left out,
+    all being ≥ 0, lies farther from σ than σ itself). Otherwise (a mesh far from Weyl's law)
+    the solve is redone at the reference's σ = 1e-8, where nearest means smallest.
+    """
     n = a.shape[0]
     if n <= _DENSE_MAX_V or k >= n - 1:
         w, phi = scipy.linalg.eigh(a.toarray(), np.diag(mass), subset_by_index=[0, min(k, n) - 1])
         return w, phi
+    m = scipy.sparse.diags(mass)
+    sigma = _SHIFT_OF_WEYL * 4.0 * np.pi * k / float(np.sum(mass))
     with _single_threaded_blas():
-        return scipy.sparse.linalg.eigsh(
-            a, k=k, M=scipy.sparse.diags(mass), sigma=EIG_EPS, v0=_v0(n), tol=_EIG_TOL
-        )
+        if np.isfinite(sigma) and sigma > EIG_EPS:
+            try:
+                w, phi = scipy.sparse.linalg.eigsh(a, k=k, M=m, sigma=sigma, v0=_v0(n), tol=_EIG_TOL)
+            except (RuntimeError, ValueError, scipy.sparse.linalg.ArpackError):
+                pass  # e.g. A − σM singular to working precision: the reference's own solve decides
+            else:
+                if np.all(np.isfinite(w)) and w.max() >= 2.0 * sigma:
+                    return w, phi
+        return scipy.sparse.linalg.eigsh(a, k=k, M=m, sigma=EIG_EPS, v0=_v0(n), tol=_EIG_TOL)
 
 
 def laplacian_eigenbasis(
@@ -227,7 +248,8 @@ def laplacian_eigenbasis(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The k smallest pairs of (L + 1e-8·I) φ = λ M φ: (K,) λ ascending ≥ 0, (V, K) φ M-orthonormal.
 
-    Shift-invert at σ = 1e-8 as the reference; on failure the diagonal shift grows by 1e-8·10^n
+    Shift-invert ARPACK (σ inside the wanted band, else the reference's 1e-8: `_eig_once`);
+    on failure the diagonal shift grows by 1e-8·10^n
     (n = 1..4, cumulative, as the reference) before giving up with a MeshError.
     """
     n = lap.shape[0]

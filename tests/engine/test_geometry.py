@@ -458,3 +458,37 @@ def test_two_identical_spheres_with_doubled_spectrum_converge_at_k128():
     assert ev.shape == (128,) and np.all(np.diff(ev) >= 0)
     # (float32 rounding of the shifted copy splits each pair by ~1e-8 relative)
     np.testing.assert_allclose(ev[0::2][:40], ev[1::2][:40], rtol=1e-6, atol=1e-9)
+
+
+def test_shift_inside_the_band_gives_the_reference_shifts_eigenbasis_and_falls_back_when_unsure(
+        decimated, monkeypatch):
+    """σ = 0.35·4πk/area (fewer ARPACK restarts) finds the same k smallest pairs as σ = 1e-8; a shift
+    too high to guarantee that (monkeypatched: λ_k < 2σ) is rejected and the 1e-8 solve is used."""
+    v, f = decimated
+    lap = geometry.cotan_laplacian(v.astype(np.float32).astype(np.float64), f)
+    mass = geometry.vertex_mass(v.astype(np.float32).astype(np.float64), f)
+    a = (lap + 1e-8 * scipy.sparse.identity(len(v))).tocsc()
+    sigmas = []
+    real = scipy.sparse.linalg.eigsh
+
+    def spy(*args, **kwargs):
+        sigmas.append(kwargs["sigma"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(scipy.sparse.linalg, "eigsh", spy)
+    w, phi = geometry._eig_once(a, mass, 64)
+    assert len(sigmas) == 1 and sigmas[0] > 1.0 and w.max() >= 2 * sigmas[0]
+    w_ref, phi_ref = real(a, k=64, M=scipy.sparse.diags(mass), sigma=1e-8, v0=geometry._v0(len(v)), tol=0)
+    order, order_ref = np.argsort(w), np.argsort(w_ref)
+    # shift-invert's error is relative to |λ − σ|: ~1e-15·λ_k absolute for λ far below σ
+    np.testing.assert_allclose(w[order], w_ref[order_ref], rtol=1e-10, atol=1e-14 * w_ref.max())
+    # the same diffusion operator Φ exp(−λt) Φᵀ M (sign and rotation inside a cluster are free)
+    x = np.random.default_rng(3).standard_normal(len(v))
+    heat = [p @ (np.exp(-e * 1e-3) * (p.T @ (mass * x))) for e, p in ((w, phi), (w_ref, phi_ref))]
+    np.testing.assert_allclose(heat[0], heat[1], atol=1e-9 * np.abs(heat[1]).max())
+
+    sigmas.clear()
+    monkeypatch.setattr(geometry, "_SHIFT_OF_WEYL", 5.0)  # σ above λ_64 / 2: not provably the smallest
+    w2, _ = geometry._eig_once(a, mass, 64)
+    assert sigmas[0] > 1.0 and sigmas[-1] == 1e-8 and len(sigmas) == 2
+    np.testing.assert_allclose(np.sort(w2), w_ref[order_ref], rtol=1e-10)
