@@ -57,3 +57,7 @@ def is_out_of_memory(exc: BaseException) -> bool:
     if isinstance(exc, MemoryError):
         return True
     return isinstance(exc, RuntimeError) and any(w in str(exc).lower() for w in _OOM_WORDS)
+
+
+class MotionError(ScanTalkError):
+    """A motion control (smoothing, offset, blend frames) or a compact-output setting is unusable."""

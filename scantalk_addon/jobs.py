@@ -67,6 +67,7 @@ class Done:
     warnings: list[str] = field(default_factory=list)
     alignment: dict[str, Any] | None = None  # HeadFit.to_json() of an "auto" run: matrix, scale, confidence, warnings
     lip_line: list[int] | None = None  # vertex indices of a closed mouth's lip line (the mouth cannot open)
+    compact: dict[str, Any] | None = None  # output_format "compact": compact.Compact.summary() (k, errors)
 
 
 @dataclass(frozen=True)
@@ -617,6 +618,7 @@ class WorkerJob:
                 warnings=[str(w) for w in msg.get("warnings", [])],
                 alignment=msg.get("alignment"),
                 lip_line=[int(i) for i in msg["lip_line"]] if msg.get("lip_line") is not None else None,
+                compact=msg.get("compact"),
             )
         elif kind == "cancelled":
             return Failed(CancelledError("cancelled; the object was left as it was"))

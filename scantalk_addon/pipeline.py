@@ -26,6 +26,7 @@ from .diffusion_net import SpectralOperators
 from .errors import AudioError, CancelledError
 from .meshio import validate_mesh
 from .model import ScanTalk
+from .motion import MotionControls, apply_motion
 from .opcache import load_or_compute
 from .proxy import Proxy, proxy_size, small_pages
 from .proxy import load_or_build as load_or_build_proxy
@@ -53,6 +54,7 @@ class Animation:
     alignment: HeadFit | None = None  # the fit, when align was "auto"
     lip_line: np.ndarray | None = None  # closed mouth: indices of the lip-line vertices (caller's order)
     proxy_vertices: int | None = None  # the network ran on a proxy of this many vertices (proxy.py)
+    scale: float = 1.0  # network metres per caller unit (the alignment's scale): caller error * scale = metres
 
 
 @contextlib.contextmanager
@@ -111,7 +113,7 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
             should_cancel: CancelFn | None = None, use_cache: bool = True,
             cache_dir: str | Path | None = None, threads: int | None = None,
             region: np.ndarray | None = None, strength: float = 1.0,
-            proxy: str | int | None = "auto") -> Animation:
+            proxy: str | int | None = "auto", motion: MotionControls | None = None) -> Animation:
     """Animate a mesh from speech.
 
     vertices (V, 3) and triangles (F, 3) in the caller's space (`align` says which); returns
@@ -121,7 +123,9 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     (operators computed on it alone), others keep their input position exactly, and each
     displacement is scaled by its vertex's weight times `strength` (0..2). `proxy`: "auto",
     "off"/0 or N (proxy.py): a sub-mesh above the size runs the network on a proxy, whose motion is
-    carried to every vertex.
+    carried to every vertex. `motion` (motion.MotionControls: strength, smoothing, offset,
+    blend_frames) is applied to the displacements in the network's space; its strength replaces
+    `strength=` (give one of them).
     """
     report = _Reporter(progress, should_cancel)
     timings: dict[str, float] = {}
@@ -129,7 +133,11 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     mesh = validate_mesh(vertices, triangles)
     vertices, triangles = mesh.vertices, mesh.triangles
     weights = None if region is None else region_weights(region, len(vertices))
-    strength = check_strength(strength)
+    if motion is None:
+        motion = MotionControls(strength=check_strength(strength))
+    elif check_strength(strength) != 1.0 and strength != motion.strength:
+        raise ValueError("give the strength either as strength= or in motion=, not two different values")
+    strength = motion.strength
     sub = submesh(triangles, len(vertices), weights)
     n_proxy = proxy_size(proxy, int(sub.moving.sum()))
     # "auto" fits the region only; a mesh it cannot place raises AlignmentError before any compute
@@ -202,15 +210,17 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     timings["network"] = time.perf_counter() - t0 - timings["operators"]
     if px is not None:
         t0 = time.perf_counter()
+        # smoothing, offset and blending act on each vertex's track linearly, so on the proxy's as well
+        disp = apply_motion(disp, motion.timing_only())
         frames = _through_proxy(px, disp, vertices, sub.moving, transform, strength, weights, workers)
         timings["transfer"] = time.perf_counter() - t0
         return Animation(frames=frames, fps=fps, timings=timings, warnings=warnings, alignment=fit,
-                         lip_line=lip_line, proxy_vertices=len(px.vertices))
+                         lip_line=lip_line, proxy_vertices=len(px.vertices), scale=float(transform.scale))
 
     scale = np.float32(strength) if weights is None else (strength * weights[moving]).astype(np.float32)[:, None]
     if weights is not None or strength != 1.0:  # x * 1 is exact; skip the pass in the common case
         disp *= scale
-    moved = disp
+    moved = apply_motion(disp, motion.timing_only())  # the defaults return disp itself
     moved += sub_vertices[None]
     if not transform.is_identity:
         moved = transform.from_network(moved).astype(np.float32)
@@ -220,7 +230,8 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
         frames = np.broadcast_to(vertices.astype(np.float32), (disp.shape[0],) + vertices.shape).copy()
         frames[:, moving] = moved
     return Animation(frames=np.ascontiguousarray(frames, dtype=np.float32), fps=fps,
-                     timings=timings, warnings=warnings, alignment=fit, lip_line=lip_line)
+                     timings=timings, warnings=warnings, alignment=fit, lip_line=lip_line,
+                     scale=float(transform.scale))
 
 
 def _through_proxy(px: Proxy, disp: np.ndarray, vertices: np.ndarray, moving: np.ndarray, transform: Similarity,

@@ -18,6 +18,14 @@ Job file (JSON object; paths absolute):
     strength       0..2, scales the whole motion (optional, default 1)
     proxy_vertices N: above N animated vertices the network runs on a proxy (proxy.py); 0 = off (optional,
                    default "auto" = 30000)
+    smoothing, offset, blend_frames
+                   motion controls (optional, default 0; motion.MotionControls): temporal smoothing
+                   width in frames, shift in whole frames (negative = earlier), ease in/out frames
+    output_format  "pc2" (default) or "compact": write "output" as an .npz of K basis shapes and
+                   weights (compact.save_npz: basis (K,V,3), weights (T,K) in [-1, 1], fps, k,
+                   max_error, rms_error, max_error_m; no pickle) instead of the PC2
+    compact_max_k, compact_max_error
+                   the compact output's key cap (default 64) and max error in network metres (2e-4)
     cache_dir      operator cache directory or null (engine default)
     threads        CPU threads the engine uses (pipeline.animate threads=), 0 = torch's default
     cancel_file    path; when it exists the run stops at the next check (optional)
@@ -25,7 +33,8 @@ Job file (JSON object; paths absolute):
 Protocol: one JSON object per line on stdout (anything else the libraries print goes to stderr):
     {"type": "progress", "stage": "network", "fraction": 0.42}
     {"type": "done", "frames": T, "vertices": V, "fps": 30, "output": path, "timings": {...}, "warnings": [...],
-     "alignment": HeadFit.to_json() for "auto" else null, "lip_line": [vertex indices] of a closed mouth or null}
+     "alignment": HeadFit.to_json() for "auto" else null, "lip_line": [vertex indices] of a closed mouth or null,
+     "compact": {"k", "max_error", "rms_error" (local units), "max_error_m", "target_m", "capped"} or null}
     {"type": "cancelled"}                                        exit code 3
     {"type": "error", "kind": "AudioError", "message": "..."}     exit code 2 (ScanTalkError, message verbatim)
     {"type": "error", "kind": "InternalError", "message": "..."}  exit code 1 (a bug; traceback on stderr)
@@ -54,6 +63,7 @@ import sys
 import threading
 import time
 import traceback
+import warnings
 from pathlib import Path
 from typing import IO, Any
 
@@ -152,7 +162,9 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
     t_imports = time.perf_counter()
     import numpy as np
 
+    from .compact import DEFAULT_MAX_ERROR_M, DEFAULT_MAX_K, check_settings, compact_animation, save_npz
     from .formats import write_pc2
+    from .motion import MotionControls
     from .pipeline import animate  # torch, scipy: the bulk of the worker's start-up
     from .region import load_region
 
@@ -172,6 +184,13 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
             audio = Waveform(np.load(job["audio_samples"], allow_pickle=False), int(job["audio_rate"]))
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise JobFileError(f"cannot read the decoded audio of the job: {exc}") from exc
+    output_format = job.get("output_format", "pc2")
+    if output_format not in ("pc2", "compact"):
+        raise JobFileError(f"the job's output_format must be \"pc2\" or \"compact\", not {output_format!r}")
+    max_error, max_k = check_settings(job.get("compact_max_error", DEFAULT_MAX_ERROR_M),
+                                      job.get("compact_max_k", DEFAULT_MAX_K))  # before minutes of compute
+    motion = MotionControls(strength=job.get("strength", 1.0), smoothing=job.get("smoothing", 0.0),
+                            offset=job.get("offset", 0), blend_frames=job.get("blend_frames", 0))
     should_cancel = make_cancel_check(job.get("cancel_file"))
     anim = animate(
         vertices,
@@ -181,7 +200,7 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
         style=job["style"],
         align=job_alignment(job["align"]),
         region=region,
-        strength=job.get("strength", 1.0),
+        motion=motion,
         proxy=job.get("proxy_vertices", "auto"),
         progress=emit.progress,
         should_cancel=should_cancel,
@@ -192,8 +211,20 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
     if should_cancel():
         raise CancelledError("cancelled; nothing was written")
     t0 = time.perf_counter()
-    write_pc2(job["output"], anim.frames)
+    summary = None
+    if output_format == "compact":
+        with warnings.catch_warnings(record=True) as caught:  # the cap warning goes to the artist
+            warnings.simplefilter("always", UserWarning)
+            result = compact_animation(anim.frames, vertices, max_error=max_error, max_k=max_k, scale=anim.scale)
+        anim.warnings.extend(str(w.message) for w in caught)
+        timings_compact = time.perf_counter() - t0
+        save_npz(job["output"], result, anim.fps)
+        summary = result.summary()
+    else:
+        write_pc2(job["output"], anim.frames)
     timings = dict(anim.timings)
+    if summary is not None:
+        timings["compact"] = timings_compact
     timings["write"] = time.perf_counter() - t0
     timings["imports"] = t_imports
     return {
@@ -205,6 +236,7 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
         "warnings": list(anim.warnings),
         "alignment": anim.alignment.to_json() if anim.alignment is not None else None,
         "lip_line": [int(i) for i in anim.lip_line] if anim.lip_line is not None else None,
+        "compact": summary,
     }
 
 

@@ -1,0 +1,241 @@
+"""Compact output: K basis shapes and per-frame weights that reproduce the animation.
+
+One shape key (or morph target) per frame is exact but heavy: Blender steps a 3,599-key object at
+about 2 fps, and no game engine takes one morph target per frame. Speech motion is low-rank (a few
+dozen mouth and jaw shapes mixed over time), so the displacement sequence X (T × 3V) is factored
+by a truncated SVD, X ≈ W B, into K basis shapes B (K, V, 3) and weights W (T, K):
+
+    frame t ≈ rest + Σ_k W[t, k] · B[k]
+
+**How K is chosen.** K is the smallest number of shapes for which the reconstruction error —
+the distance |reconstructed - engine output| of *every* vertex at *every* frame — is at most
+`max_error`, capped by `max_k`. If the cap is hit, the result keeps `max_k` shapes, says so
+(`capped`) and reports the error it achieved.
+
+**Units.** `max_error` is in the *network's* metres (0.2 mm by default): the accuracy the motion
+was made at, whatever the caller's units. The displacements are in the caller's units; the
+alignment scale `scale` (network metres per caller unit, `pipeline.Animation.scale`) turns the
+target into the caller's units, ``max_error / scale``. A head modelled in centimetres (scale
+0.01) thus gets a 0.02 cm target, the same motion accuracy as a head in metres. The reported
+`max_error` and `rms_error` are in the caller's units; `max_error_m` is the former in metres.
+
+**How it is fast.** A randomized range finder (Halko, Martinsson & Tropp 2011, one power
+iteration) finds the top ``max_k + 8`` right singular vectors of X in four passes over X, each
+a float32 matrix product. The weights are the *exact* projections of X on those orthonormal
+vectors, so the residual energy per frame for every K comes from one cumulative sum. The
+per-vertex maximum error is checked exactly: a binary search over K on the frames with the
+largest residual energy, then one full pass over all frames with the final float32 arrays (if a
+frame outside the sample fails, it joins the sample and the search goes on). Only vertices that
+move are factored. Measured: a 2-minute FLAME clip (3,599 × 5,023) in well under 2 s, see
+docs/benchmarks.md.
+
+**Weight range.** Each basis shape is scaled so that its weight's largest magnitude over the
+clip is exactly 1, at a positive value: every weight lies in [-1, 1] (set a Blender shape key's
+slider_min to -1; its default range 0..1 would clip negative weights). The basis shape is then
+the offset the key contributes at its strongest frame.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings as _warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import MotionError
+
+DEFAULT_MAX_ERROR_M = 2e-4  # 0.2 mm in the network's space
+DEFAULT_MAX_K = 64
+MAX_K_LIMIT = 256  # more shapes than this is no longer "compact"; use the PC2/Mesh Cache output
+_OVERSAMPLE = 8
+_SAMPLE_FRAMES = 96  # frames of largest residual energy that steer the search for K
+_CHUNK = 256  # frames per block in the exact error pass (keeps the residual in cache)
+
+
+@dataclass
+class Compact:
+    """A factored animation: frame t = rest + weights[t] @ basis (over K)."""
+
+    basis: np.ndarray  # (K, V, 3) float32, caller's units
+    weights: np.ndarray  # (T, K) float32, each column's max |value| is 1 (in [-1, 1])
+    max_error: float  # caller's units: max over frames and vertices of |reconstruction - input|
+    rms_error: float  # caller's units: RMS of that distance over all frames and vertices
+    k: int
+    frame_errors: np.ndarray  # (T,) float64: the max error of each frame (caller's units)
+    target: float  # the target in caller's units (max_error_m / scale)
+    scale: float = 1.0  # network metres per caller unit
+    capped: bool = False  # max_k was reached before the target
+
+    @property
+    def max_error_m(self) -> float:
+        return self.max_error * self.scale
+
+    def reconstruct(self, frames: slice | np.ndarray | None = None) -> np.ndarray:
+        """Displacements (T', V, 3) float32 of the given frames (all by default)."""
+        w = self.weights if frames is None else self.weights[frames]
+        k, v = self.basis.shape[0], self.basis.shape[1]
+        return (w @ self.basis.reshape(k, v * 3)).reshape(len(w), v, 3).astype(np.float32, copy=False)
+
+    def summary(self) -> dict[str, object]:
+        """The JSON fields a caller reports (worker "done" message, CLI)."""
+        return {"k": self.k, "max_error": self.max_error, "rms_error": self.rms_error,
+                "max_error_m": self.max_error_m, "target_m": self.target * self.scale, "capped": self.capped}
+
+
+def check_settings(max_error: float, max_k: int) -> tuple[float, int]:
+    """Validate the target (metres, > 0) and the cap (1..MAX_K_LIMIT); MotionError otherwise."""
+    try:
+        err = float(max_error)
+    except (TypeError, ValueError):
+        raise MotionError(f"the compact max error must be a number of metres, got {max_error!r}") from None
+    if not (err > 0.0 and math.isfinite(err)):
+        raise MotionError(f"the compact max error must be above 0 metres (default {DEFAULT_MAX_ERROR_M:g}), got {err:g}")
+    if isinstance(max_k, bool) or not isinstance(max_k, (int, np.integer)) or not 1 <= int(max_k) <= MAX_K_LIMIT:
+        raise MotionError(f"the compact key cap must be a whole number from 1 to {MAX_K_LIMIT}, got {max_k!r}")
+    return err, int(max_k)
+
+
+def _orthonormal(a: np.ndarray) -> np.ndarray:
+    """Orthonormal float32 columns spanning `a` (n, l): Cholesky-QR through the small l×l Gram, twice.
+
+    The l×l eigenproblem in float64 costs nothing next to a Householder QR of the tall matrix
+    (measured 0.7 s each for 15,069 × 72 on the busy 2-core machine, this: ~10 ms); directions
+    with a negligible share are dropped, so a rank-deficient sketch still gives exact columns.
+    """
+    q = a.astype(np.float64)
+    for _ in range(2):  # the second pass restores orthogonality lost to the first's conditioning
+        evals, evecs = np.linalg.eigh(q.T @ q)
+        keep = evals > evals[-1] * 1e-13
+        q = q @ (evecs[:, keep] / np.sqrt(evals[keep]))
+    return q.astype(np.float32)
+
+
+def _frame_errors(x: np.ndarray, w: np.ndarray, b: np.ndarray,
+                  rows: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """Per-frame max vertex distance |x - w @ b| (float64 (T',)) over `rows`, and the sum of squared distances."""
+    idx = np.arange(len(x)) if rows is None else rows
+    out = np.empty(len(idx), dtype=np.float64)
+    sq = 0.0
+    for s in range(0, len(idx), _CHUNK):
+        r = idx[s:s + _CHUNK]
+        diff = w[r] @ b
+        diff -= x[r]
+        np.square(diff, out=diff)
+        d2 = diff[:, 0::3] + diff[:, 1::3]
+        d2 += diff[:, 2::3]  # (t, V') squared distances
+        out[s:s + len(r)] = np.sqrt(d2.max(axis=1))
+        sq += float(d2.sum(dtype=np.float64))
+    return out, sq
+
+
+def compact(displacements: np.ndarray, max_error: float = DEFAULT_MAX_ERROR_M, max_k: int = DEFAULT_MAX_K,
+            scale: float = 1.0, seed: int = 0) -> Compact:
+    """Factor displacements (T, V, 3) into K shapes; see the module docstring for K, units and range.
+
+    `max_error` in network metres, `scale` network metres per unit of `displacements`. Warns
+    (UserWarning) when `max_k` shapes do not reach the target.
+    """
+    disp = np.asarray(displacements, dtype=np.float32)
+    if disp.ndim != 3 or disp.shape[2] != 3 or disp.shape[0] < 1 or disp.shape[1] < 1:
+        raise ValueError(f"displacements must be a (T, V, 3) array with T, V >= 1, got shape {disp.shape}")
+    if not np.isfinite(disp).all():
+        raise ValueError("displacements hold NaN or infinity")
+    err_m, max_k = check_settings(max_error, max_k)
+    if not (float(scale) > 0.0 and math.isfinite(float(scale))):
+        raise ValueError(f"scale must be a positive number (network metres per unit), got {scale!r}")
+    target = err_m / float(scale)
+    n_frames, n_verts = disp.shape[:2]
+
+    moving = np.flatnonzero(np.any(disp != 0.0, axis=(0, 2)))
+    x = disp[:, moving].reshape(n_frames, -1) if len(moving) < n_verts else disp.reshape(n_frames, -1)
+
+    def result(k: int, w: np.ndarray, b: np.ndarray, frame_err: np.ndarray, sq: float, capped: bool) -> Compact:
+        basis = np.zeros((k, n_verts, 3), dtype=np.float32)
+        basis[:, moving] = b.reshape(k, len(moving), 3)
+        rms = math.sqrt(sq / (n_frames * n_verts))
+        return Compact(basis=basis, weights=np.ascontiguousarray(w, dtype=np.float32),
+                       max_error=float(frame_err.max()), rms_error=rms, k=k, frame_errors=frame_err,
+                       target=target, scale=float(scale), capped=capped)
+
+    if len(moving) == 0:  # nothing moves: no shapes needed
+        return result(0, np.zeros((n_frames, 0), np.float32), np.zeros((0, 0), np.float32),
+                      np.zeros(n_frames), 0.0, False)
+
+    # Randomized range finder in the 3V' (row) space, one power iteration.
+    width = min(max_k + _OVERSAMPLE, n_frames, x.shape[1])
+    rng = np.random.default_rng(seed)
+    omega = rng.standard_normal((n_frames, width), dtype=np.float32)
+    q = _orthonormal(x.T @ omega)  # (3V', l)
+    q = _orthonormal(x.T @ _orthonormal(x @ q))
+    bmat = (x @ q).astype(np.float64)  # (T, l): X in the basis q
+    u, s, wt = np.linalg.svd(bmat, full_matrices=False)
+    proj = u * s  # (T, l): exact projections of X on the orthonormal vectors q @ wt.T
+    vecs = (q @ wt.T.astype(np.float32)).T  # (l, 3V') float32, orthonormal rows, by decreasing s
+    kmax = min(max_k, len(s))
+
+    # Normalise: each shape scaled so its weight peaks at exactly +1 over the clip.
+    peak_rows = np.abs(proj[:, :kmax]).argmax(axis=0)
+    peaks = proj[peak_rows, np.arange(kmax)]
+    peaks[peaks == 0.0] = 1.0
+    weights = (proj[:, :kmax] / peaks).astype(np.float32)
+    basis = (vecs[:kmax] * peaks[:, None].astype(np.float32)).astype(np.float32)
+
+    # Residual energy per frame after k shapes (exact for orthonormal shapes), to pick sample frames.
+    energy = np.einsum("ij,ij->i", x, x, dtype=np.float64)
+    residual = energy[:, None] - np.concatenate([np.zeros((n_frames, 1)), np.cumsum(proj[:, :kmax] ** 2, axis=1)],
+                                                axis=1)  # (T, kmax + 1)
+
+    def sample_error(k: int, extra: np.ndarray) -> float:
+        rows = np.union1d(np.argsort(residual[:, k])[-_SAMPLE_FRAMES:], extra)
+        return float(_frame_errors(x, weights[:, :k], basis[:k], rows)[0].max())
+
+    extra = np.zeros(0, dtype=np.int64)
+    lo = 1
+    while True:
+        # smallest k in lo..kmax whose sampled frames meet the target (binary search; kmax if none)
+        hi = kmax
+        if sample_error(hi, extra) <= target:
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if sample_error(mid, extra) <= target:
+                    hi = mid
+                else:
+                    lo = mid + 1
+        k = hi
+        frame_err, sq = _frame_errors(x, weights[:, :k], basis[:k])
+        failing = np.flatnonzero(frame_err > target)
+        if len(failing) == 0 or k == kmax:
+            break
+        extra = np.union1d(extra, failing)
+        lo = k + 1
+    capped = len(failing) > 0
+    if capped:
+        _warnings.warn(
+            f"{kmax} compact shapes reach a max error of {frame_err.max() * scale * 1e3:.3f} mm, above the "
+            f"{err_m * 1e3:.3f} mm target; raise the key cap (max {MAX_K_LIMIT}) or the error target",
+            UserWarning, stacklevel=2)
+    return result(k, weights[:, :k], basis[:k], frame_err, sq, capped)
+
+
+def compact_animation(frames: np.ndarray, rest: np.ndarray, max_error: float = DEFAULT_MAX_ERROR_M,
+                      max_k: int = DEFAULT_MAX_K, scale: float = 1.0) -> Compact:
+    """`compact` of absolute positions frames (T, V, 3) about the rest mesh (V, 3), caller's units."""
+    frames = np.asarray(frames, dtype=np.float32)
+    rest = np.asarray(rest, dtype=np.float32)
+    if rest.shape != frames.shape[1:]:
+        raise ValueError(f"rest must be (V, 3) = {frames.shape[1:]}, got {rest.shape}")
+    return compact(frames - rest[None], max_error=max_error, max_k=max_k, scale=scale)
+
+
+def save_npz(path: str | Path, result: Compact, fps: int) -> Path:
+    """Write the compact result as an .npz (no pickled objects), atomically; see docs/engine-api.md."""
+    from .formats import _atomic_write
+
+    arrays = {
+        "basis": result.basis, "weights": result.weights, "fps": np.int64(fps), "k": np.int64(result.k),
+        "max_error": np.float64(result.max_error), "rms_error": np.float64(result.rms_error),
+        "max_error_m": np.float64(result.max_error_m),
+    }
+    return _atomic_write(Path(path), lambda fh: np.savez(fh, **arrays))
