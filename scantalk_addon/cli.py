@@ -115,6 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
             "output formats (by --output):\n"
             "  *.npy   float32 array (frames, vertices, 3) of absolute positions (default)\n"
             "  *.pc2   PointCache2, for Blender's Mesh Cache modifier\n"
+            "  *.glb   glTF 2.0 binary: the mesh (vertex order kept), K morph targets and a LINEAR\n"
+            "          weights animation at the style's frame rate (audio not embedded)\n"
+            "  *.npz   the same compact form as arrays: basis (K,V,3), weights (T,K), fps, k, errors\n"
             "  DIR/    a folder (trailing slash or no suffix) with frame_0000.ply, ... one per frame\n"
             "the default --output is <mesh stem>_<audio stem>.npy in the current directory.\n"
             "checkpoint lookup: --checkpoint, else $SCANTALK_CHECKPOINT, else the weights installed\n"
@@ -144,6 +147,17 @@ def build_parser() -> argparse.ArgumentParser:
                     help="high-resolution meshes: above N animated vertices, run the network on a proxy of "
                          "min(N, 10000) vertices and carry its motion to every vertex; 'auto' = 30000; "
                          "'off' = always the whole mesh (default: auto)")
+    an.add_argument("--smoothing", type=float, default=0.0, metavar="N",
+                    help="smooth the motion over N output frames (Gaussian FWHM, zero-phase: no lag); 0 = off")
+    an.add_argument("--offset", type=int, default=0, metavar="N",
+                    help="shift the animation by N frames against the sound; negative = earlier (default: 0)")
+    an.add_argument("--blend-frames", type=int, default=0, metavar="N",
+                    help="ease in from and out to the rest pose over N frames (default: 0)")
+    an.add_argument("--max-keys", type=int, default=64, metavar="K",
+                    help=".glb/.npz: at most K morph targets (default: 64)")
+    an.add_argument("--max-error-mm", type=float, default=0.2, metavar="E",
+                    help=".glb/.npz: max reconstruction error at every vertex and frame, in mm of the "
+                         "network's (metric) space, whatever the mesh's units (default: 0.2)")
     an.add_argument("--output", "-o", metavar="OUT", default=None,
                     help="output file or folder (default: <mesh stem>_<audio stem>.npy in the current directory)")
     an.add_argument("--timings", action="store_true",
@@ -216,9 +230,15 @@ class _Progress:
 
 def _animate(args: argparse.Namespace) -> int:
     from .alignment import FIXED_MODES, space_warnings
-    from .formats import check_output_path, write_output
+    from .compact import check_settings, write_compact
+    from .formats import COMPACT_SUFFIXES, check_output_path, is_directory_output, write_output
     from .meshio import load_mesh
+    from .motion import MotionControls
     from .paths import find_checkpoint
+
+    motion = MotionControls(strength=args.strength, smoothing=args.smoothing, offset=args.offset,
+                            blend_frames=args.blend_frames)
+    max_error, max_keys = check_settings(args.max_error_mm * 1e-3, args.max_keys)
 
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh)
@@ -258,7 +278,7 @@ def _animate(args: argparse.Namespace) -> int:
         progress=_Progress(),
         use_cache=not args.no_cache,
         region=region,
-        strength=args.strength,
+        motion=motion,
         proxy=args.proxy,
     )
     if anim.proxy_vertices is not None:
@@ -269,7 +289,19 @@ def _animate(args: argparse.Namespace) -> int:
     for warning in anim.warnings:
         _say(f"warning: {_one_line(warning)}")
     t1 = time.perf_counter()
-    written = write_output(output, anim.frames, mesh.triangles)
+    if not is_directory_output(output) and Path(output).suffix.lower() in COMPACT_SUFFIXES:
+        import warnings
+
+        with warnings.catch_warnings(record=True) as caught:  # the key-cap warning, as one `warning:` line
+            warnings.simplefilter("always", UserWarning)
+            written, result = write_compact(output, anim.frames, mesh.vertices, mesh.triangles, anim.fps,
+                                            max_error=max_error, max_k=max_keys, scale=anim.scale)
+        for w in caught:
+            _say(f"warning: {_one_line(str(w.message))}")
+        _say(f"compact: {result.k} keys, max error {result.max_error_m * 1e3:.3f} mm "
+             f"(target {max_error * 1e3:g} mm), rms {result.rms_error * anim.scale * 1e3:.4f} mm")
+    else:
+        written = write_output(output, anim.frames, mesh.triangles)
     t_write = time.perf_counter() - t1
     n_frames = int(anim.frames.shape[0])
     _say(f"wrote {n_frames} frames at {anim.fps} fps ({n_frames / anim.fps:.2f} s, style {args.style}) to {written}")

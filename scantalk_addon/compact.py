@@ -19,9 +19,12 @@ target into the caller's units, ``max_error / scale``. A head modelled in centim
 0.01) thus gets a 0.02 cm target, the same motion accuracy as a head in metres. The reported
 `max_error` and `rms_error` are in the caller's units; `max_error_m` is the former in metres.
 
-**How it is fast.** A randomized range finder (Halko, Martinsson & Tropp 2011, one power
-iteration) finds the top ``max_k + 8`` right singular vectors of X in four passes over X, each
-a float32 matrix product. The weights are the *exact* projections of X on those orthonormal
+**How it is fast.** A randomized range finder (Halko, Martinsson & Tropp 2011) finds the top
+``max_k + 8`` right singular vectors of X: it starts from that many random frames (the shapes
+themselves, where a Gaussian sketch would cost a product) and runs one power iteration, three
+float32 matrix products over X in all. On the 2-minute oracle clip this loses nothing against a
+Gaussian start (RMS error at K = 64: 0.2775 vs 0.2768 mm; the optimum from the exact SVD is
+0.2690 mm), while skipping the power iteration would cost 35 % (0.363 mm). The weights are the *exact* projections of X on those orthonormal
 vectors, so the residual energy per frame for every K comes from one cumulative sum. The
 per-vertex maximum error is checked exactly: a binary search over K on the frames with the
 largest residual energy, then one full pass over all frames with the final float32 arrays (if a
@@ -163,11 +166,11 @@ def compact(displacements: np.ndarray, max_error: float = DEFAULT_MAX_ERROR_M, m
         return result(0, np.zeros((n_frames, 0), np.float32), np.zeros((0, 0), np.float32),
                       np.zeros(n_frames), 0.0, False)
 
-    # Randomized range finder in the 3V' (row) space, one power iteration.
+    # Randomized range finder in the 3V' (row) space: start from `width` random frames (the shapes
+    # themselves, no product needed), then one power iteration.
     width = min(max_k + _OVERSAMPLE, n_frames, x.shape[1])
-    rng = np.random.default_rng(seed)
-    omega = rng.standard_normal((n_frames, width), dtype=np.float32)
-    q = _orthonormal(x.T @ omega)  # (3V', l)
+    rows = np.sort(np.random.default_rng(seed).choice(n_frames, width, replace=False))
+    q = _orthonormal(x[rows].T)  # (3V', l)
     q = _orthonormal(x.T @ _orthonormal(x @ q))
     bmat = (x @ q).astype(np.float64)  # (T, l): X in the basis q
     u, s, wt = np.linalg.svd(bmat, full_matrices=False)
@@ -239,3 +242,21 @@ def save_npz(path: str | Path, result: Compact, fps: int) -> Path:
         "max_error_m": np.float64(result.max_error_m),
     }
     return _atomic_write(Path(path), lambda fh: np.savez(fh, **arrays))
+
+
+def write_compact(path: str | Path, frames: np.ndarray, rest: np.ndarray, triangles: np.ndarray, fps: int,
+                  max_error: float = DEFAULT_MAX_ERROR_M, max_k: int = DEFAULT_MAX_K,
+                  scale: float = 1.0) -> tuple[Path, Compact]:
+    """Factor `frames` about `rest` and write it by suffix: .glb (gltf.write_glb) or .npz (save_npz)."""
+    from .errors import OutputError
+
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in (".glb", ".npz"):
+        raise OutputError(f"a compact output is .glb or .npz, not {suffix or 'no suffix'} ({p})")
+    result = compact_animation(frames, rest, max_error=max_error, max_k=max_k, scale=scale)
+    if suffix == ".npz":
+        return save_npz(p, result, fps), result
+    from .gltf import write_glb
+
+    return write_glb(p, rest, triangles, result, fps), result

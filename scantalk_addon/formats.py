@@ -6,6 +6,8 @@ Formats, chosen by the destination:
 * ``*.pc2``  — PointCache2 (Blender's Mesh Cache modifier, 3ds Max, Maya): a 32-byte little-endian
   header ``b"POINTCACHE2\\0"``, int32 version 1, int32 points, float32 start frame 0.0,
   float32 sample rate 1.0, int32 samples, then float32 xyz frame-major.
+* ``*.glb`` / ``*.npz`` — the compact output (K basis shapes + per-frame weights): written by
+  compact.write_compact (gltf.py for the glTF 2.0 binary), not by `write_output`.
 * a directory (the path ends with a separator, has no suffix, or already is a directory) —
   ``frame_0000.ply`` … one binary PLY per frame, with the mesh faces when they are given.
 
@@ -35,7 +37,8 @@ PC2_MAGIC = b"POINTCACHE2\0"
 PC2_HEADER = struct.Struct("<12siiffi")  # magic, version, points, start, rate, samples (32 bytes)
 
 #: What `write_output` accepts, for messages and help texts.
-SUPPORTED_OUTPUTS = ".npy, .pc2, or a directory (one PLY per frame)"
+SUPPORTED_OUTPUTS = ".npy, .pc2, .glb, .npz (compact), or a directory (one PLY per frame)"
+COMPACT_SUFFIXES = (".glb", ".npz")  # compact.write_compact writes these
 
 _FRAME_RE = re.compile(r"^frame_(\d+)\.ply$")
 
@@ -222,6 +225,9 @@ def write_output(path: str | os.PathLike[str], frames: np.ndarray, faces: np.nda
         return write_npy(p, frames)
     if suffix == ".pc2":
         return write_pc2(p, frames)
+    if suffix in COMPACT_SUFFIXES:
+        raise OutputError(f"{p}: a {suffix} output holds the compact form, written by compact.write_compact "
+                          "(it needs the rest mesh and the frame rate)")
     raise OutputError(f"unsupported output format {suffix!r} for {p}; supported: {SUPPORTED_OUTPUTS}")
 
 
@@ -234,7 +240,7 @@ def check_output_path(path: str | os.PathLike[str]) -> None:
         parent = target if target.is_dir() else _check_parent(target, create=False)
     else:
         p = Path(path)
-        if p.suffix.lower() not in (".npy", ".pc2"):
+        if p.suffix.lower() not in (".npy", ".pc2") + COMPACT_SUFFIXES:
             raise OutputError(f"unsupported output format {p.suffix.lower()!r} for {p}; supported: {SUPPORTED_OUTPUTS}")
         if p.is_dir():
             raise OutputError(f"cannot write output {p}: a folder of that name exists; choose another --output")

@@ -5,6 +5,7 @@
 #   .venv-bpy42  Blender 4.2 LTS as a Python module (Python 3.11)  }
 #   .venv-bpy45  Blender 4.5 LTS (Python 3.11)                     } with --blender-lines (or --bpy42, its
 #   .venv-bpy52  Blender 5.2 LTS (Python 3.13)                     }   old name): the integration tests' lines
+#   tools/node/node_modules   the Khronos glTF validator (npm ci from tools/node/package-lock.json; needs node >= 18)
 # Idempotent: re-running only installs what is missing. Prints the seconds each step took.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -33,6 +34,14 @@ venv() {  # venv DIR PYTHON REQUIREMENTS...
 PY311=$(pick 3.11 "${PYTHON:-}" python3.11 python3) || {
     echo "error: Python 3.11 is required (bpy 4.2-5.0 are built for it); set PYTHON=/path/to/python3.11" >&2; exit 2; }
 step ".venv" venv .venv "$PY311" requirements.txt requirements-test.txt requirements-batch.txt
+
+gltf_validator() {  # the version pinned in tools/node/package-lock.json, for tests/engine/test_gltf.py
+    command -v npm >/dev/null 2>&1 || {
+        echo "error: npm (Node.js >= 18) is required for the glTF validator; apt-get install nodejs npm" >&2; exit 2; }
+    [ -f tools/node/node_modules/gltf-validator/package.json ] ||
+        npm ci --prefix tools/node --no-audit --no-fund --loglevel=error
+}
+step "gltf-validator" gltf_validator
 
 case "${1:-}" in
     --blender-lines|--bpy42)

@@ -1,0 +1,110 @@
+"""compact.py: K basis shapes + weights on the network's real output (the oracle's FLAME case)."""
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from scantalk_addon.compact import Compact, compact, compact_animation, save_npz
+from scantalk_addon.errors import MotionError
+from scantalk_addon.meshio import load_mesh
+
+ORACLE = Path(__file__).resolve().parents[2].parent / "shared" / "oracle"
+
+
+@pytest.fixture(scope="module")
+def flame():
+    """FLAME rest mesh and the engine's output on speech b (115 frames, 5,023 vertices)."""
+    mesh = load_mesh(ORACLE / "FLAME_sample.ply")
+    rest = mesh.vertices.astype(np.float32)
+    frames = np.load(ORACLE / "flame_speech_b_expected.npy")
+    return rest, frames, frames - rest[None]
+
+
+def vertex_errors(result: Compact, disp: np.ndarray) -> np.ndarray:
+    """(T, V) distances, recomputed here from the stored float32 arrays."""
+    rec = np.einsum("tk,kvc->tvc", result.weights.astype(np.float64), result.basis.astype(np.float64))
+    return np.linalg.norm(rec - disp, axis=2)
+
+
+def test_every_frame_meets_the_target_with_the_fewest_shapes(flame):
+    rest, frames, disp = flame
+    result = compact_animation(frames, rest, max_error=2e-4, max_k=128)
+    err = vertex_errors(result, disp)
+    assert not result.capped and 0 < result.k < len(disp)
+    assert err.max() <= 2e-4 and result.max_error == pytest.approx(err.max(), rel=1e-4)
+    assert result.rms_error == pytest.approx(np.sqrt((err**2).mean()), rel=1e-4)
+    assert np.allclose(result.frame_errors, err.max(axis=1), rtol=1e-4, atol=1e-8)  # float32 sums
+    assert result.basis.shape == (result.k, disp.shape[1], 3) and result.weights.shape == (len(disp), result.k)
+    assert result.basis.dtype == result.weights.dtype == np.float32
+    # one shape fewer does not meet the target: K is the smallest
+    with pytest.warns(UserWarning, match="above the 0.200 mm target"):
+        fewer = compact(disp, max_error=2e-4, max_k=result.k - 1)
+    assert fewer.capped and fewer.max_error > 2e-4
+    # a looser target needs fewer shapes
+    assert compact(disp, max_error=1e-3, max_k=128).k < result.k
+
+
+def test_weights_lie_in_minus_one_to_one_and_each_key_peaks_at_plus_one(flame):
+    result = compact(flame[2], max_error=5e-4, max_k=128)
+    w = result.weights
+    assert np.abs(w).max() <= 1.0 + 1e-6
+    assert np.allclose(w.max(axis=0), 1.0, atol=1e-6)
+
+
+def test_the_cap_keeps_max_k_shapes_reports_the_error_and_warns(flame):
+    disp = flame[2]
+    with pytest.warns(UserWarning, match="4 compact shapes reach a max error of"):
+        result = compact(disp, max_k=4)
+    err = vertex_errors(result, disp)
+    assert result.capped and result.k == 4
+    assert result.max_error == pytest.approx(err.max(), rel=1e-4) and result.max_error > result.target
+    assert result.summary()["capped"] is True
+
+
+def test_the_target_is_in_network_metres_whatever_the_callers_units(flame):
+    disp = flame[2]
+    in_metres = compact(disp, max_error=3e-4, max_k=128)
+    in_cm = compact(disp * 100.0, max_error=3e-4, max_k=128, scale=0.01)  # a head modelled in centimetres
+    assert in_cm.k == in_metres.k and in_cm.target == pytest.approx(3e-2)
+    assert in_cm.max_error_m == pytest.approx(in_metres.max_error_m, rel=1e-3)
+    assert np.allclose(in_cm.basis, in_metres.basis * 100.0, atol=1e-5)
+
+
+def test_still_vertices_stay_exactly_still_and_nothing_moving_needs_no_shape(flame):
+    disp = flame[2].copy()
+    disp[:, 1000:] = 0.0  # a region: only the first 1,000 vertices move
+    result = compact(disp, max_error=3e-4, max_k=128)
+    assert not result.basis[:, 1000:].any()
+    assert vertex_errors(result, disp).max() <= 3e-4
+    nothing = compact(np.zeros((7, 20, 3), np.float32))
+    assert nothing.k == 0 and nothing.basis.shape == (0, 20, 3) and nothing.weights.shape == (7, 0)
+    assert nothing.max_error == 0.0
+
+
+def test_an_exactly_low_rank_motion_gives_its_rank():
+    rng = np.random.default_rng(3)
+    shapes = rng.normal(scale=3e-3, size=(5, 900, 3)).astype(np.float32)
+    weights = np.cumsum(rng.normal(size=(400, 5)), axis=0).astype(np.float32)  # smooth-ish curves
+    disp = np.einsum("tk,kvc->tvc", weights, shapes).astype(np.float32)
+    result = compact(disp, max_error=1e-6)
+    assert result.k == 5 and result.max_error <= 1e-6
+
+
+def test_npz_holds_plain_arrays(flame, tmp_path):
+    result = compact(flame[2], max_error=5e-4, max_k=128)
+    path = save_npz(tmp_path / "c.npz", result, fps=30)
+    with np.load(path, allow_pickle=False) as z:
+        assert set(z.files) == {"basis", "weights", "fps", "k", "max_error", "rms_error", "max_error_m"}
+        assert np.array_equal(z["basis"], result.basis) and np.array_equal(z["weights"], result.weights)
+        assert int(z["fps"]) == 30 and int(z["k"]) == result.k and float(z["max_error"]) == result.max_error
+
+
+@pytest.mark.parametrize(("kwargs", "words"), [
+    ({"max_error": 0.0}, "above 0"), ({"max_error": float("nan")}, "above 0"), ({"max_error": "x"}, "number"),
+    ({"max_k": 0}, "1 to 256"), ({"max_k": 1000}, "1 to 256"), ({"max_k": 2.5}, "whole number"),
+])
+def test_bad_settings_are_refused(kwargs, words):
+    with warnings.catch_warnings(), pytest.raises(MotionError, match=words):
+        compact(np.ones((3, 4, 3), np.float32), **kwargs)
