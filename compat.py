@@ -12,6 +12,10 @@ back-ports a feature still works. The integration suite runs this on bpy 4.2.23,
 | strip frames | `frame_start`, `frame_final_start` / `_end` | 5.2: `content_start`, `left_handle` / `right_handle` (old names deprecated) |
 | blend-relative file paths | `StringProperty` option refused | `PATH_SUPPORTS_BLEND_RELATIVE` (4.5+; 5.x warns on `//` paths without it) |
 | extension user folder | `bpy.utils.extension_path_user` (4.2+) | same; absent when the add-on is loaded outside the extension system |
+| EEVEE's engine id | `BLENDER_EEVEE_NEXT` (4.2–4.5) | `BLENDER_EEVEE` (5.0+) |
+| movie / image output | `ImageFormatSettings.file_format` alone | 5.0+: `media_type` ('IMAGE' / 'VIDEO') first, then `file_format` |
+| setting strip handles | `frame_final_start` / `frame_final_end` | 5.2: `left_handle` / `right_handle` |
+| glTF operator options | 4.2 lacks e.g. `export_sampling_interpolation_fallback`, `export_merge_animation`, `import_select_created_objects`, `import_scene_as_collection` | 4.5+ have them; 5.2 adds `import_point_as_pointcloud` |
 
 Not needed: timers (`bpy.app.timers` never fire in background/bpy-module runs on any line; the
 operator blocks in `execute()` there and uses `event_timer_add` + `modal()` in the UI).
@@ -145,3 +149,47 @@ def fcurve_count(action: bpy.types.Action, id_data: bpy.types.ID | None = None) 
 def data_paths(action: bpy.types.Action, id_data: bpy.types.ID) -> Iterable[str]:
     coll = fcurves(action, id_data)
     return [fc.data_path for fc in coll] if coll is not None else []
+
+
+def set_strip_handles(strip: Any, left: int, right: int) -> None:
+    """Put a strip's first visible frame at `left` and the first frame after it at `right`."""
+    if hasattr(strip, "left_handle"):
+        strip.left_handle, strip.right_handle = int(left), int(right)
+    else:
+        strip.frame_final_start, strip.frame_final_end = int(left), int(right)
+
+
+# ----------------------------------------------------------------------------- rendering
+
+
+def render_engine(name: str) -> str:
+    """The RenderSettings.engine id of 'WORKBENCH' or 'EEVEE' (EEVEE Next is `BLENDER_EEVEE_NEXT` on
+    4.2-4.5 and `BLENDER_EEVEE` from 5.0, where the legacy EEVEE is gone)."""
+    if name == "WORKBENCH":
+        return "BLENDER_WORKBENCH"
+    if name != "EEVEE":
+        raise ValueError(f"unknown preview engine {name!r}: use 'WORKBENCH' or 'EEVEE'")
+    items = bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items
+    return "BLENDER_EEVEE_NEXT" if "BLENDER_EEVEE_NEXT" in items else "BLENDER_EEVEE"
+
+
+def set_output_format(image_settings: Any, file_format: str) -> None:
+    """An image ('PNG', ...) or movie ('FFMPEG') output; 5.0+ first switch `media_type`, without which
+    the format is refused or reset."""
+    if "media_type" in image_settings.bl_rna.properties:
+        image_settings.media_type = "VIDEO" if file_format == "FFMPEG" else "IMAGE"
+    image_settings.file_format = file_format
+
+
+def output_format_paths(image_settings: Any) -> tuple[str, ...]:
+    """The image-settings properties to save and restore around a render, in the order to restore them."""
+    names = ("media_type", "file_format", "color_mode", "color_depth", "compression")
+    return tuple(n for n in names if n in image_settings.bl_rna.properties)
+
+
+def operator_options(op: Any, wanted: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """The keyword arguments of `wanted` that operator `op` (e.g. bpy.ops.export_scene.gltf) takes on this
+    Blender, and the names it lacks (options differ between the glTF add-on's versions)."""
+    props = op.get_rna_type().properties
+    have = {k: v for k, v in wanted.items() if k in props}
+    return have, sorted(set(wanted) - set(have))

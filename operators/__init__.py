@@ -4,9 +4,9 @@
 import bpy
 
 from ..scantalk_addon import jobs
-from . import alignment, animate, checkpoint, mouth, request, results, warm
+from . import alignment, animate, checkpoint, mouth, preview, request, results, warm
 
-CLASSES = animate.CLASSES + alignment.CLASSES + mouth.CLASSES + checkpoint.CLASSES
+CLASSES = animate.CLASSES + alignment.CLASSES + mouth.CLASSES + checkpoint.CLASSES + preview.CLASSES
 
 
 def register() -> None:
@@ -19,10 +19,12 @@ def unregister() -> None:
     if run is not None:
         run.abort(None)
     warm.unwatch()
+    preview.abort_all(bpy.context)  # a modal preview: render settings restored, its files removed
     jobs.kill_all()  # never leave a worker running behind a disabled add-on, the warm one included
     request.set_busy(None)
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)
 
 
-__all__ = ["alignment", "animate", "checkpoint", "mouth", "request", "results", "warm", "register", "unregister"]
+__all__ = ["alignment", "animate", "checkpoint", "mouth", "preview", "request", "results", "warm", "register",
+           "unregister"]

@@ -18,11 +18,15 @@ from typing import Any, Callable
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
+import numpy as np
+
 from ..scantalk_addon import jobs, timing
-from ..scantalk_addon.errors import CancelledError, ScanTalkError
+from ..scantalk_addon.errors import CancelledError, OutputError, ScanTalkError
 from ..scantalk_addon.formats import read_pc2
-from ..ui.properties import (ALIGN_DEFAULT, ALIGN_ITEMS, OUTPUT_ITEMS, PROXY_DEFAULT, PROXY_DESCRIPTION, STRENGTH_MAX,
-                             STRENGTH_MIN, STYLE_ITEMS)
+from ..scantalk_addon.motion import BLEND_MAX, OFFSET_MAX, SMOOTHING_MAX
+from ..ui.properties import (ALIGN_DEFAULT, ALIGN_ITEMS, BLEND_DESCRIPTION, OFFSET_DESCRIPTION, OUTPUT_DEFAULT,
+                             OUTPUT_ITEMS, OUTPUT_LABELS, PROXY_DEFAULT, PROXY_DESCRIPTION, SMOOTHING_DESCRIPTION,
+                             STRENGTH_MAX, STRENGTH_MIN, STYLE_ITEMS)
 from . import request, results, warm
 
 Report = Callable[[set, str], None]
@@ -55,8 +59,13 @@ class Run:
                 "align": req.align,
                 "strength": req.strength,
                 "proxy_vertices": req.proxy_vertices,
+                "smoothing": req.motion.smoothing,
+                "offset": req.motion.offset,
+                "blend_frames": req.motion.blend_frames,
                 "cache_dir": req.cache_dir,
                 "threads": req.threads,
+                **({"output_format": "compact", "compact_max_k": req.compact_max_k}
+                   if req.output == "COMPACT_KEYS" else {}),
             },
             python=req.engine.executable if req.engine is not None else None,
             isolated=req.engine is not None and req.engine.isolated,
@@ -64,6 +73,8 @@ class Run:
             warm=req.keep_loaded_s > 0,
             idle_timeout=req.keep_loaded_s,
         )
+        if req.output == "COMPACT_KEYS":
+            self.job.job["output"] = str(self.job.dir / "result.npz")
         self._last_printed = ("", -1)
         self.status: set[str] | None = None
 
@@ -167,6 +178,22 @@ class Run:
             results.clear_result(ob)
             results.write_mesh_cache(ob, mod_path, timing.mesh_cache_timing(req.frame_start, sfps, done.fps))
             ob.scantalk.result_cache_path = mod_path
+        elif req.output == "COMPACT_KEYS":
+            basis, weights = read_compact(done.output, done.frames, done.vertices)
+            kt = timing.weight_keyframes(weights, req.frame_start, sfps, done.fps)
+            results.clear_result(ob)
+            try:
+                results.write_compact_keys(ob, basis, kt)
+            except BaseException:
+                results.clear_result(ob)
+                raise
+            summary = done.compact or {}
+            s = ob.scantalk
+            s.result_compact_k = basis.shape[0]
+            s.result_compact_max_error = float(summary.get("max_error", 0.0))
+            s.result_compact_rms_error = float(summary.get("rms_error", 0.0))
+            s.result_compact_max_error_m = float(summary.get("max_error_m", 0.0))
+            s.result_compact_capped = bool(summary.get("capped", False))
         else:
             frames, _start, _rate = read_pc2(done.output)
             kt = timing.shape_key_keyframes(done.frames, req.frame_start, sfps, done.fps)
@@ -180,6 +207,8 @@ class Run:
         s.result_output = req.output
         s.result_vertex_count = done.vertices
         s.last_alignment = json.dumps(done.alignment) if done.alignment is not None else ""
+        s.last_network_matrix = json.dumps(network_matrix(req, done))
+        s.last_vertex_group = req.vertex_group
         s.lip_line = json.dumps({"vertices": done.vertices, "indices": done.lip_line}) if done.lip_line else ""
 
         end = timing.extended_frame_end(scene.frame_end, done.frames, req.frame_start, sfps, done.fps)
@@ -207,7 +236,10 @@ class Run:
         ob.data.update()
         for w in warnings:
             self.report({"WARNING"}, f"ScanTalk: {w}")
-        what = "shape keys" if req.output == "SHAPE_KEYS" else "Mesh Cache"
+        what = OUTPUT_LABELS[req.output]
+        if req.output == "COMPACT_KEYS":
+            what += (f" ({s.result_compact_k} keys, max error {s.result_compact_max_error_m * 1000:.3f} mm"
+                     f"{', capped' if s.result_compact_capped else ''})")
         placed = f"alignment {req.align_mode.capitalize()}"
         if done.alignment is not None:
             placed += f" (confidence {float(done.alignment.get('confidence', 0.0)):.2f})"
@@ -219,6 +251,34 @@ class Run:
             f"Blender {t_write:.2f} s, "
             f"total {s.last_total_s:.1f} s",
         )
+
+
+def read_compact(path: str, frames: int, vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """(basis (K, V, 3), weights (T, K)) float32 of the worker's compact .npz, checked against the run."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            basis = np.asarray(z["basis"], dtype=np.float32)
+            weights = np.asarray(z["weights"], dtype=np.float32)
+    except (OSError, KeyError, ValueError) as exc:
+        raise OutputError(f"cannot read the worker's compact result {path}: {exc}") from exc
+    k = basis.shape[0] if basis.ndim == 3 else -1
+    if basis.shape != (k, vertices, 3) or weights.shape != (frames, k):
+        raise OutputError(f"the worker's compact result has basis {basis.shape} and weights {weights.shape}, "
+                          f"expected (K, {vertices}, 3) and ({frames}, K)")
+    if not np.isfinite(weights).all() or (weights.size and float(np.abs(weights).max()) > 1.0 + 1e-5):
+        raise OutputError("the worker's compact weights are not all within [-1, 1]; nothing was changed")
+    return basis, weights
+
+
+def network_matrix(req: request.Request, done: jobs.Done) -> list:
+    """The 4x4 (rows) that took the object's local coordinates into the network's space in this run."""
+    if isinstance(req.align, dict):
+        return [list(map(float, row)) for row in req.align["matrix"]]
+    if done.alignment is not None and "matrix" in done.alignment:
+        return [list(map(float, row)) for row in done.alignment["matrix"]]
+    from ..scantalk_addon.alignment import fixed_alignment
+
+    return fixed_alignment(str(req.align)).matrix.tolist()
 
 
 _RUN: dict[str, Run] = {}  # the one running modal Run, for Cancel and unregister
@@ -243,7 +303,7 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
     checkpoint_path: StringProperty(name="Checkpoint", description="Checkpoint (empty: the add-on preference)",
                                     subtype="FILE_PATH")
     style: EnumProperty(name="Style", items=STYLE_ITEMS, default="VOCASET")
-    output: EnumProperty(name="Output", items=OUTPUT_ITEMS, default="SHAPE_KEYS")
+    output: EnumProperty(name="Output", items=OUTPUT_ITEMS, default=OUTPUT_DEFAULT)
     align: EnumProperty(name="Alignment", items=ALIGN_ITEMS, default=ALIGN_DEFAULT)
     align_empty: StringProperty(name="Align Empty", description="The Empty that marks the network's space "
                                 "(Alignment: Empty; not given: the object's setting)")
@@ -253,6 +313,12 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
                             default=1.0, min=STRENGTH_MIN, max=STRENGTH_MAX)
     proxy_vertices: IntProperty(name="Proxy Above", description=PROXY_DESCRIPTION + " (not given: the object's setting)",
                                 default=PROXY_DEFAULT, min=0)
+    smoothing: FloatProperty(name="Smoothing", description=SMOOTHING_DESCRIPTION + " (not given: the object's setting)",
+                             default=0.0, min=0.0, max=SMOOTHING_MAX)
+    offset: IntProperty(name="Offset", description=OFFSET_DESCRIPTION + " (not given: the object's setting)",
+                        default=0, min=-OFFSET_MAX, max=OFFSET_MAX)
+    blend_frames: IntProperty(name="Blend Frames", description=BLEND_DESCRIPTION + " (not given: the object's setting)",
+                              default=0, min=0, max=BLEND_MAX)
     frame_start: IntProperty(name="Frame Start", description="Scene frame of the first output frame "
                              "(not set: the object's setting, by default the scene start)", default=1)
     add_sound_strip: BoolProperty(name="Add Sound Strip", default=True)

@@ -239,6 +239,48 @@ def settings_reason(scene: bpy.types.Scene, settings: Any) -> str | None:
     return None
 
 
+_DURATIONS: dict[tuple[str, float, int], float | None] = {}  # (path, mtime, size) -> seconds
+
+
+def _file_seconds(path: str) -> float | None:
+    """Seconds of sound in a file (cached by path, time and size; None when it cannot be read)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    cache_key = (path, st.st_mtime, st.st_size)
+    if cache_key not in _DURATIONS:
+        seconds = None
+        try:
+            if aud is not None:
+                sound = aud.Sound(path)
+                seconds = sound.length / float(sound.specs[0])
+            else:  # WAV only (4.2's bpy module): read it once
+                from ..scantalk_addon.audio import read_wav
+
+                rate, samples = read_wav(path)
+                seconds = samples.shape[0] / float(rate)
+        except Exception:  # noqa: BLE001 - a damaged file: Animate says why; the panel just has no estimate
+            seconds = None
+        _DURATIONS.clear()  # one entry: the panel asks about the active object's file
+        _DURATIONS[cache_key] = seconds if seconds is None or seconds > 0 else None
+    return _DURATIONS[cache_key]
+
+
+def duration_seconds(scene: bpy.types.Scene, settings: Any) -> float | None:
+    """Seconds of speech the object's audio setting gives (for the panel's frame estimate), or None."""
+    if settings.audio_source == "STRIP":
+        try:
+            strip = pick_strip(scene, settings.sound_strip)
+        except AudioError:
+            return None
+        _c, left, right = compat.strip_frames(strip)
+        return (right - left) / timing.scene_rate(scene.render.fps, scene.render.fps_base)
+    if not settings.audio_path:
+        return None
+    return _file_seconds(os.path.abspath(bpy.path.abspath(settings.audio_path)))
+
+
 def strip_label(scene: bpy.types.Scene, settings: Any) -> str:
     """What the panel says about the strip in use, e.g. "Using 'Dialog' (under the playhead), from frame 22"."""
     try:
@@ -253,5 +295,5 @@ def strip_label(scene: bpy.types.Scene, settings: Any) -> str:
     return f"Using '{strip.name}'{why}, from frame {left}"
 
 
-__all__ = ["AudioSource", "can_decode", "decode", "default_strip", "file_source", "pick_strip", "resolve",
+__all__ = ["AudioSource", "can_decode", "decode", "default_strip", "duration_seconds", "file_source", "pick_strip", "resolve",
            "settings_reason", "sound_strips", "strip_label", "strip_source"]

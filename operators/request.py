@@ -16,17 +16,20 @@ import bpy
 import numpy as np
 
 from ..scantalk_addon import placement
+from ..scantalk_addon.compact import DEFAULT_MAX_K
 from ..scantalk_addon.errors import AlignmentError, CheckpointError, MeshError, RegionError, ScanTalkError
+from ..scantalk_addon.motion import MotionControls
 from .. import compat
 from ..scantalk_addon import enginepy
 from ..scantalk_addon.paths import find_checkpoint
 from ..scantalk_addon.region import check_strength, region_weights
-from ..ui.properties import ADDON_ID, keep_loaded_seconds, preferences
+from ..ui.properties import ADDON_ID, MOTION_PROPERTIES, OUTPUT_DEFAULT, OUTPUT_LABELS, keep_loaded_seconds, preferences
 from . import audio_source
 
 #: Operator properties that form the public scripting contract.
 PUBLIC_PROPERTIES = ("audio_path", "checkpoint_path", "style", "output", "align", "align_empty", "vertex_group",
-                     "strength", "proxy_vertices", "frame_start", "add_sound_strip", "sound_strip")
+                     "strength", "proxy_vertices", "smoothing", "offset", "blend_frames", "frame_start", "add_sound_strip",
+                     "sound_strip")
 
 _busy: dict[str, str] = {}  # "object": name of the object being animated (one job at a time)
 
@@ -53,7 +56,7 @@ class Request:
     region: np.ndarray | None  # (V,) float32 vertex-group weights, None: the whole mesh
     strength: float
     proxy_vertices: int  # above this many animated vertices the network runs on a proxy; 0 = off
-    output: str  # SHAPE_KEYS | MESH_CACHE
+    output: str  # COMPACT_KEYS | SHAPE_KEYS | MESH_CACHE
     frame_start: int
     add_sound_strip: bool
     threads: int
@@ -66,6 +69,9 @@ class Request:
     audio_rate: int = 0
     sound_strip: str = ""  # the sound strip the audio comes from (no strip is added then)
     keep_loaded_s: float = 0.0  # the warm worker waits this long for the next job; 0: a fresh worker per run
+    motion: MotionControls = MotionControls()  # strength, smoothing, offset, blend_frames (checked)
+    compact_max_k: int = DEFAULT_MAX_K  # cap on the basis keys of COMPACT_KEYS (the add-on preference)
+    vertex_group: str = ""  # the vertex group animated ("" = the whole mesh)
 
 
 # ----------------------------------------------------------------------------- reasons
@@ -258,13 +264,13 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
     engine = configured_engine(context)
 
     output = given.get("output") or s.output
+    prefs = preferences(context)
     if output == "DEFAULT":
-        prefs = preferences(context)
-        output = prefs.default_output if prefs is not None else "SHAPE_KEYS"
-    if output not in ("SHAPE_KEYS", "MESH_CACHE"):
-        raise ScanTalkError(f"unknown output {output!r}: use 'SHAPE_KEYS' or 'MESH_CACHE'")
+        output = prefs.default_output if prefs is not None else OUTPUT_DEFAULT
+    if output not in OUTPUT_LABELS:
+        raise ScanTalkError(f"unknown output {output!r}: use {', '.join(repr(o) for o in OUTPUT_LABELS)}")
     key = me.shape_keys
-    if output == "SHAPE_KEYS" and key is not None and not key.use_relative:
+    if output in ("COMPACT_KEYS", "SHAPE_KEYS") and key is not None and not key.use_relative:
         raise MeshError(
             f"'{ob.name}' uses absolute shape keys (Relative is off), which cannot hold ScanTalk's relative keys: "
             "turn Relative on, or use Output: Mesh Cache"
@@ -278,8 +284,11 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
     style = str(given.get("style") or s.style)
     align_mode = str(given.get("align") or s.align).upper()
     align = job_alignment(context, ob, align_mode, str(given.get("align_empty") or s.align_empty))
-    region = region_of(ob, str(given["vertex_group"] if "vertex_group" in given else s.vertex_group))
+    group = str(given["vertex_group"] if "vertex_group" in given else s.vertex_group)
+    region = region_of(ob, group)
     strength = check_strength(given["strength"] if "strength" in given else s.strength)
+    motion = MotionControls(strength, **{name: given[name] if name in given else getattr(s, name)
+                                         for name in MOTION_PROPERTIES})  # MotionError naming a bad value
     vertices, triangles = mesh_arrays(ob)
     if len(triangles) == 0:
         raise MeshError(f"the mesh '{ob.name}' has no faces with area to triangulate")
@@ -306,6 +315,9 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
         audio_rate=audio.rate,
         sound_strip=audio.strip,
         keep_loaded_s=keep_loaded_seconds(preferences(context)),
+        motion=motion,
+        compact_max_k=int(prefs.compact_max_k) if prefs is not None else DEFAULT_MAX_K,
+        vertex_group=group,
     )
 
 

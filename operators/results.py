@@ -2,7 +2,9 @@
 """Writing and removing the ScanTalk result on an object (main thread only; no maths here).
 
 What ScanTalk owns on an object, and nothing else is ever changed or removed:
-* shape keys named `ScanTalk_0000`, `ScanTalk_0001`, ... (and the Basis, if ScanTalk created it);
+* shape keys named `ScanTalk_0000`, `ScanTalk_0001`, ... (Shape Keys: one per frame) or
+  `ScanTalk_B00`, `ScanTalk_B01`, ... (Compact Shape Keys: basis keys), and the Basis, if ScanTalk
+  created it;
 * the F-curves `key_blocks["ScanTalk_…"].value` — in the Key's existing action if the artist has
   one (added alongside the artist's curves), else in an action ScanTalk creates and owns;
 * the modifier named `ScanTalk` (MESH_CACHE) and its PC2 file `//scantalk/<object>.pc2`;
@@ -24,6 +26,7 @@ from ..scantalk_addon.errors import MeshError, OutputError
 from .. import compat
 
 KEY_PREFIX = "ScanTalk_"
+BASIS_PREFIX = KEY_PREFIX + "B"  # Compact Shape Keys: ScanTalk_B00, ScanTalk_B01, ...
 MODIFIER_NAME = "ScanTalk"
 FCURVE_PREFIX = f'key_blocks["{KEY_PREFIX}'
 OWNED_TAG = "scantalk_owned"
@@ -162,6 +165,9 @@ def clear_result(ob: bpy.types.Object, delete_cache_file: bool = False) -> list[
     s.result_key_count = 0
     s.result_cache_path = ""
     s.result_vertex_count = 0
+    s.result_compact_k = 0
+    s.result_compact_max_error = s.result_compact_rms_error = s.result_compact_max_error_m = 0.0
+    s.result_compact_capped = False
     return removed
 
 
@@ -213,38 +219,73 @@ def _set_linear_keys(fc: bpy.types.FCurve, co: np.ndarray, linear: int) -> None:
     fc.update()
 
 
-def write_shape_keys(ob: bpy.types.Object, frames: np.ndarray, kt: timing.KeyframeTable) -> None:
-    """One relative key per frame (relative to the reference key) with LINEAR value keys."""
-    s = ob.scantalk
+def _add_keys(ob: bpy.types.Object, offsets: np.ndarray, names: list[str], absolute: bool) -> bool:
+    """Relative keys `names` (to the reference key), one per row of `offsets` ((N, V, 3): absolute
+    positions when `absolute`, else offsets from the reference key); returns whether the Basis was
+    created. The artist's active key stays active."""
     active_index = ob.active_shape_key_index
     created_basis = ob.data.shape_keys is None
     if created_basis:
         ob.shape_key_add(name="Basis", from_mix=False)
     key = ob.data.shape_keys
-    names = []
-    for i in range(frames.shape[0]):
-        kb = ob.shape_key_add(name=f"{KEY_PREFIX}{i:04d}", from_mix=False)
-        kb.data.foreach_set("co", frames[i].ravel())
+    rest = None
+    if not absolute:
+        rest = np.empty(len(key.reference_key.data) * 3, dtype=np.float32)
+        key.reference_key.data.foreach_get("co", rest)
+    for name, row in zip(names, offsets):
+        kb = ob.shape_key_add(name=name, from_mix=False)
+        flat = np.ascontiguousarray(row, dtype=np.float32).ravel()
+        kb.data.foreach_set("co", flat if absolute else rest + flat)
         kb.relative_key = key.reference_key
         kb.value = 0.0
-        names.append(kb.name)
     ob.active_shape_key_index = 0 if created_basis else active_index
+    return created_basis
 
+
+def _key_action(ob: bpy.types.Object) -> tuple[bpy.types.Action, bool]:
+    """The Key's action (the artist's, else a new one ScanTalk owns) and whether ScanTalk owns it."""
+    key = ob.data.shape_keys
     ad = key.animation_data or key.animation_data_create()
     owned = ad.action is None
     if owned:
         action = bpy.data.actions.new(f"ScanTalk_{ob.name}")
         action[OWNED_TAG] = True
         ad.action = action
-    action = ad.action
+    return ad.action, owned
+
+
+def _key_curves(ob: bpy.types.Object, names: list[str], kt: timing.KeyframeTable) -> None:
+    """LINEAR F-curves `key_blocks[name].value` from the keyframe table (key i -> names[i])."""
+    s = ob.scantalk
+    key = ob.data.shape_keys
+    action, owned = _key_action(ob)
     linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
     for i, name in enumerate(names):
         fc = compat.ensure_fcurve(action, key, f'key_blocks["{name}"].value', group="ScanTalk")
         _set_linear_keys(fc, kt.key(i), linear)
-    s.result_created_basis = created_basis
     s.result_action = action.name
     s.result_action_owned = owned
     s.result_key_count = len(names)
+
+
+def write_shape_keys(ob: bpy.types.Object, frames: np.ndarray, kt: timing.KeyframeTable) -> None:
+    """One relative key per frame (relative to the reference key) with LINEAR value keys."""
+    names = [f"{KEY_PREFIX}{i:04d}" for i in range(frames.shape[0])]
+    ob.scantalk.result_created_basis = _add_keys(ob, frames, names, absolute=True)
+    _key_curves(ob, names, kt)
+
+
+def write_compact_keys(ob: bpy.types.Object, basis: np.ndarray, kt: timing.KeyframeTable) -> None:
+    """K relative basis keys `ScanTalk_B00`... (reference key + basis[k]) whose values are keyed
+    with the weights (LINEAR). The weights lie in [-1, 1] (scantalk_addon.compact), so each key's
+    slider is -1..1: Blender clamps an animated value to the slider range."""
+    names = [f"{BASIS_PREFIX}{k:02d}" for k in range(basis.shape[0])]
+    ob.scantalk.result_created_basis = _add_keys(ob, basis, names, absolute=False)
+    key_blocks = ob.data.shape_keys.key_blocks
+    for name in names:
+        kb = key_blocks[name]
+        kb.slider_min, kb.slider_max = -1.0, 1.0
+    _key_curves(ob, names, kt)
 
 
 def write_mesh_cache(ob: bpy.types.Object, modifier_path: str, mc: timing.MeshCacheTiming) -> bpy.types.Modifier:

@@ -10,6 +10,9 @@ Both outputs reproduce exactly that mapping without resampling the animation:
 * Mesh Cache (time_mode 'FRAME', play_mode 'SCENE'): Blender reads sample
   `frame_scale * scene_frame - frame_start`, so `frame_scale = model_fps / scene_fps` and
   `frame_start = frame_start_scene * frame_scale` put sample i at t_i.
+* Compact shape keys: basis key k is keyed with its weight w[i, k] at t_i (LINEAR), so between
+  t_i and t_{i+1} every weight, and hence the mix, is the linear interpolation of frames i and
+  i+1 (the mix is linear in the weights); at t_i it is frame i.
 * Shape keys: key i is keyed 0 at t_{i-1}, 1 at t_i and 0 at t_{i+1} (LINEAR). Between t_i and
   t_{i+1} exactly two keys are non-zero and their values sum to 1, so the mix is the linear
   interpolation of frames i and i+1; at t_i it is frame i. Constant extrapolation holds the
@@ -132,6 +135,23 @@ def shape_key_keyframes(n_frames: int, frame_start: float, scene_fps: float, mod
     counts = keep.sum(axis=1).astype(np.int64)
     offsets = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
     return KeyframeTable(co=co, counts=counts, offsets=offsets)
+
+
+def weight_keyframes(weights: np.ndarray, frame_start: float, scene_fps: float, model_fps: float) -> KeyframeTable:
+    """Keyframes of K keyed weights: key k gets (t_i, weights[i, k]) for every output frame i.
+
+    `weights` is (T, K); the table holds K keys of T keyframes each (T * K rows).
+    """
+    w = np.asarray(weights)
+    if w.ndim != 2:
+        raise ValueError(f"weights must be (T, K), got {w.shape}")
+    n_frames, k = w.shape
+    times = output_frame_times(n_frames, frame_start, scene_fps, model_fps)
+    co = np.empty((k, n_frames, 2), dtype=np.float32)
+    co[:, :, 0] = times[None, :]
+    co[:, :, 1] = w.T
+    counts = np.full(k, n_frames, dtype=np.int64)
+    return KeyframeTable(co=co.reshape(-1, 2), counts=counts, offsets=np.arange(k, dtype=np.int64) * n_frames)
 
 
 def shape_key_weights(scene_frame: float, n_frames: int, frame_start: float, scene_fps: float, model_fps: float) -> np.ndarray:

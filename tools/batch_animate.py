@@ -51,7 +51,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--blend", help="open this .blend first (bpy module use; Blender opens its own argument)")
     ap.add_argument("--pair", nargs=2, action="append", default=[], metavar=("OBJECT", "AUDIO"))
     ap.add_argument("--jobs", help="CSV file: object,audio[,output[,style[,frame_start]]]")
-    ap.add_argument("--output", choices=["SHAPE_KEYS", "MESH_CACHE"], default=None, help="default: the preference")
+    ap.add_argument("--output", choices=["COMPACT_KEYS", "SHAPE_KEYS", "MESH_CACHE"], default=None,
+                    help="default: the preference (Compact Shape Keys unless changed)")
     ap.add_argument("--style", choices=["VOCASET", "MULTIFACE", "BIWI"], default="VOCASET")
     ap.add_argument("--align", choices=["AUTO", "NONE", "BLENDER", "EMPTY"], default="NONE",
                     help="EMPTY reads each object's Align Empty setting (default: NONE)")

@@ -6,6 +6,8 @@ from __future__ import annotations
 import bpy
 
 from ..scantalk_addon.jobs import STAGE_LABELS
+from ..scantalk_addon.styles import style_fps
+from .properties import OUTPUT_DEFAULT, OUTPUT_LABELS, SHAPE_KEYS_FRAME_LIMIT, preferences
 
 
 class SCANTALK_PT_animate(bpy.types.Panel):
@@ -42,6 +44,11 @@ class SCANTALK_PT_animate(bpy.types.Panel):
                 col.prop(s, "audio_path")
             col.prop(s, "style")
             col.prop(s, "output")
+            advice = _shape_keys_advice(context, s)
+            if advice:
+                box = col.box()
+                for i, line in enumerate(_wrap(advice, 40)):
+                    box.label(text=line, icon="INFO" if i == 0 else "NONE")
             col.prop(s, "align")
             if s.align == "EMPTY":
                 col.prop_search(s, "align_empty", context.scene, "objects", icon="EMPTY_ARROWS")
@@ -49,6 +56,10 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             col.prop_search(s, "vertex_group", ob, "vertex_groups")
             col.prop(s, "strength", slider=True)
             col.prop(s, "proxy_vertices")
+            motion = col.column(align=True)
+            motion.prop(s, "smoothing")
+            motion.prop(s, "offset")
+            motion.prop(s, "blend_frames")
             row = col.row(align=True)
             row.enabled = not from_strip  # a strip's animation starts at its first visible frame
             row.prop(s, "use_scene_start", text="Scene Start")
@@ -101,13 +112,61 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             s = ob.scantalk
             box = layout.box()
             box.label(text="Last run", icon="CHECKMARK")
-            out = {"SHAPE_KEYS": "Shape Keys", "MESH_CACHE": "Mesh Cache"}.get(s.result_output, "cleared")
+            out = OUTPUT_LABELS.get(s.result_output, "cleared")
             box.label(text=f"{s.last_frames} frames, {s.last_seconds:.2f} s at {s.last_fps} fps")
             box.label(text=f"Frames {s.last_frame_start}-{s.last_frame_end}, output: {out}")
             box.label(text=f"Engine {s.last_engine_s:.1f} s, Blender {s.last_write_s:.2f} s")
             if s.result_output == "MESH_CACHE":
                 box.label(text=s.result_cache_path)
+            if s.result_output == "COMPACT_KEYS":
+                box.label(text=f"{s.result_compact_k} keys, max error {s.result_compact_max_error_m * 1000:.3f} mm")
+                box.label(text=f"RMS error {s.result_compact_rms_error:.3g}, max {s.result_compact_max_error:.3g} "
+                               "(object units)")
+                if s.result_compact_capped:
+                    box.label(text="Key cap reached before 0.2 mm (preferences)", icon="ERROR")
             box.operator("scantalk.clear", icon="TRASH")
+            if s.result_output:
+                _draw_preview(layout, context, ob, job)
+
+
+def _shape_keys_advice(context: bpy.types.Context, s) -> str | None:
+    """The recommendation shown before a long Shape Keys run (one key per frame plays slowly)."""
+    from ..operators import audio_source
+
+    output = s.output
+    if output == "DEFAULT":
+        prefs = preferences(context)
+        output = prefs.default_output if prefs is not None else OUTPUT_DEFAULT
+    if output != "SHAPE_KEYS":
+        return None
+    seconds = audio_source.duration_seconds(context.scene, s)
+    if seconds is None:
+        return None
+    frames = int(round(seconds * style_fps(s.style)))
+    if frames <= SHAPE_KEYS_FRAME_LIMIT:
+        return None
+    return (f"About {frames} frames: one shape key per frame plays slowly above {SHAPE_KEYS_FRAME_LIMIT}. "
+            "Compact Shape Keys (real time, exports to glTF) or Mesh Cache are recommended")
+
+
+def _draw_preview(layout: bpy.types.UILayout, context: bpy.types.Context, ob, job) -> None:
+    """The preview movie: file, size, engine, the button; progress and Cancel while it renders."""
+    s = ob.scantalk
+    box = layout.box()
+    box.label(text="Preview Movie", icon="RENDER_ANIMATION")
+    if job.preview_running:
+        text = f"Rendering '{job.preview_object}': {job.preview_progress * 100:.0f}%"
+        if hasattr(box, "progress"):
+            box.progress(factor=job.preview_progress, text=text)
+        else:
+            box.label(text=text)
+        box.operator("scantalk.cancel_preview", icon="CANCEL")
+        return
+    col = box.column()
+    col.prop(s, "preview_filepath", text="")
+    col.prop(s, "preview_resolution")
+    col.prop(s, "preview_engine")
+    col.operator("scantalk.render_preview", icon="RENDER_ANIMATION")
 
 
 def _wrap(text: str, width: int) -> list[str]:

@@ -11,10 +11,13 @@
 from __future__ import annotations
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, IntVectorProperty, PointerProperty,
+                       StringProperty)
 
 from .. import compat
 from ..scantalk_addon import enginepy, jobs
+from ..scantalk_addon.compact import DEFAULT_MAX_K, MAX_K_LIMIT
+from ..scantalk_addon.motion import BLEND_MAX, OFFSET_MAX, SMOOTHING_MAX
 from ..scantalk_addon.paths import OFFICIAL_CHECKPOINT_NAMES, WEIGHTS_URL
 
 #: The extension's module name, e.g. "bl_ext.user_default.scantalk".
@@ -26,9 +29,16 @@ STYLE_ITEMS = [
     ("BIWI", "BIWI", "Speaking style learnt on BIWI (25 fps)"),
 ]
 OUTPUT_ITEMS = [
-    ("SHAPE_KEYS", "Shape Keys", "One relative shape key per output frame, values keyed; self-contained .blend"),
+    ("COMPACT_KEYS", "Compact Shape Keys", "A few basis shape keys (ScanTalk_B00, ...) with keyed weights that "
+     "reproduce every frame (within 0.2 mm); plays in real time, exports to glTF/FBX as morph targets"),
+    ("SHAPE_KEYS", "Shape Keys", "One relative shape key per output frame, values keyed: exact at every frame, but "
+     "slow to play above a few hundred frames"),
     ("MESH_CACHE", "Mesh Cache", "A PC2 file next to the .blend read by a Mesh Cache modifier; small .blend, fast playback"),
 ]
+OUTPUT_DEFAULT = "COMPACT_KEYS"
+OUTPUT_LABELS = {identifier: name for identifier, name, _d in OUTPUT_ITEMS}
+#: Above this many output frames the panel recommends Compact Shape Keys or Mesh Cache over Shape Keys.
+SHAPE_KEYS_FRAME_LIMIT = 600
 OBJECT_OUTPUT_ITEMS = [("DEFAULT", "Default", "Use the default output from the add-on preferences")] + OUTPUT_ITEMS
 ALIGN_ITEMS = [
     ("AUTO", "Auto", "Find the head and fit it into the network's space (any units, up axis, facing, position); "
@@ -45,6 +55,18 @@ STRENGTH_MIN, STRENGTH_MAX = 0.0, 2.0
 PROXY_DEFAULT = 30_000
 PROXY_DESCRIPTION = ("High-resolution meshes: above this many animated vertices the network runs on a proxy of at "
                      "most 10,000 vertices and its motion is carried to every vertex (0 = off: always the whole mesh)")
+#: Motion controls (scantalk_addon.motion): the defaults reproduce the network output exactly.
+MOTION_PROPERTIES = ("smoothing", "offset", "blend_frames")
+SMOOTHING_DESCRIPTION = "Temporal smoothing: width (FWHM) of a zero-phase Gaussian filter in output frames; 0 = off"
+OFFSET_DESCRIPTION = ("Shift the animation against the sound, in output frames; negative = the mouth moves earlier "
+                      "(lip sync is usually judged best a frame or two early)")
+BLEND_DESCRIPTION = "Ease in from and out to the rest pose over this many output frames at both ends; 0 = off"
+
+PREVIEW_ENGINE_ITEMS = [
+    ("WORKBENCH", "Workbench", "Solid shading: fast, needs no lights"),
+    ("EEVEE", "EEVEE", "The scene's materials and lights (slower)"),
+]
+PREVIEW_CAMERA_NAME = "ScanTalk Preview Camera"
 
 _PATH_OPTIONS = compat.PATH_OPTIONS  # `//`-relative paths, where the running Blender knows the option
 
@@ -98,7 +120,14 @@ class ScanTalkPreferences(bpy.types.AddonPreferences):
         min=0,
         max=256,
     )
-    default_output: EnumProperty(name="Default Output", items=OUTPUT_ITEMS, default="SHAPE_KEYS")
+    default_output: EnumProperty(name="Default Output", items=OUTPUT_ITEMS, default=OUTPUT_DEFAULT)
+    compact_max_k: IntProperty(
+        name="Max Compact Keys",
+        description="Compact Shape Keys: the most basis keys a result may use (fewer when fewer reach 0.2 mm)",
+        default=DEFAULT_MAX_K,
+        min=1,
+        max=MAX_K_LIMIT,
+    )
     engine_python: StringProperty(
         name="Engine Python",
         description="Python that runs the network, with torch, numpy and scipy (a studio's managed environment). "
@@ -130,6 +159,7 @@ class ScanTalkPreferences(bpy.types.AddonPreferences):
         col.label(text=f"{WEIGHTS_URL}  -  file {OFFICIAL_CHECKPOINT_NAMES[0]}")
         layout.prop(self, "threads")
         layout.prop(self, "default_output")
+        layout.prop(self, "compact_max_k")
         layout.prop(self, "engine_python")
         layout.prop(self, "keep_engine_loaded")
         problem = enginepy.quick_problem(bpy.path.abspath(self.engine_python))
@@ -156,6 +186,12 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
     strength: FloatProperty(name="Strength", description="Scales the whole motion (1 = the network's own)",
                             default=1.0, min=STRENGTH_MIN, max=STRENGTH_MAX, soft_min=STRENGTH_MIN, soft_max=STRENGTH_MAX)
     proxy_vertices: IntProperty(name="Proxy Above", description=PROXY_DESCRIPTION, default=PROXY_DEFAULT, min=0)
+    smoothing: FloatProperty(name="Smoothing", description=SMOOTHING_DESCRIPTION, default=0.0, min=0.0,
+                             max=SMOOTHING_MAX, soft_max=6.0, step=50)
+    offset: IntProperty(name="Offset", description=OFFSET_DESCRIPTION, default=0, min=-OFFSET_MAX, max=OFFSET_MAX,
+                        soft_min=-10, soft_max=10)
+    blend_frames: IntProperty(name="Blend Frames", description=BLEND_DESCRIPTION, default=0, min=0, max=BLEND_MAX,
+                              soft_max=30)
     use_scene_start: BoolProperty(name="Use Scene Start", description="Start at the scene's first frame",
                                   default=True)
     frame_start: IntProperty(name="Frame Start", description="Scene frame of the first output frame", default=1)
@@ -163,7 +199,8 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
                                   default=True)
 
     # --- the ScanTalk result on this object (written by the operators, read by Clear/re-run) ---
-    result_output: StringProperty(name="Result Output", description="'SHAPE_KEYS', 'MESH_CACHE' or empty")
+    result_output: StringProperty(name="Result Output", description="'COMPACT_KEYS', 'SHAPE_KEYS', 'MESH_CACHE' "
+                                  "or empty")
     result_key_count: IntProperty(name="Result Keys")
     result_created_basis: BoolProperty(name="Result Created Basis")
     result_action: StringProperty(name="Result Action", description="Action that holds ScanTalk's F-curves")
@@ -172,6 +209,14 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
     result_vertex_count: IntProperty(name="Result Vertex Count")
     result_strip: StringProperty(name="Result Strip", description="Name of ScanTalk's sound strip")
     result_strip_scene: StringProperty(name="Result Strip Scene")
+    result_compact_k: IntProperty(name="Compact Keys", description="Basis shape keys of the Compact Shape Keys result")
+    result_compact_max_error: FloatProperty(name="Max Error", description="Largest distance of any vertex at any "
+                                            "output frame from the engine's output (object units)", precision=6)
+    result_compact_rms_error: FloatProperty(name="RMS Error", description="RMS of that distance (object units)",
+                                            precision=6)
+    result_compact_max_error_m: FloatProperty(name="Max Error (m)", description="The max error in the network's "
+                                              "metres (the 0.2 mm target)", precision=7)
+    result_compact_capped: BoolProperty(name="Capped", description="The key cap was reached before the 0.2 mm target")
 
     # --- summary of the last run, for the panel ---
     last_frames: IntProperty(name="Frames")
@@ -188,6 +233,17 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
                                    "(matrix, scale, confidence, warnings), empty for the other modes")
     lip_line: StringProperty(name="Lip Line", description="JSON list of the vertices of the closed lips found by the "
                              "last run (the network cannot open a closed mouth), empty when the mouth has an opening")
+    last_network_matrix: StringProperty(name="Network Matrix", description="JSON 4x4: the object's local "
+                                        "coordinates -> the network's space in the last run (frames the preview camera)")
+    last_vertex_group: StringProperty(name="Last Vertex Group", description="The vertex group the last run animated")
+
+    # --- preview movie ---
+    preview_filepath: StringProperty(name="Preview Movie", description="MP4 file the preview is rendered to (empty: "
+                                     "//scantalk/<object>_preview.mp4 next to the .blend)", subtype="FILE_PATH",
+                                     options=_PATH_OPTIONS)
+    preview_resolution: IntVectorProperty(name="Resolution", description="Width and height of the preview in pixels",
+                                          size=2, default=(640, 480), min=16, max=8192)
+    preview_engine: EnumProperty(name="Render Engine", items=PREVIEW_ENGINE_ITEMS, default="WORKBENCH")
     alignment_empty: StringProperty(name="Alignment Empty", description="The Empty that Show Alignment made "
                                     "(updated, not duplicated, on the next Show Alignment)")
 
@@ -199,6 +255,10 @@ class ScanTalkJobState(bpy.types.PropertyGroup):
     progress: FloatProperty(name="Progress", min=0.0, max=1.0, subtype="FACTOR")
     cancel_requested: BoolProperty(name="Cancel Requested")
     message: StringProperty(name="Last Message")
+    preview_running: BoolProperty(name="Preview Running")
+    preview_object: StringProperty(name="Preview Object")
+    preview_progress: FloatProperty(name="Preview Progress", min=0.0, max=1.0, subtype="FACTOR")
+    preview_cancel_requested: BoolProperty(name="Preview Cancel Requested")
 
 
 CLASSES = (ScanTalkPreferences, ScanTalkObjectSettings, ScanTalkJobState)

@@ -43,10 +43,12 @@ def main() -> int:
     else:
         import audio_scenarios
         import scenarios
+        import scenarios_outputs
         import scenarios_platform
 
         scenarios.enable_addon()
         scenarios.SCENARIOS.update(scenarios_platform.SCENARIOS)
+        scenarios.SCENARIOS.update(scenarios_outputs.SCENARIOS)
         result = {**audio_scenarios.SCENARIOS, **scenarios.SCENARIOS}[name](params)
     print("SCANTALK_RESULT " + json.dumps(result), flush=True)
     return 0

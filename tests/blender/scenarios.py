@@ -307,7 +307,8 @@ def s_registered(p: dict) -> dict:
     assert "torch" not in sys.modules, "enabling the add-on imported torch"
     mod = sys.modules[ADDON]
     ops = {}
-    for op in ("animate_from_audio", "clear", "cancel", "check", "show_alignment", "select_lip_line"):
+    for op in ("animate_from_audio", "clear", "cancel", "check", "show_alignment", "select_lip_line", "render_preview",
+               "cancel_preview"):
         getattr(bpy.ops.scantalk, op).get_rna_type()
         ops[op] = True
     assert "SCANTALK_PT_animate" in dir(bpy.types)
@@ -316,12 +317,12 @@ def s_registered(p: dict) -> dict:
         assert hasattr(prefs, name)
     props = bpy.ops.scantalk.animate_from_audio.get_rna_type().properties
     public = {"audio_path", "checkpoint_path", "style", "output", "align", "align_empty", "vertex_group", "strength",
-              "proxy_vertices", "frame_start", "add_sound_strip", "sound_strip"}
+              "proxy_vertices", "smoothing", "offset", "blend_frames", "frame_start", "add_sound_strip", "sound_strip"}
     assert public <= {pr.identifier for pr in props}
     assert set(addon_module("operators.request").PUBLIC_PROPERTIES) == public
     assert props["align"].default == "AUTO" and (props["strength"].hard_min, props["strength"].hard_max) == (0.0, 2.0)
     assert {e.identifier for e in props["style"].enum_items} == {"VOCASET", "MULTIFACE", "BIWI"}
-    assert {e.identifier for e in props["output"].enum_items} == {"SHAPE_KEYS", "MESH_CACHE"}
+    assert {e.identifier for e in props["output"].enum_items} == {"COMPACT_KEYS", "SHAPE_KEYS", "MESH_CACHE"}
     assert {e.identifier for e in props["align"].enum_items} == {"AUTO", "NONE", "BLENDER", "EMPTY"}
     # poll messages (the sidebar variant also looks at the object's audio and the checkpoint)
     sc = fresh_scene()
@@ -343,7 +344,8 @@ def s_registered(p: dict) -> dict:
     assert ("operator", "scantalk.animate_from_audio") in drawn["idle"]
     assert ("prop", "audio_path") in drawn["idle"] and ("prop", "output") in drawn["idle"]
     assert ob.scantalk.align == "AUTO" and ("operator", "scantalk.show_alignment") in drawn["idle"]
-    assert {("prop", "vertex_group"), ("prop", "strength"), ("prop", "proxy_vertices")} <= set(drawn["idle"])
+    assert {("prop", "vertex_group"), ("prop", "strength"), ("prop", "proxy_vertices"), ("prop", "smoothing"),
+            ("prop", "offset"), ("prop", "blend_frames")} <= set(drawn["idle"])
     assert (props["proxy_vertices"].default, props["proxy_vertices"].hard_min) == (30000, 0)
     assert ob.scantalk.proxy_vertices == 30000  # scantalk_addon.proxy.AUTO_THRESHOLD, the CLI's --proxy auto
     assert ("prop", "align_empty") not in drawn["idle"]
