@@ -5,6 +5,7 @@
 #   .venv-bpy42  Blender 4.2 LTS as a Python module (Python 3.11)  }
 #   .venv-bpy45  Blender 4.5 LTS (Python 3.11)                     } with --blender-lines (or --bpy42, its
 #   .venv-bpy52  Blender 5.2 LTS (Python 3.13)                     }   old name): the integration tests' lines
+#   ffprobe                   Debian's ffmpeg (apt-get, as root; for tests/blender/test_outputs.py's preview-movie checks)
 #   tools/node/node_modules   the Khronos glTF validator (npm ci from tools/node/package-lock.json; needs node >= 18)
 # Idempotent: re-running only installs what is missing. Prints the seconds each step took.
 set -euo pipefail
@@ -42,6 +43,16 @@ gltf_validator() {  # the version pinned in tools/node/package-lock.json, for te
         npm ci --prefix tools/node --no-audit --no-fund --loglevel=error
 }
 step "gltf-validator" gltf_validator
+
+ffprobe_tool() {  # Debian's ffmpeg package: ffprobe checks the preview movie (frames, fps, duration, audio)
+    command -v ffprobe >/dev/null 2>&1 && return 0
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends ffmpeg >/dev/null
+    else
+        echo "error: ffprobe is required for the preview-movie tests: sudo apt-get install ffmpeg" >&2; exit 2
+    fi
+}
+step "ffprobe" ffprobe_tool
 
 case "${1:-}" in
     --blender-lines|--bpy42)
