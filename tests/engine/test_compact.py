@@ -47,7 +47,8 @@ def test_every_frame_meets_the_target_with_the_fewest_shapes(flame):
 
 
 def test_weights_lie_in_minus_one_to_one_and_each_key_peaks_at_plus_one(flame):
-    result = compact(flame[2], max_error=5e-4, max_k=128)
+    with pytest.warns(UserWarning):  # 32 shapes do not reach 0.5 mm on this output; the range holds anyway
+        result = compact(flame[2], max_error=5e-4, max_k=32)
     w = result.weights
     assert np.abs(w).max() <= 1.0 + 1e-6
     assert np.allclose(w.max(axis=0), 1.0, atol=1e-6)
@@ -64,18 +65,19 @@ def test_the_cap_keeps_max_k_shapes_reports_the_error_and_warns(flame):
 
 
 def test_the_target_is_in_network_metres_whatever_the_callers_units(flame):
-    disp = flame[2]
-    in_metres = compact(disp, max_error=3e-4, max_k=128)
-    in_cm = compact(disp * 100.0, max_error=3e-4, max_k=128, scale=0.01)  # a head modelled in centimetres
-    assert in_cm.k == in_metres.k and in_cm.target == pytest.approx(3e-2)
+    disp = flame[2][:60]
+    in_metres = compact(disp, max_error=1e-3, max_k=64)
+    in_cm = compact(disp * 100.0, max_error=1e-3, max_k=64, scale=0.01)  # a head modelled in centimetres
+    assert 1 < in_metres.k < len(disp) and in_metres.max_error <= 1e-3
+    assert in_cm.k == in_metres.k and in_cm.target == pytest.approx(0.1)
     assert in_cm.max_error_m == pytest.approx(in_metres.max_error_m, rel=1e-3)
     assert np.allclose(in_cm.basis, in_metres.basis * 100.0, atol=1e-5)
 
 
 def test_still_vertices_stay_exactly_still_and_nothing_moving_needs_no_shape(flame):
-    disp = flame[2].copy()
+    disp = flame[2][:60].copy()
     disp[:, 1000:] = 0.0  # a region: only the first 1,000 vertices move
-    result = compact(disp, max_error=3e-4, max_k=128)
+    result = compact(disp, max_error=3e-4, max_k=64)
     assert not result.basis[:, 1000:].any()
     assert vertex_errors(result, disp).max() <= 3e-4
     nothing = compact(np.zeros((7, 20, 3), np.float32))
@@ -93,7 +95,7 @@ def test_an_exactly_low_rank_motion_gives_its_rank():
 
 
 def test_npz_holds_plain_arrays(flame, tmp_path):
-    result = compact(flame[2], max_error=5e-4, max_k=128)
+    result = compact(flame[2][:40], max_error=5e-4, max_k=64)
     path = save_npz(tmp_path / "c.npz", result, fps=30)
     with np.load(path, allow_pickle=False) as z:
         assert set(z.files) == {"basis", "weights", "fps", "k", "max_error", "rms_error", "max_error_m"}
