@@ -29,6 +29,7 @@ import argparse
 import csv
 import importlib
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -95,6 +96,10 @@ def ensure_addon() -> str:
     except KeyError:
         pass
     for repo in bpy.context.preferences.extensions.repos:
+        # Only a repository that holds the extension: enabling a missing one makes Blender re-sync every
+        # extension's wheels (measured: 79 s of removing and re-extracting torch on bpy 4.2).
+        if not os.path.isdir(os.path.join(repo.directory, "scantalk")):
+            continue
         name = f"bl_ext.{repo.module}.scantalk"
         if addon_utils.check(name)[0] is False and addon_utils.enable(name, default_set=True) is not None:
             return name

@@ -52,6 +52,10 @@ def ensure_addon() -> None:
     except KeyError:
         pass
     for repo in bpy.context.preferences.extensions.repos:
+        # Only a repository that holds the extension: enabling a missing one makes Blender re-sync every
+        # extension's wheels (a minute for torch's).
+        if not os.path.isdir(os.path.join(repo.directory, "scantalk")):
+            continue
         name = f"bl_ext.{repo.module}.scantalk"
         if addon_utils.check(name)[0] is False and addon_utils.enable(name, default_set=True) is not None:
             return

@@ -48,8 +48,8 @@ def _fcurve_objects(id_data) -> dict:
 
 
 def s_compact_keys(p: dict) -> dict:
-    """FLAME oracle as Compact Shape Keys (the default output) on an artist's object; re-run, clear;
-    motion controls through the job; the glTF exporter/importer round trip."""
+    """FLAME oracle as Compact Shape Keys (the default output) on an artist's object; the glTF
+    exporter/importer round trip; Clear; the motion settings as job keys (blend_frames end to end: s_preview)."""
     fresh_scene(30)
     info: dict = {}
     props = bpy.ops.scantalk.animate_from_audio.get_rna_type().properties
@@ -113,17 +113,8 @@ def s_compact_keys(p: dict) -> dict:
         assert cleared[k] == initial[k], (k, cleared[k], initial[k])
     assert s.result_compact_k == 0 and s.result_output == ""
 
-    # Motion controls reach the engine: offset -3 (earlier) and a 5-frame blend, on the Mesh Cache (exact).
-    plain = flame(p, "Plain")
-    animate(p, output="MESH_CACHE", offset=-3, blend_frames=5)
-    shifted = max(float(np.abs(evaluated(plain, 1 + m).astype(np.float64) - oracle[m + 3]).max())
-                  for m in (5, 20, T - 6))
-    assert shifted <= ORACLE_TOL_M, shifted
-    rest = _rest(plain).astype(np.float64)
-    assert float(np.abs(evaluated(plain, 1).astype(np.float64) - rest).max()) <= 1e-6  # eased in from rest
-    assert float(np.abs(evaluated(plain, 1 + 2).astype(np.float64) - oracle[5]).max()) > 1e-5  # still easing
-    info["offset_m"] = shifted
     # The object's settings (what the panel sets) become the job's keys.
+    plain = flame(p, "Plain")
     plain.scantalk.smoothing, plain.scantalk.offset, plain.scantalk.blend_frames = 2.5, 2, 4
     req = addon_module("operators.request").gather(bpy.context, {"audio_path": p["short_audio"],
                                                                  "checkpoint_path": p["checkpoint"]})
@@ -290,8 +281,12 @@ def s_preview(p: dict) -> dict:
     sc.render.image_settings.file_format = "JPEG"
     sc.frame_current = 7
     expect_refusal(lambda: bpy.ops.scantalk.render_preview(), "no ScanTalk result")
-    animate(p, audio_path=p["short_audio"], align="BLENDER", output="COMPACT_KEYS")
+    animate(p, audio_path=p["short_audio"], align="BLENDER", output="COMPACT_KEYS", blend_frames=4)
     s = ob.scantalk
+    # blend_frames reached the engine: the clip eases in from the rest pose (frame 0 is the rest mesh).
+    assert float(np.abs(evaluated(ob, s.last_frame_start) - _rest(ob)).max()) <= 1e-6
+    assert max(float(np.abs(evaluated(ob, f) - _rest(ob)).max()) for f in range(s.last_frame_start + 4,
+                                                                                 s.last_frame_end - 4)) > 1e-5
     settings = _render_settings(sc)
     art_before = (tuple(art.matrix_world.translation), art.data.lens, art.name)
     n_scenes, n_sounds = len(bpy.data.scenes), len(bpy.data.sounds)

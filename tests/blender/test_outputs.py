@@ -7,6 +7,7 @@ FLAME oracle once and reuses it for the glTF round trip; the preview renders a 0
 import json
 import shutil
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -56,17 +57,22 @@ def _check_movie(path: str, frames: int, fps: int, audio: bool) -> dict:
 
 
 def test_preview_movie_and_headless_script(blender, params):
+    t0 = time.perf_counter()
     info = blender.run("preview", **params)
+    t_scenario = time.perf_counter() - t0
     n = info["frames"][1] - info["frames"][0] + 1
     got = _check_movie(info["movie"], n, info["fps"], info["audio"])
     assert got["size"] == [160, 120]  # the second render (the first at 320x240 was replaced)
     out = Path(info["blend"]).with_name("from_tool.mp4")
+    t0 = time.perf_counter()
     r = subprocess.run([blender.python, str(REPO / "tools" / "render_preview.py"), info["blend"], "Face", str(out),
                         "--resolution", "320", "240"], env=blender.env(), capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    t_tool = time.perf_counter() - t0
     got = _check_movie(str(out), n, info["fps"], info["audio"])
     assert got["size"] == [320, 240]
     bad = subprocess.run([blender.python, str(REPO / "tools" / "render_preview.py"), info["blend"], "NoSuchFace",
                           str(out)], env=blender.env(), capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "no object named 'NoSuchFace'" in bad.stderr, bad.stderr[-2000:]
-    print(f"\n[scantalk] preview: {n} frames 320x240 in {info['render_s']:.1f} s (operator), audio {info['audio']}")
+    print(f"\n[scantalk] preview: {n} frames 320x240 in {info['render_s']:.1f} s (operator), audio {info['audio']}; "
+          f"scenario process {t_scenario:.1f} s, tools/render_preview.py {t_tool:.1f} s")
