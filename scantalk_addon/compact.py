@@ -118,17 +118,17 @@ def _orthonormal(a: np.ndarray) -> np.ndarray:
 def _frame_errors(x: np.ndarray, w: np.ndarray, b: np.ndarray,
                   rows: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """Per-frame max vertex distance |x - w @ b| (float64 (T',)) over `rows`, and the sum of squared distances."""
-    idx = np.arange(len(x)) if rows is None else rows
-    out = np.empty(len(idx), dtype=np.float64)
+    n = len(x) if rows is None else len(rows)
+    out = np.empty(n, dtype=np.float64)
     sq = 0.0
-    for s in range(0, len(idx), _CHUNK):
-        r = idx[s:s + _CHUNK]
+    for s in range(0, n, _CHUNK):
+        r = slice(s, min(s + _CHUNK, n)) if rows is None else rows[s:s + _CHUNK]  # a slice copies nothing
         diff = w[r] @ b
         diff -= x[r]
         np.square(diff, out=diff)
         d2 = diff[:, 0::3] + diff[:, 1::3]
         d2 += diff[:, 2::3]  # (t, V') squared distances
-        out[s:s + len(r)] = np.sqrt(d2.max(axis=1))
+        out[s:s + len(d2)] = np.sqrt(d2.max(axis=1))
         sq += float(d2.sum(dtype=np.float64))
     return out, sq
 
@@ -151,7 +151,7 @@ def compact(displacements: np.ndarray, max_error: float = DEFAULT_MAX_ERROR_M, m
     target = err_m / float(scale)
     n_frames, n_verts = disp.shape[:2]
 
-    moving = np.flatnonzero(np.any(disp != 0.0, axis=(0, 2)))
+    moving = np.flatnonzero((disp.max(axis=0) != 0.0).any(axis=1) | (disp.min(axis=0) != 0.0).any(axis=1))
     x = disp[:, moving].reshape(n_frames, -1) if len(moving) < n_verts else disp.reshape(n_frames, -1)
 
     def result(k: int, w: np.ndarray, b: np.ndarray, frame_err: np.ndarray, sq: float, capped: bool) -> Compact:
