@@ -185,7 +185,10 @@ def snapshot(ob=None) -> dict:
 
 
 def animate(p: dict, **props) -> None:
-    args = {"audio_path": p["audio"], "checkpoint_path": p["checkpoint"], "style": "VOCASET", "align": "NONE"}
+    """The operator on the active object; output defaults to the exact per-frame Shape Keys that these
+    scenarios compare with the oracle at 1e-5 (output=None: the object's setting, i.e. Compact Shape Keys)."""
+    args = {"audio_path": p["audio"], "checkpoint_path": p["checkpoint"], "style": "VOCASET", "align": "NONE",
+            "output": "SHAPE_KEYS"}
     args.update(props)
     args = {k: v for k, v in args.items() if v is not None}
     bpy.ops.scantalk.animate_from_audio(**args)

@@ -63,7 +63,7 @@ def s_compact_keys(p: dict) -> dict:
     # weights (64 keys leave 1.25 mm), so the cap goes up to reach the 0.2 mm target (K <= T always does).
     prefs.compact_max_k = 128
     t0 = time.perf_counter()
-    animate(p)
+    animate(p, output=None)  # not given: the object's setting (Default) -> the preference -> Compact Shape Keys
     info["click_s"] = time.perf_counter() - t0
     s = ob.scantalk
     oracle = np.load(p["expected"]).astype(np.float64)
@@ -259,7 +259,7 @@ def _camera_sees(cam, ob, points_local: np.ndarray) -> tuple[float, float]:
 
     sc = bpy.context.scene
     w = _world(ob, points_local)
-    uv = np.array([tuple(world_to_camera_view(sc, cam, Vector(v)))[:2] for v in w[:: max(1, len(w) // 400)]])
+    uv = np.array([tuple(world_to_camera_view(sc, cam, Vector(v)))[:2] for v in w])
     return float(uv.min()), float(uv.max())
 
 
