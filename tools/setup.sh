@@ -5,8 +5,8 @@
 #   .venv-bpy42  Blender 4.2 LTS as a Python module (Python 3.11)  }
 #   .venv-bpy45  Blender 4.5 LTS (Python 3.11)                     } with --blender-lines (or --bpy42, its
 #   .venv-bpy52  Blender 5.2 LTS (Python 3.13)                     }   old name): the integration tests' lines
-#   ffprobe                   Debian's ffmpeg (apt-get, as root; for tests/blender/test_outputs.py's preview-movie checks)
-#   tools/node/node_modules   the Khronos glTF validator (npm ci from tools/node/package-lock.json; needs node >= 18)
+#   ffprobe (--blender-lines) Debian's ffmpeg (apt-get, as root; for tests/blender/test_outputs.py's preview-movie checks)
+#   tools/node/node_modules (--blender-lines) the Khronos glTF validator (npm ci from tools/node/package-lock.json; needs node >= 18)
 # Idempotent: re-running only installs what is missing. Prints the seconds each step took.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -42,7 +42,6 @@ gltf_validator() {  # the version pinned in tools/node/package-lock.json, for te
     [ -f tools/node/node_modules/gltf-validator/package.json ] ||
         npm ci --prefix tools/node --no-audit --no-fund --loglevel=error
 }
-step "gltf-validator" gltf_validator
 
 ffprobe_tool() {  # Debian's ffmpeg package: ffprobe checks the preview movie (frames, fps, duration, audio)
     command -v ffprobe >/dev/null 2>&1 && return 0
@@ -52,7 +51,6 @@ ffprobe_tool() {  # Debian's ffmpeg package: ffprobe checks the preview movie (f
         echo "error: ffprobe is required for the preview-movie tests: sudo apt-get install ffmpeg" >&2; exit 2
     fi
 }
-step "ffprobe" ffprobe_tool
 
 case "${1:-}" in
     --blender-lines|--bpy42)
@@ -61,6 +59,9 @@ case "${1:-}" in
         step ".venv-bpy42" venv .venv-bpy42 "$PY311" requirements-bpy42.txt
         step ".venv-bpy45" venv .venv-bpy45 "$PY311" requirements-bpy45.txt
         step ".venv-bpy52" venv .venv-bpy52 "$PY313" requirements-bpy52.txt
+        # test-only tools (the main job needs neither npm nor root)
+        step "gltf-validator" gltf_validator
+        step "ffprobe" ffprobe_tool
         ;;
     "") ;;
     *) echo "error: unknown option $1 (use --blender-lines)" >&2; exit 2 ;;
