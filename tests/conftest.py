@@ -7,6 +7,7 @@ missing would protect nothing, so these fixtures FAIL with a message saying what
 from __future__ import annotations
 
 import os
+import wave
 from pathlib import Path
 
 import pytest
@@ -43,3 +44,22 @@ def oracle_dir(shared_dir: Path) -> Path:
 @pytest.fixture(scope="session")
 def testdata_dir(shared_dir: Path) -> Path:
     return _require_dir(shared_dir / "testdata", "real-world test meshes")
+
+
+@pytest.fixture(scope="session")
+def cut_wav(tmp_path_factory: pytest.TempPathFactory):
+    """cut(source, seconds=None, repeat=1, out=None) -> path of a WAV holding the first `seconds` of
+    `source` (all of it when None), `repeat` times over: the short and long clips tests need, made
+    from the oracle speech by one piece of code."""
+
+    def cut(source: str | Path, seconds: float | None = None, repeat: int = 1, out: Path | None = None) -> str:
+        out = out if out is not None else tmp_path_factory.mktemp("audio") / "clip.wav"
+        with wave.open(str(source), "rb") as src:
+            params = src.getparams()
+            data = src.readframes(params.nframes if seconds is None else int(params.framerate * seconds))
+        with wave.open(str(out), "wb") as dst:
+            dst.setparams(params)
+            dst.writeframes(data * repeat)
+        return str(out)
+
+    return cut

@@ -25,7 +25,6 @@ import json
 import os
 import subprocess
 import sys
-import wave
 from pathlib import Path
 
 import pytest
@@ -112,16 +111,9 @@ def session_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
-def short_audio(session_dir: Path, oracle: dict) -> str:
+def short_audio(session_dir: Path, oracle: dict, cut_wav) -> str:
     """The first 0.7 s of the oracle speech: for tests that need a run but not the oracle."""
-    out = session_dir / "short.wav"
-    with wave.open(oracle["audio"], "rb") as src:
-        params = src.getparams()
-        data = src.readframes(int(params.framerate * 0.7))
-    with wave.open(str(out), "wb") as dst:
-        dst.setparams(params)
-        dst.writeframes(data)
-    return str(out)
+    return cut_wav(oracle["audio"], 0.7, out=session_dir / "short.wav")
 
 
 class Blender:

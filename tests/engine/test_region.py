@@ -9,7 +9,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import wave
 from pathlib import Path
 
 import numpy as np
@@ -79,20 +78,14 @@ def test_submesh_keeps_whole_faces_only():
 
 
 @pytest.fixture(scope="module")
-def case(oracle_dir: Path, tmp_path_factory):
+def case(oracle_dir: Path, tmp_path_factory, cut_wav):
     """flame_decimated with a region of the upper half of the head (a neck-down cut), short speech."""
     tmp = tmp_path_factory.mktemp("region")
-    audio = tmp / "short.wav"
-    with wave.open(str(oracle_dir / "speech_a_16k.wav"), "rb") as src:
-        params = src.getparams()
-        data = src.readframes(int(params.framerate * 0.5))
-    with wave.open(str(audio), "wb") as dst:
-        dst.setparams(params)
-        dst.writeframes(data)
+    audio = cut_wav(oracle_dir / "speech_a_16k.wav", 0.5, out=tmp / "short.wav")
     mesh = load_mesh(oracle_dir / "flame_decimated.ply")
     y = mesh.vertices[:, 1]
     inside = y > np.median(y)
-    return {"mesh": mesh, "audio": str(audio), "ckpt": str(oracle_dir / "scantalk_random.pth.tar"),
+    return {"mesh": mesh, "audio": audio, "ckpt": str(oracle_dir / "scantalk_random.pth.tar"),
             "cache": tmp / "cache", "inside": inside}
 
 

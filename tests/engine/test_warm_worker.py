@@ -6,7 +6,6 @@ import signal
 import subprocess
 import sys
 import time
-import wave
 from pathlib import Path
 
 import numpy as np
@@ -30,28 +29,14 @@ def flame():
 
 
 @pytest.fixture(scope="module")
-def short_wav(tmp_path_factory):
-    out = tmp_path_factory.mktemp("audio") / "short.wav"
-    with wave.open(str(ORACLE / "speech_b_16k.wav"), "rb") as src:
-        params = src.getparams()
-        data = src.readframes(int(params.framerate * 0.5))
-    with wave.open(str(out), "wb") as dst:
-        dst.setparams(params)
-        dst.writeframes(data)
-    return str(out)
+def short_wav(cut_wav):
+    return cut_wav(ORACLE / "speech_b_16k.wav", 0.5)
 
 
 @pytest.fixture(scope="module")
-def long_wav(tmp_path_factory):
+def long_wav(cut_wav):
     """12 s (the oracle speech three times): a job that is surely still running when cancelled."""
-    out = tmp_path_factory.mktemp("audio") / "long.wav"
-    with wave.open(str(ORACLE / "speech_b_16k.wav"), "rb") as src:
-        params = src.getparams()
-        data = src.readframes(params.nframes)
-    with wave.open(str(out), "wb") as dst:
-        dst.setparams(params)
-        dst.writeframes(data * 3)
-    return str(out)
+    return cut_wav(ORACLE / "speech_b_16k.wav", repeat=3)
 
 
 @pytest.fixture(autouse=True)

@@ -106,17 +106,8 @@ def test_protocol_stdout_carries_only_json(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def short_wav(tmp_path_factory):
-    import wave
-
-    out = tmp_path_factory.mktemp("audio") / "short.wav"
-    with wave.open(str(ORACLE / "speech_b_16k.wav"), "rb") as src:
-        params = src.getparams()
-        data = src.readframes(int(params.framerate * 0.5))
-    with wave.open(str(out), "wb") as dst:
-        dst.setparams(params)
-        dst.writeframes(data)
-    return str(out)
+def short_wav(cut_wav):
+    return cut_wav(ORACLE / "speech_b_16k.wav", 0.5)
 
 
 def test_matrix_alignment_region_and_strength_equal_the_engine_run(tmp_path, flame, short_wav):
