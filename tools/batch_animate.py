@@ -34,8 +34,10 @@ import sys
 import time
 from pathlib import Path
 
-import bpy  # noqa: I001  (bpy first: it puts addon_utils on sys.path)
-import addon_utils
+import bpy
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # blender_addon.py beside this script
+from blender_addon import ensure_addon  # noqa: E402
 
 
 def _argv() -> list[str]:
@@ -87,24 +89,6 @@ def read_jobs(path: str) -> list[dict]:
             out.append(job)
     return out
 
-
-def ensure_addon() -> str:
-    """Enable the ScanTalk extension if it is installed but not enabled; returns its module."""
-    try:
-        bpy.ops.scantalk.animate_from_audio.get_rna_type()
-        return next(m for m in bpy.context.preferences.addons.keys() if m.endswith(".scantalk"))
-    except KeyError:
-        pass
-    for repo in bpy.context.preferences.extensions.repos:
-        # Only a repository that holds the extension: enabling a missing one makes Blender re-sync every
-        # extension's wheels (measured: 79 s of removing and re-extracting torch on bpy 4.2).
-        if not os.path.isdir(os.path.join(repo.directory, "scantalk")):
-            continue
-        name = f"bl_ext.{repo.module}.scantalk"
-        if addon_utils.check(name)[0] is False and addon_utils.enable(name, default_set=True) is not None:
-            return name
-    raise SystemExit("the ScanTalk extension is not installed: install the zip (Edit > Preferences > Get Extensions > "
-                     "Install from Disk, or `blender -c extension install-file -r user_default -e scantalk-*.zip`)")
 
 
 def run_one(job: dict, args: argparse.Namespace) -> dict:

@@ -21,8 +21,10 @@ import os
 import sys
 import time
 
-import bpy  # noqa: I001  (bpy first: it puts addon_utils on sys.path)
-import addon_utils
+import bpy
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # blender_addon.py beside this script
+from blender_addon import ensure_addon  # noqa: E402
 
 
 def _argv() -> list[str]:
@@ -43,24 +45,6 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--engine", choices=["WORKBENCH", "EEVEE"], default="WORKBENCH")
     return ap.parse_args(argv)
 
-
-def ensure_addon() -> None:
-    """Enable the ScanTalk extension if it is installed but not enabled."""
-    try:
-        bpy.ops.scantalk.render_preview.get_rna_type()
-        return
-    except KeyError:
-        pass
-    for repo in bpy.context.preferences.extensions.repos:
-        # Only a repository that holds the extension: enabling a missing one makes Blender re-sync every
-        # extension's wheels (a minute for torch's).
-        if not os.path.isdir(os.path.join(repo.directory, "scantalk")):
-            continue
-        name = f"bl_ext.{repo.module}.scantalk"
-        if addon_utils.check(name)[0] is False and addon_utils.enable(name, default_set=True) is not None:
-            return
-    raise SystemExit("the ScanTalk extension is not installed: install the zip (Edit > Preferences > Get Extensions > "
-                     "Install from Disk, or `blender -c extension install-file -r user_default -e scantalk-*.zip`)")
 
 
 def fail(code: int, message: str) -> int:
