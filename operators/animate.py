@@ -181,12 +181,7 @@ class Run:
         elif req.output == "COMPACT_KEYS":
             basis, weights = read_compact(done.output, done.frames, done.vertices)
             kt = timing.weight_keyframes(weights, req.frame_start, sfps, done.fps)
-            results.clear_result(ob)
-            try:
-                results.write_compact_keys(ob, basis, kt)
-            except BaseException:
-                results.clear_result(ob)
-                raise
+            results.replace_result(ob, results.write_compact_keys, basis, kt)
             summary = done.compact or {}
             s = ob.scantalk
             s.result_compact_k = basis.shape[0]
@@ -197,12 +192,7 @@ class Run:
         else:
             frames, _start, _rate = read_pc2(done.output)
             kt = timing.shape_key_keyframes(done.frames, req.frame_start, sfps, done.fps)
-            results.clear_result(ob)
-            try:
-                results.write_shape_keys(ob, frames, kt)
-            except BaseException:
-                results.clear_result(ob)
-                raise
+            results.replace_result(ob, results.write_shape_keys, frames, kt)
         s = ob.scantalk
         s.result_output = req.output
         s.result_vertex_count = done.vertices

@@ -174,6 +174,17 @@ def clear_result(ob: bpy.types.Object, delete_cache_file: bool = False) -> list[
 # ----------------------------------------------------------------------------- write
 
 
+def replace_result(ob: bpy.types.Object, write, *args) -> None:
+    """Clear the previous result, then `write(ob, *args)` the new one; a write that fails (or is
+    interrupted) is cleared too, so the object never keeps half a result."""
+    clear_result(ob)
+    try:
+        write(ob, *args)
+    except BaseException:
+        clear_result(ob)
+        raise
+
+
 def cache_destination(ob: bpy.types.Object) -> tuple[str, str, str | None]:
     """(absolute path, path for the modifier, warning) of the object's PC2 file."""
     name = bpy.path.clean_name(ob.name) + ".pc2"
