@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+from .allocator import keep_freed_memory
 from .batch_plan import Task, write_record
 from .errors import ScanTalkError
 
@@ -52,6 +53,7 @@ def run_task(task: Task) -> Result:
     from .pipeline import animate  # imports torch: once per worker process
 
     t0 = time.perf_counter()
+    keep_freed_memory()  # a Dask worker's allocator unmaps every freed buffer (allocator.py)
     worker = _worker_address()
     try:
         mesh = load_mesh(task.mesh)
