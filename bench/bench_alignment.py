@@ -8,7 +8,15 @@ in front of z = 0) placed by the estimate and by the truth. The real scans have 
 placement of their nose tip and their scale are printed instead. Timing: fit_head on a 25k-vertex
 scan and on copies subdivided to 801k and 3.3M vertices.
 
-    .venv/bin/python bench/bench_alignment.py [--copies 20] [--no-timing | --timing-only]
+    .venv/bin/python bench/bench_alignment.py [--copies 20] [--no-timing | --timing-only | --generalisation]
+
+--generalisation: the BIWI and Multiface references are measured on the very heads above (the one
+template of each dataset that ../shared holds), so their figures are in-sample. This prints what
+argues beyond that: (1) leave-one-out for the two FLAME-topology heads (the FLAME reference measured
+on the other one alone, BIWI's and Multiface's still competing); (2) every dataset's head with its
+proportions changed by 5 % (wider, narrower, longer, shorter, deeper, shallower about its nose tip:
+another identity, placed as its dataset places faces) and its surface roughened by 0.5 mm of noise
+along the normals, each moved by one random transform; truth: the changed head as it stands.
 """
 
 from __future__ import annotations
@@ -74,13 +82,17 @@ def main() -> None:
     ap.add_argument("--copies", type=int, default=20)
     ap.add_argument("--no-timing", action="store_true")
     ap.add_argument("--timing-only", action="store_true")
+    ap.add_argument("--generalisation", action="store_true")
     args = ap.parse_args()
+    if args.generalisation:
+        generalisation(args.copies)
+        return
     rng = np.random.default_rng(6)
     if args.timing_only:
         args.copies, heads, scans = 0, [], []
     else:
         heads, scans = TRAINING_HEADS, ["testdata/igl_face.obj", "testdata/decimated-max.obj"]
-    print(f"{'mesh':48s} {'as is (mm)':>10s} {'moved: mean':>11s} {'max (mm)':>9s} {'conf':>5s}")
+    print(f"{'mesh':48s} {'as is (mm)':>10s} {'moved: mean':>11s} {'max (mm)':>9s} {'conf':>5s} {'reference':>9s}")
     for name in heads:
         mesh = load_mesh(SHARED / name)
         v, f = mesh.vertices, mesh.triangles
@@ -91,6 +103,7 @@ def main() -> None:
         except AlignmentError:
             err0, confs = np.inf, []
         errs: list[float] = []
+        refs = [fit.reference] if confs else []
         worst = ""
         for _ in range(args.copies):
             label, m = random_transform(rng)
@@ -106,8 +119,10 @@ def main() -> None:
                 worst = label
             errs.append(e)
             confs.append(fit_m.confidence)
+            refs.append(fit_m.reference)
         conf = f"{min(confs):5.2f}" if confs else "  -  "
-        print(f"{name:48s} {err0:10.2f} {np.mean(errs):11.2f} {np.max(errs):9.2f} {conf}   worst: {worst[:110]}")
+        refs = "/".join(sorted(set(refs))) or "-"
+        print(f"{name:48s} {err0:10.2f} {np.mean(errs):11.2f} {np.max(errs):9.2f} {conf} {refs:>9s}   worst: {worst[:100]}")
     for name in scans:
         mesh = load_mesh(SHARED / name)
         try:
@@ -117,7 +132,8 @@ def main() -> None:
             continue
         net = fit.transform.to_network(mesh.vertices)
         nose = net[np.argmax(net[:, 2])]
-        print(f"{name:48s} scale {fit.transform.scale:g}, confidence {fit.confidence:.2f}, most forward point at "
+        print(f"{name:48s} scale {fit.transform.scale:g}, confidence {fit.confidence:.2f}, reference {fit.reference}, "
+              "most forward point at "
               f"{np.round(nose * 1000, 1)} mm (FLAME's nose tip: [-1, -9, 75])")
     if args.no_timing:
         return
@@ -137,6 +153,56 @@ def main() -> None:
             cpus.append(time.process_time() - c0)
         print(f"fit_head on {label}, {len(cv)} vertices: median {np.median(walls):.3f} s wall, "
               f"{np.median(cpus):.3f} s CPU (all threads) of 3")
+
+
+def _error(v: np.ndarray, f: np.ndarray, m: np.ndarray) -> tuple[float, str]:
+    """(mean face error in mm, reference) of fit_head on v moved by m; (inf, "refused") when refused."""
+    moved = apply(m, v)
+    try:
+        fit = fit_head(moved, f)
+    except AlignmentError:
+        return np.inf, "refused"
+    face = face_region(v)
+    return float(np.linalg.norm(fit.transform.to_network(moved)[face] - v[face], axis=1).mean() * 1000), fit.reference
+
+
+def generalisation(copies: int) -> None:
+    from scantalk_addon import headfit
+    from tools.measure_face_points import DATASETS, measure
+
+    rng = np.random.default_rng(66)
+    moves = [random_transform(rng)[1] for _ in range(max(1, min(copies, 3)))]
+    shipped = headfit.REFERENCES
+    print("leave-one-out: the FLAME reference measured on the other FLAME-topology head only")
+    flame_heads = list(DATASETS["flame"])
+    for name in flame_heads:
+        others = {h: 1.0 for h in flame_heads if h != name}
+        headfit.REFERENCES = (headfit.Reference.from_points("flame", measure(others, SHARED)),) + shipped[1:]
+        try:
+            mesh = load_mesh(SHARED / name)
+            res = [_error(mesh.vertices, mesh.triangles, m) for m in moves]
+        finally:
+            headfit.REFERENCES = shipped
+        print(f"  {name:46s} mean {np.mean([e for e, _ in res]):6.2f} mm, max {max(e for e, _ in res):6.2f} mm, "
+              f"reference {'/'.join(sorted({r for _, r in res}))}")
+    print("changed proportions (5 %, about the nose tip) + 0.5 mm normal noise, one random move each:")
+    changes = [(1.05, 1, 1), (0.95, 1, 1), (1, 1.05, 1), (1, 0.95, 1), (1, 1, 1.05), (1, 1, 0.95)]
+    for name in ["testdata/vocaset_FaceTalk_170725_00137_TA.ply", "testdata/biwi_F1.obj",
+                 "testdata/multiface_20180226.ply"]:
+        mesh = load_mesh(SHARED / name)
+        v, f = mesh.vertices, mesh.triangles
+        nose = v[np.argmax(v[:, 2] - 10 * np.abs(v[:, 0]))]
+        _, normals = headfit._face_geometry(v, f)
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+        errs, refs = [], []
+        for k, sc in enumerate(changes):
+            changed = nose + (v - nose) * np.array(sc, dtype=np.float64)
+            changed = changed + normals * rng.normal(0.0, 0.0005, size=(len(v), 1))
+            e, r = _error(changed, f, moves[k % len(moves)])
+            errs.append(e)
+            refs.append(r)
+        print(f"  {name:46s} " + " ".join(f"{e:5.2f}" for e in errs) + f"  mm (mean {np.mean(errs):.2f}), "
+              f"references {'/'.join(refs)}")
 
 
 def _subdivide(v: np.ndarray, f: np.ndarray, times: int) -> tuple[np.ndarray, np.ndarray]:

@@ -113,6 +113,116 @@ FACE_POINTS_M: np.ndarray = np.array([
     [+0.055, +0.040, +0.0193],
 ], dtype=np.float64)
 
+#: The same grid measured on the BIWI mask (face only: 48 points, the rays that miss its edge and the one
+#: through its open mouth left out) and on the Multiface head (50: one ray passes through the open
+#: mouth). BIWI and Multiface place their heads differently from VOCASET/FLAME in the training space
+#: (BIWI ~5 degrees pitched, nose ~1 cm higher; Multiface ~2 cm higher and ~10 degrees tilted): a
+#: head is fitted to every dataset's reference and the best-scoring placement wins. Each is measured on
+#: the one template of its dataset that ../shared holds (docs/alignment.md: what that does and does not show).
+BIWI_POINTS_M: np.ndarray = np.array([
+    [+0.000, -0.090, +0.0496],
+    [+0.000, -0.085, +0.0524],
+    [+0.000, -0.080, +0.0537],
+    [+0.000, -0.075, +0.0534],
+    [+0.000, -0.070, +0.0513],
+    [+0.000, -0.065, +0.0502],
+    [+0.000, -0.060, +0.0529],
+    [+0.000, -0.055, +0.0579],
+    [+0.000, -0.050, +0.0593],
+    [+0.000, -0.040, +0.0619],
+    [+0.000, -0.035, +0.0616],
+    [+0.000, -0.030, +0.0598],
+    [+0.000, -0.025, +0.0601],
+    [+0.000, -0.020, +0.0621],
+    [+0.000, -0.015, +0.0672],
+    [+0.000, -0.010, +0.0732],
+    [+0.000, -0.005, +0.0759],
+    [+0.000, +0.000, +0.0770],
+    [+0.000, +0.005, +0.0755],
+    [+0.000, +0.010, +0.0708],
+    [+0.000, +0.015, +0.0630],
+    [+0.000, +0.020, +0.0565],
+    [+0.000, +0.025, +0.0500],
+    [+0.000, +0.030, +0.0441],
+    [+0.000, +0.035, +0.0411],
+    [+0.000, +0.040, +0.0398],
+    [+0.000, +0.045, +0.0392],
+    [+0.000, +0.050, +0.0386],
+    [+0.000, +0.055, +0.0378],
+    [+0.000, +0.060, +0.0367],
+    [+0.000, +0.065, +0.0350],
+    [+0.000, +0.070, +0.0328],
+    [-0.030, -0.060, +0.0432],
+    [-0.030, -0.040, +0.0472],
+    [-0.030, -0.020, +0.0457],
+    [-0.030, +0.000, +0.0396],
+    [-0.030, +0.060, +0.0325],
+    [+0.030, -0.060, +0.0432],
+    [+0.030, -0.040, +0.0472],
+    [+0.030, -0.020, +0.0457],
+    [+0.030, +0.000, +0.0396],
+    [+0.030, +0.060, +0.0325],
+    [-0.055, -0.040, +0.0353],
+    [-0.055, +0.000, +0.0307],
+    [-0.055, +0.040, +0.0266],
+    [+0.055, -0.040, +0.0353],
+    [+0.055, +0.000, +0.0307],
+    [+0.055, +0.040, +0.0266],
+], dtype=np.float64)
+
+MULTIFACE_POINTS_M: np.ndarray = np.array([
+    [+0.000, -0.090, +0.0670],
+    [+0.000, -0.085, +0.0692],
+    [+0.000, -0.080, +0.0702],
+    [+0.000, -0.075, +0.0701],
+    [+0.000, -0.070, +0.0689],
+    [+0.000, -0.065, +0.0673],
+    [+0.000, -0.060, +0.0680],
+    [+0.000, -0.055, +0.0695],
+    [+0.000, -0.050, +0.0717],
+    [+0.000, -0.045, +0.0723],
+    [+0.000, -0.040, +0.0698],
+    [+0.000, -0.030, +0.0721],
+    [+0.000, -0.025, +0.0709],
+    [+0.000, -0.020, +0.0688],
+    [+0.000, -0.015, +0.0673],
+    [+0.000, -0.010, +0.0650],
+    [+0.000, -0.005, +0.0642],
+    [+0.000, +0.000, +0.0723],
+    [+0.000, +0.005, +0.0765],
+    [+0.000, +0.010, +0.0775],
+    [+0.000, +0.015, +0.0767],
+    [+0.000, +0.020, +0.0742],
+    [+0.000, +0.025, +0.0700],
+    [+0.000, +0.030, +0.0649],
+    [+0.000, +0.035, +0.0601],
+    [+0.000, +0.040, +0.0544],
+    [+0.000, +0.045, +0.0489],
+    [+0.000, +0.050, +0.0443],
+    [+0.000, +0.055, +0.0416],
+    [+0.000, +0.060, +0.0416],
+    [+0.000, +0.065, +0.0427],
+    [+0.000, +0.070, +0.0432],
+    [-0.030, -0.060, +0.0551],
+    [-0.030, -0.040, +0.0525],
+    [-0.030, -0.020, +0.0559],
+    [-0.030, +0.000, +0.0450],
+    [-0.030, +0.020, +0.0362],
+    [-0.030, +0.060, +0.0299],
+    [+0.030, -0.060, +0.0551],
+    [+0.030, -0.040, +0.0525],
+    [+0.030, -0.020, +0.0559],
+    [+0.030, +0.000, +0.0450],
+    [+0.030, +0.020, +0.0362],
+    [+0.030, +0.060, +0.0299],
+    [-0.055, -0.040, +0.0380],
+    [-0.055, +0.000, +0.0283],
+    [-0.055, +0.040, +0.0168],
+    [+0.055, -0.040, +0.0380],
+    [+0.055, +0.000, +0.0283],
+    [+0.055, +0.040, +0.0168],
+], dtype=np.float64)
+
 #: the nose tip among FACE_POINTS_M (the profile's most forward point)
 _NOSE = int(np.argmax(FACE_POINTS_M[:, 2]))
 
@@ -146,6 +256,8 @@ class HeadFit:
     transform: Similarity
     confidence: float
     warnings: tuple[str, ...] = ()
+    #: whose placement won: "flame" (VOCASET/FLAME), "biwi" or "multiface" (see REFERENCES); not in the JSON
+    reference: str = "flame"
 
     def to_json(self) -> dict:
         return {
@@ -328,13 +440,15 @@ def _match(gx: np.ndarray, gn: np.ndarray, x: np.ndarray, xn: np.ndarray,
 
 
 def _icp_batch(x: np.ndarray, xn: np.ndarray, rots: np.ndarray, trans: np.ndarray, scales: np.ndarray, iters: int,
-               with_scale: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Refine (s, R, t) so that s R x + t puts the surface points x (unit normals xn) on FACE_POINTS_M."""
-    g = FACE_POINTS_M
+               with_scale: bool, ref: Reference | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Refine (s, R, t) so that s R x + t puts the surface points x (unit normals xn) on a reference's
+    points (FLAME's by default)."""
+    ref = ref or REFERENCES[0]
+    g, g_normals = ref.points, ref.normals
     for _ in range(iters):
         # reference points in the input's frame: x = R^T (g - t) / s; their normals R^T n
         gx = np.einsum("hji,hkj->hki", rots, g[None] - trans[:, None]) / scales[:, None, None]
-        gn = np.einsum("hji,kj->hki", rots, _FACE_NORMALS)
+        gn = np.einsum("hji,kj->hki", rots, g_normals)
         i, d = _match(gx, gn, x, xn)
         q = x[i]  # (H, K, 3) matched surface points
         w = (d <= np.quantile(d, 0.8, axis=1, keepdims=True)).astype(np.float64)
@@ -346,7 +460,7 @@ def _icp_batch(x: np.ndarray, xn: np.ndarray, rots: np.ndarray, trans: np.ndarra
             _, r, t = _kabsch_batch(q * scales[:, None, None], np.broadcast_to(g, q.shape), w, False)
         rots, trans = r, t
     gx = np.einsum("hji,hkj->hki", rots, g[None] - trans[:, None]) / scales[:, None, None]
-    gn = np.einsum("hji,kj->hki", rots, _FACE_NORMALS)
+    gn = np.einsum("hji,kj->hki", rots, g_normals)
     i, d = _match(gx, gn, x, xn)
     bad = 1.0 - np.einsum("hki,hki->hk", xn[i], gn)  # 0 when the normals agree, 2 when opposite
     score = _trimmed_mean(d * scales[:, None] + _NORMAL_W * bad, 0.8)
@@ -360,19 +474,22 @@ _PROFILE_DOF = np.array([0, 4, 5])
 
 
 def _refine_point_to_plane(p: np.ndarray, nrm: np.ndarray, r: np.ndarray, t: np.ndarray,
-                           iters: int = 12, dof: np.ndarray = _ALL_DOF) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rigid ICP, FACE_POINTS_M onto the dense surface p (metres, unit normals nrm); returns R, t, distances.
+                           iters: int = 12, dof: np.ndarray = _ALL_DOF,
+                           ref: Reference | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rigid ICP, a reference's points (FLAME's by default) onto the dense surface p (metres, unit normals
+    nrm); returns R, t, distances.
 
     dof: which of the six unknowns may move (the training-space axes; see _PROFILE_DOF)."""
-    g = FACE_POINTS_M
+    ref = ref or REFERENCES[0]
+    g, g_normals, g_w = ref.points, ref.normals, ref.weights
     d = np.zeros(len(g))
     for _ in range(iters):
         gx = (g - t) @ r  # R^T (g - t)
-        i, d = _match(gx, _FACE_NORMALS @ r, p, nrm, _REFINE_NORMAL_W)
+        i, d = _match(gx, g_normals @ r, p, nrm, _REFINE_NORMAL_W)
         q, m = p[i] @ r.T + t, nrm[i] @ r.T  # matched points and normals in the training space
         keep = np.isfinite(d)  # no trimming: measured best on the training heads (trimming 20 % or 40 %, or
         # beyond 3 medians, let the fit lean on the face's most typical parts and tilt the rest by 2-6 degrees)
-        sw = np.sqrt(_POINT_W[keep])
+        sw = np.sqrt(g_w[keep])
         res = ((q - g) * m).sum(1)[keep] * sw
         a = np.concatenate([np.cross(q[keep], m[keep]), m[keep]], axis=1) * sw[:, None]
         step = np.zeros(6)
@@ -389,7 +506,7 @@ def _refine_point_to_plane(p: np.ndarray, nrm: np.ndarray, r: np.ndarray, t: np.
         if angle < 1e-6 and np.linalg.norm(tau) < 1e-7:
             break
     gx = (g - t) @ r
-    i, d = _match(gx, _FACE_NORMALS @ r, p, nrm, _REFINE_NORMAL_W)
+    i, d = _match(gx, g_normals @ r, p, nrm, _REFINE_NORMAL_W)
     q, m = p[i] @ r.T + t, nrm[i] @ r.T
     return r, t, np.abs(((q - g) * m).sum(1))
 
@@ -402,6 +519,7 @@ def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | 
     if weights is not None:
         areas = areas * (np.asarray(weights, dtype=np.float64).reshape(-1) > 0)
     idx = np.flatnonzero(areas > 0)
+    area = float(areas.sum())  # the surface (of the region) in the mesh's units: which dataset's kind it is
     if len(idx) < 50:
         raise AlignmentError(f"the mesh has too little surface ({len(idx)} vertices in faces) to fit a head; {_HAND_ALIGN}")
     rng = np.random.default_rng(20240601)
@@ -461,7 +579,10 @@ def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | 
         rel = np.repeat(units / s0, k)
         nose = FACE_POINTS_M[_NOSE]
         t_u = nose + (np.tile(trans, (len(units), 1)) - nose) * (rel / np.tile(scales, len(units)))[:, None]
-        u_scales, u_rots, u_trans, u_score = _icp_batch(fit_pts, fit_nrm, np.tile(rots, (len(units), 1, 1)), t_u, rel, 15, False)
+        # each unit against the reference of the dataset whose kind the mesh's area at that unit is
+        per_unit = [_icp_batch(fit_pts, fit_nrm, rots, t_u[j * k:(j + 1) * k], rel[j * k:(j + 1) * k], 15, False,
+                               _dataset_reference(area * u**2)) for j, u in enumerate(units)]
+        u_rots, u_trans, u_score = (np.concatenate([p[n] for p in per_unit]) for n in (1, 2, 3))
         b = int(np.argmin(u_score))
     if len(units) and u_score[b] <= 1.5 * free_score:
         order = np.argsort(u_score)
@@ -477,16 +598,16 @@ def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | 
             distinct.append(cand)
         if len(distinct) == 3:
             break
-    results = [_refine(v, unit_normals, idx, c, cand) for cand in distinct]
+    results = [_refine(v, unit_normals, idx, area, c, cand) for cand in distinct]
     scores = [float(np.median(res[3]) + np.median(res[4])) for res in results]
     best = int(np.argmin(scores))
-    scale, r, t, dist, depth = results[best]
+    scale, r, t, dist, depth, ref = results[best]
     # a pose turned far from the winner that scores nearly as well: the fit cannot tell up from down
     # (thanos: upside down 10.0 vs upright 11.0 mm; the heads placed right have no rival within 1.5x)
     rivals = [sc for res, sc in zip(results, scores) if np.trace(res[1] @ r.T) < 1 + 2 * np.cos(np.radians(60))]
     margin = min(rivals) / scores[best] if rivals else np.inf
     transform = Similarity.from_parts(scale, r, t)
-    moved = np.linalg.norm(FACE_POINTS_M @ (scale * r).T + t - FACE_POINTS_M, axis=1).max()
+    moved = np.linalg.norm(ref.points @ (scale * r).T + t - ref.points, axis=1).max()
     if scale == 1.0 and moved <= IDENTITY_TOL_M:
         transform = Similarity.identity()
     confidence = _confidence(dist, depth, sym_res / s0 * scale) * min(1.0, (margin - 1.0) / _AMBIGUOUS_MARGIN)
@@ -495,10 +616,10 @@ def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | 
             f"cannot place the mesh as a head: confidence {confidence:.2f} is below {CONFIDENCE_THRESHOLD} "
             f"(face fit residual {min(float(np.median(dist)) * 1000, 999.0):.3g} mm); {_HAND_ALIGN}"
         )
-    return HeadFit(transform, confidence, tuple(warnings))
+    return HeadFit(transform, confidence, tuple(warnings), ref.name)
 
 
-def _refine(v: np.ndarray, normals: np.ndarray, idx: np.ndarray, c: np.ndarray,
+def _refine(v: np.ndarray, normals: np.ndarray, idx: np.ndarray, area: float, c: np.ndarray,
             cand: tuple[float, np.ndarray, np.ndarray]) -> tuple:
     """Refinement of one candidate on the face's vertices: (scale, R, t, residuals, depth). A rigid
     point-to-plane fit of the reference points, then the face's own mirror plane made x = 0 (yaw, roll
@@ -518,9 +639,37 @@ def _refine(v: np.ndarray, normals: np.ndarray, idx: np.ndarray, c: np.ndarray,
         face = np.sort(np.random.default_rng(7).choice(face, _N_DENSE, replace=False))
     r, t, dist = _refine_point_to_plane(scale * v[face], normals[face], r, t)
     r, t = _onto_mirror_plane(scale * v[face] @ r.T + t, normals[face] @ r.T, r, t)
-    r, t, dist = _refine_point_to_plane(scale * v[face], normals[face], r, t, dof=_PROFILE_DOF)
-    depth = _depth_residuals(scale * v[face] @ r.T + t)
-    return scale, r, t, dist, depth
+    ref = _dataset_reference(area * scale**2)
+    r, t, dist = _refine_point_to_plane(scale * v[face], normals[face], r, t, dof=_PROFILE_DOF, ref=ref)
+    depth = _depth_residuals(scale * v[face] @ r.T + t, ref)
+    return scale, r, t, dist, depth, ref
+
+
+#: the datasets' heads by surface area in the training space (m^2): the BIWI mask (face only) 0.042,
+#: thanos (face and ears) 0.093, FLAME 0.181, VOCASET 0.195, Multiface (neck and shoulders) 0.264; the
+#: real scans igl_face 0.185, decimated-max 0.187. Below _MASK_AREA_M2 a mesh is a face-only mask (BIWI's
+#: kind), above _SHOULDERS_AREA_M2 a head with neck and shoulders (Multiface's kind); the thresholds
+#: sit near the geometric means of the neighbours (0.063, 0.227)
+_MASK_AREA_M2 = 0.065
+_SHOULDERS_AREA_M2 = 0.23
+
+
+def _dataset_reference(area_m2: float) -> Reference:
+    """The dataset whose placement to use, from the mesh's surface area at the fitted scale: a face-only
+    mask -> BIWI, a head with shoulders -> Multiface, else VOCASET/FLAME.
+
+    Chosen by structure, not by which reference fits best: every reference fits its own head exactly
+    (it is measured on it), and that in-sample advantage decides a residual contest. Left out of
+    FLAME's reference, FLAME and VOCASET each fitted Multiface's best and landed 14-15 mm off
+    (bench_alignment.py --generalisation). The area is what a dataset's heads share (one template
+    mesh per dataset) and does not depend on the pose, so every candidate pose of a mesh is judged
+    against the same reference and their scores compare."""
+    by_name = {ref.name: ref for ref in REFERENCES}
+    if area_m2 < _MASK_AREA_M2 and "biwi" in by_name:
+        return by_name["biwi"]
+    if area_m2 > _SHOULDERS_AREA_M2 and "multiface" in by_name:
+        return by_name["multiface"]
+    return REFERENCES[0]
 
 
 _N_MIRROR_QUERY = 1000  # points mirrored per step
@@ -582,9 +731,8 @@ def _onto_mirror_plane(placed: np.ndarray, placed_normals: np.ndarray, r: np.nda
     return turn @ r, turn @ t - d * ex
 
 
-def _reference_depth(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """z of the reference face at (x, y), interpolated between FACE_POINTS_M's columns (linear in y, then x)."""
-    g = FACE_POINTS_M
+def _reference_depth(g: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """z of the reference face g (K, 3) at (x, y), interpolated between its columns (linear in y, then x)."""
     cols = np.unique(g[:, 0])
     per_col = np.stack([np.interp(y, g[g[:, 0] == cx, 1], g[g[:, 0] == cx, 2]) for cx in cols], axis=1)
     j = np.clip(np.searchsorted(cols, x) - 1, 0, len(cols) - 2)
@@ -598,40 +746,57 @@ _CELLS_X = np.arange(-0.045, 0.0451, _CELL_M)
 _CELLS_Y = np.arange(-0.085, 0.0651, _CELL_M)
 
 
-def _depth_residuals(p: np.ndarray) -> np.ndarray:
+def _depth_residuals(p: np.ndarray, ref: Reference | None = None) -> np.ndarray:
     """Per 1 cm cell of the face's front view: |front-most z of the surface - the reference's z| (m).
 
     The other direction of the fit: the reference points only ask whether *they* lie on the surface;
     this asks whether the surface's front lies on the reference, which tells a face from one upside
     down (its front does not match where eyes and mouth should be) and from non-heads. Empty cells
     count as 2 cm."""
+    ref = ref or REFERENCES[0]
     ix = np.floor((p[:, 0] - _CELLS_X[0] + _CELL_M / 2) / _CELL_M).astype(np.int64)
     iy = np.floor((p[:, 1] - _CELLS_Y[0] + _CELL_M / 2) / _CELL_M).astype(np.int64)
     ok = (ix >= 0) & (ix < len(_CELLS_X)) & (iy >= 0) & (iy < len(_CELLS_Y))
     front = np.full(len(_CELLS_X) * len(_CELLS_Y), -np.inf)
     np.maximum.at(front, ix[ok] * len(_CELLS_Y) + iy[ok], p[ok, 2])
-    cx, cy = np.meshgrid(_CELLS_X, _CELLS_Y, indexing="ij")
-    ref = _reference_depth(cx.ravel(), cy.ravel())
-    return np.where(np.isfinite(front), np.abs(front - ref), 0.02)
+    return np.where(np.isfinite(front), np.abs(front - ref.cell_depth), 0.02)
 
 
-def _reference_normals() -> np.ndarray:
-    """Unit normals of the reference face at FACE_POINTS_M, from its depth's finite differences."""
-    g, h = FACE_POINTS_M, 0.002
-    dzdx = (_reference_depth(g[:, 0] + h, g[:, 1]) - _reference_depth(g[:, 0] - h, g[:, 1])) / (2 * h)
-    dzdy = (_reference_depth(g[:, 0], g[:, 1] + h) - _reference_depth(g[:, 0], g[:, 1] - h)) / (2 * h)
-    n = np.stack([-dzdx, -dzdy, np.ones(len(g))], axis=1)
-    return n / np.linalg.norm(n, axis=1, keepdims=True)
+@dataclass(frozen=True)
+class Reference:
+    """One dataset's face reference: points (K, 3), their unit normals, the refinement weights and the
+    reference's depth at the centres of the depth check's cells (all in the training space, metres)."""
+
+    name: str
+    points: np.ndarray
+    normals: np.ndarray
+    weights: np.ndarray
+    cell_depth: np.ndarray
+
+    @classmethod
+    def from_points(cls, name: str, g: np.ndarray) -> Reference:
+        h = 0.002
+        dzdx = (_reference_depth(g, g[:, 0] + h, g[:, 1]) - _reference_depth(g, g[:, 0] - h, g[:, 1])) / (2 * h)
+        dzdy = (_reference_depth(g, g[:, 0], g[:, 1] + h) - _reference_depth(g, g[:, 0], g[:, 1] - h)) / (2 * h)
+        n = np.stack([-dzdx, -dzdy, np.ones(len(g))], axis=1)
+        nose = g[int(np.argmax(g[:, 2]))]
+        # 1 on the eye/cheek and temple columns, exp(-((y - y_nose) / 3 cm)^2) on the midline (chin and
+        # forehead of the profile differ most between faces). Measured on the training heads with the
+        # mirror stage and FLAME's reference alone (mean face error): midline nose-weighted at 4 cm and
+        # columns alike: FLAME 2.02, VOCASET 2.28, BIWI 4.37 mm; these: FLAME 1.54, VOCASET 2.34, BIWI
+        # 4.41; midline x 0.5: 1.10, 1.82, 8.7; midline x 2: 1.76, 2.66, 5.23
+        w = np.where(g[:, 0] == 0.0, np.exp(-(((g[:, 1] - nose[1]) / 0.03) ** 2)), 1.0)
+        cx, cy = np.meshgrid(_CELLS_X, _CELLS_Y, indexing="ij")
+        return cls(name, g, n / np.linalg.norm(n, axis=1, keepdims=True), w,
+                   _reference_depth(g, cx.ravel(), cy.ravel()))
 
 
-_FACE_NORMALS = _reference_normals()
-#: weight of each reference point in the refinement: 1 on the eye/cheek and temple columns, exp(-((y -
-#: y_nose) / 3 cm)^2) on the midline (chin and forehead of the profile differ most between faces).
-#: Measured on the training heads with the mirror stage (mean face error): midline nose-weighted at 4 cm
-#: and columns alike (the weights before): FLAME 2.02, VOCASET 2.28, BIWI 4.37 mm (reference with BIWI);
-#: these: FLAME 1.54, VOCASET 2.34, BIWI 4.41; midline x 0.5: 1.10, 1.82, 8.7; midline x 2: 1.76, 2.66, 5.23
-_POINT_W = np.where(FACE_POINTS_M[:, 0] == 0.0,
-                    np.exp(-(((FACE_POINTS_M[:, 1] - FACE_POINTS_M[_NOSE, 1]) / 0.03) ** 2)), 1.0)
+#: the references fitted in competition, FLAME's first (the pose search uses it alone)
+REFERENCES: tuple[Reference, ...] = (
+    Reference.from_points("flame", FACE_POINTS_M),
+    Reference.from_points("biwi", BIWI_POINTS_M),
+    Reference.from_points("multiface", MULTIFACE_POINTS_M),
+)
 
 
 def _confidence(dist: np.ndarray, depth: np.ndarray, symmetry_residual: float) -> float:

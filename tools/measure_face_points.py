@@ -1,14 +1,23 @@
 """Measure the face reference points that scantalk_addon/headfit.py ships (run from the repo root).
 
-For each head of HEADS (the FLAME sample and a VOCASET identity, in the training space), the front-most surface point on a ray along -Z at each (x, y) of a coarse grid (midline,
-cheeks, eye corners) is found; the printed numbers are the per-point means over the heads. These
-are 51 measured positions, not a mesh: no FLAME geometry ships beyond these averages.
+The training space is the union of three datasets' placements (VOCASET/FLAME, BIWI, Multiface),
+which differ by 1-2 cm and 5-10 degrees of pitch, so one reference per dataset ships. For each head
+of a dataset (in the training space), the front-most surface point on a ray along -Z at each (x, y)
+of a coarse grid (midline, cheeks, temples) is found; the printed numbers are the per-point means
+over the dataset's heads, left and right averaged. A point is left out of a dataset's reference when
+a ray misses one of its heads (the edge of a face-only mask) or passes through the open mouth (it
+then lands > 15 mm behind the points above and below it on the column); its mirror twin goes too.
+These are measured positions, not a mesh: no geometry ships beyond these averages.
 
-    .venv/bin/python tools/measure_face_points.py
+    .venv/bin/python tools/measure_face_points.py [--dataset flame|biwi|multiface] [--heads a.ply ...]
+
+--heads measures one reference from other heads (a leave-one-out check: bench/bench_alignment.py
+--leave-one-out uses measure() directly).
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 from pathlib import Path
@@ -21,16 +30,22 @@ sys.path.insert(0, str(REPO))
 from scantalk_addon.meshio import load_mesh  # noqa: E402
 
 SHARED = Path(os.environ.get("SCANTALK_SHARED_DIR", REPO.parent / "shared"))
-#: the two FLAME-topology heads: VOCASET's own space, which the default style and the reference outputs
-#: use. The others sit differently in the training space (BIWI ~5 degrees pitched and its nose ~1 cm
-#: higher, Multiface ~2 cm higher, thanos ~1.2 cm further forward): averaging them in biases the fit of
-#: the FLAME heads (BIWI at weight 1/2: FLAME 2.0 -> 1.5 mm with it left out, BIWI itself 4.4 mm either
-#: way; bench/bench_alignment.py reports all of them)
-HEADS = {"oracle/FLAME_sample.ply": 1.0, "testdata/vocaset_FaceTalk_170725_00137_TA.ply": 1.0}
+#: the heads each shipped reference is measured on (weights of the mean). One template each for BIWI
+#: and Multiface is all ../shared holds: those two references are measured on the very head the
+#: benchmark moves (in-sample; docs/alignment.md says what argues for them beyond that)
+DATASETS = {
+    "flame": {"oracle/FLAME_sample.ply": 1.0, "testdata/vocaset_FaceTalk_170725_00137_TA.ply": 1.0},
+    "biwi": {"testdata/biwi_F1.obj": 1.0},
+    "multiface": {"testdata/multiface_20180226.ply": 1.0},
+}
 
 GRID = ([(0.0, y) for y in np.arange(-0.09, 0.0701, 0.005)]
         + [(sx * 0.03, y) for sx in (-1, 1) for y in (-0.06, -0.04, -0.02, 0.0, 0.02, 0.06)]  # 0.04: eye sockets
         + [(sx * 0.055, y) for sx in (-1, 1) for y in (-0.04, 0.0, 0.04)])
+GRID = [(round(float(x), 3), round(float(y), 3)) for x, y in GRID]
+
+#: a grid point this far behind both its column neighbours looked through the open mouth
+_MOUTH_GAP_M = 0.015
 
 
 def front_z(v: np.ndarray, f: np.ndarray, x: float, y: float) -> float:
@@ -49,23 +64,51 @@ def front_z(v: np.ndarray, f: np.ndarray, x: float, y: float) -> float:
     return float(z[hit].max())
 
 
-def main() -> None:
+def _through_mouth(z: np.ndarray) -> np.ndarray:
+    """(P,) True where a grid point lies > _MOUTH_GAP_M behind its neighbours above and below on its column."""
+    bad = np.zeros(len(GRID), dtype=bool)
+    for i, (x, _y) in enumerate(GRID):
+        col = sorted((yy, j) for j, (xx, yy) in enumerate(GRID) if xx == x)
+        k = [j for _, j in col].index(i)
+        nb = [col[m][1] for m in (k - 1, k + 1) if 0 <= m < len(col)]
+        bad[i] = bool(nb) and all(z[j] - z[i] > _MOUTH_GAP_M for j in nb)
+    return bad
+
+
+def measure(heads: dict[str, float], shared: Path = SHARED, verbose: bool = False) -> np.ndarray:
+    """(K, 3) reference points, metres: the weighted mean over `heads` (paths under shared -> weight)."""
     rows = []
-    for name in HEADS:
-        m = load_mesh(SHARED / name)
-        rows.append([front_z(m.vertices, m.triangles, x, y) for x, y in GRID])
+    for name in heads:
+        m = load_mesh(shared / name)
+        z = np.array([front_z(m.vertices, m.triangles, x, y) for x, y in GRID])
+        rows.append(np.where(_through_mouth(z), np.nan, z))
     z = np.array(rows)
-    print("# per head, mm from the mean:")
-    for name, r in zip(HEADS, z):  # (unweighted mean here: only a spread indicator)
-        print(f"#   {name}: mean |dz| {np.nanmean(np.abs(r - np.nanmean(z, 0))) * 1000:.1f} mm")
-    w = np.array(list(HEADS.values()))[:, None] * np.isfinite(z)
-    mean = np.nansum(z * w, axis=0) / w.sum(axis=0)
+    if verbose:
+        for name, r in zip(heads, z):  # (unweighted mean here: only a spread indicator)
+            print(f"#   {name}: mean |dz| {np.nanmean(np.abs(r - np.nanmean(z, 0))) * 1000:.1f} mm")
+    ok = np.isfinite(z).all(axis=0)
     mirror = [GRID.index((-x, y)) if x else i for i, (x, y) in enumerate(GRID)]
+    ok &= ok[mirror]
+    w = np.array(list(heads.values()))[:, None]
+    mean = (np.where(np.isfinite(z), z, 0.0) * w).sum(axis=0) / w.sum()
     mean = 0.5 * (mean + mean[mirror])  # a face is symmetric: average each left point with its right twin
-    print("FACE_POINTS_M = np.array([")
-    for (x, y), zz in zip(GRID, mean):
-        print(f"    [{x:+.3f}, {y:+.3f}, {zz:+.4f}],")
-    print("])")
+    grid = np.array(GRID)
+    return np.column_stack([grid[ok], mean[ok]])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--dataset", choices=list(DATASETS), action="append")
+    ap.add_argument("--heads", nargs="+", help="measure one reference from these heads (paths under ../shared)")
+    args = ap.parse_args()
+    jobs = {"custom": dict.fromkeys(args.heads, 1.0)} if args.heads else {k: DATASETS[k] for k in args.dataset or DATASETS}
+    for key, heads in jobs.items():
+        print(f"# {key}: {', '.join(heads)}")
+        points = measure(heads, verbose=True)
+        print(f"{key.upper()}_POINTS_M = np.array([")
+        for x, y, z in points:
+            print(f"    [{x:+.3f}, {y:+.3f}, {z:+.4f}],")
+        print("])")
 
 
 if __name__ == "__main__":
