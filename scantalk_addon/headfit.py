@@ -13,10 +13,13 @@ How (docs/alignment.md has the details, the measured accuracy and the failure ca
    the face's, as on a bust, leaves no start the ICP can turn upright). The best starts go on.
 4. The unit: rigid fits at each real unit's scale (m, dm, cm, mm, inch, ft) near the estimate
    compete; the best is exact. A mesh no unit fits keeps the estimated scale, with a warning.
+   The training space holds three datasets' placements (VOCASET/FLAME, BIWI, Multiface, 1-2 cm and
+   5-10 degrees apart): the mesh's surface area at each unit says whose kind it is (a face-only mask:
+   BIWI; a head with shoulders: Multiface; else FLAME), and that dataset's reference is fitted.
 5. The best three distinct poses are refined by point-to-plane ICP on the dense face; then the
    face's own mirror plane (a point-to-plane ICP of the surface onto its mirror image) is made
    exactly x = 0, which fixes yaw, roll and the sideways shift, and pitch with the shift in y and z
-   is refitted alone. The poses are judged by the residual plus the reverse check (the surface's
+   is refitted alone to the dataset's reference. The poses are judged by the residual plus the reverse check (the surface's
    front against the reference's depth map); the winner's residuals, the symmetry and the margin
    to a rival pose turned far from it (upside down) give the confidence.
 6. A fit in metres within IDENTITY_TOL_M of the identity is the identity (an aligned head stays put).
@@ -49,16 +52,16 @@ SNAP_REL_TOL = 0.3
 #: with shoulders 0.142 m): only the coarse start, the face fit estimates the scale
 _HEAD_RMS_M = 0.105
 
-#: a fit in metres that moves no face reference point more than this is the identity: the training heads
-#: themselves differ by that much (fitted as they stand, the reference points move 1.9 mm for FLAME, 7.7 for
-#: BIWI, 24 for Multiface, which sits ~2 cm and 10 degrees off FLAME), so a head that close is one of
-#: them, already aligned, and is left exactly where it is
+#: a fit in metres that moves no point of its dataset's reference more than this is the identity: the
+#: datasets' placements differ by that much (with FLAME's reference alone Multiface's points moved 24 mm),
+#: so a head that close sits in one of them, already aligned, and is left exactly where it is (fitted as
+#: they stand the points move 1.9 mm for FLAME, 2.5 VOCASET, 2.1 BIWI, 4.5 Multiface)
 IDENTITY_TOL_M = 0.03
 
-#: Front-most surface point at 51 (x, y) positions of the face in the training space, metres:
-#: the midline profile from chin to forehead (every 5 mm), two cheek/eye columns, two temple columns.
-#: Measured by tools/measure_face_points.py as the mean over the FLAME sample and a VOCASET identity
-#: (left and right averaged). Numbers, not a mesh: nothing else of FLAME ships.
+#: FLAME's reference: the front-most surface point at 51 (x, y) positions of the face in the training
+#: space, metres: the midline profile from chin to forehead (every 5 mm), two cheek/eye columns, two
+#: temple columns. Measured by tools/measure_face_points.py as the mean over the FLAME sample and a
+#: VOCASET identity (left and right averaged). Numbers, not a mesh: nothing else of FLAME ships.
 FACE_POINTS_M: np.ndarray = np.array([
     [+0.000, -0.090, +0.0505],
     [+0.000, -0.085, +0.0544],
