@@ -10,6 +10,7 @@ then lands > 15 mm behind the points above and below it on the column); its mirr
 These are measured positions, not a mesh: no geometry ships beyond these averages.
 
     .venv/bin/python tools/measure_face_points.py [--dataset flame|biwi|multiface] [--heads a.ply ...]
+    .venv/bin/python tools/measure_face_points.py --ears      # where each head's ears sit (docs: thanos)
 
 --heads measures one reference from other heads (a leave-one-out check: bench/bench_alignment.py
 --leave-one-out uses measure() directly).
@@ -96,11 +97,35 @@ def measure(heads: dict[str, float], shared: Path = SHARED, verbose: bool = Fals
     return np.column_stack([grid[ok], mean[ok]])
 
 
+EAR_HEADS = ["oracle/FLAME_sample.ply", "testdata/vocaset_FaceTalk_170725_00137_TA.ply",
+             "testdata/multiface_20180226.ply", "testdata/thanos.ply"]
+
+
+def print_ears() -> None:
+    """Per head and side: the outermost vertex at ear height behind the face, and the mean y, z of the
+    vertices within 8 mm (in x) of it: the ear, in the training space."""
+    for name in EAR_HEADS:
+        v = load_mesh(SHARED / name).vertices
+        sel = np.flatnonzero((v[:, 1] > -0.05) & (v[:, 1] < 0.04) & (v[:, 2] < 0.0) & (v[:, 2] > -0.12))
+        out = []
+        for side, label in ((1, "right"), (-1, "left")):
+            x = side * v[sel, 0]
+            ear = sel[x > x.max() - 0.008]
+            tip = v[sel[np.argmax(x)]] * 1000
+            out.append(f"{label}: tip ({tip[0]:+.0f}, {tip[1]:+.0f}, {tip[2]:+.0f}) mm, ear y {v[ear, 1].mean() * 1000:+.0f} "
+                       f"z {v[ear, 2].mean() * 1000:+.0f} mm")
+        print(f"{name:48s} " + "; ".join(out))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--dataset", choices=list(DATASETS), action="append")
     ap.add_argument("--heads", nargs="+", help="measure one reference from these heads (paths under ../shared)")
+    ap.add_argument("--ears", action="store_true")
     args = ap.parse_args()
+    if args.ears:
+        print_ears()
+        return
     jobs = {"custom": dict.fromkeys(args.heads, 1.0)} if args.heads else {k: DATASETS[k] for k in args.dataset or DATASETS}
     for key, heads in jobs.items():
         print(f"# {key}: {', '.join(heads)}")

@@ -171,8 +171,9 @@ def test_fit_is_equivariant_under_similarity_transforms(shared_dir):
 # differs in shape from every reference face: strict, so a fix that meets the target turns this into a
 # failure and the list cannot go stale.
 _KNOWN_OFF = {
-    "testdata/thanos.ply": "refused (confidence 0.10): its face stands ~12 mm in front of the mean face where it "
-                           "sits in the training space, and upside down it fits about as well as upright",
+    "testdata/thanos.ply": "refused (confidence 0.10): its face stands ~12 mm and its ears ~10 mm in front of "
+                           "FLAME's where it sits in the training space, and upside down it fits about as well as "
+                           "upright",
 }
 _HEADS = ["oracle/FLAME_sample.ply", "oracle/flame_decimated.ply", "testdata/vocaset_FaceTalk_170725_00137_TA.ply",
           "testdata/biwi_F1.obj", "testdata/multiface_20180226.ply"] + [
