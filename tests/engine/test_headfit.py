@@ -203,7 +203,7 @@ def test_a_changed_identity_of_biwi_or_multiface_still_gets_its_dataset_placemen
     """The BIWI and Multiface references are measured on these very heads (in-sample). Another identity,
     proportions changed by 5 % about the nose tip and the surface roughened by 0.5 mm, still gets its
     dataset's reference and comes back within the 3 mm target (bench_alignment.py --generalisation
-    prints all six changes: BIWI 1.2-1.9 mm, Multiface 2.6-4.2 mm, its longer and shorter faces over 3)."""
+    prints all six changes: BIWI 1.1-1.9 mm, Multiface 2.5-4.2 mm, its longer and shorter faces over 3)."""
     from scantalk_addon.headfit import _face_geometry
 
     mesh = head(shared_dir, name)
