@@ -221,6 +221,30 @@ def test_a_changed_identity_of_biwi_or_multiface_still_gets_its_dataset_placemen
     assert err * 1000 <= TARGET_MM
 
 
+def test_an_unseen_flame_identity_keeps_flame_placement_leave_one_out(shared_dir, monkeypatch):
+    """FLAME's reference measured on the FLAME sample alone (as tools/measure_face_points.py measures it), then
+    VOCASET fitted: an identity the reference never saw must still get FLAME's placement, not the reference
+    it happens to resemble (letting the references compete on residual picked Multiface's: 13.8 mm off), and
+    land within the 5 mm the issue allows an unseen head (bench_alignment.py --generalisation: 3.85 mm)."""
+    import sys
+    from pathlib import Path
+
+    from scantalk_addon import headfit
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    from tools.measure_face_points import measure
+
+    loo = headfit.Reference.from_points("flame", measure({"oracle/FLAME_sample.ply": 1.0}, shared_dir))
+    monkeypatch.setattr(headfit, "REFERENCES", (loo,) + headfit.REFERENCES[1:])
+    mesh = head(shared_dir, "testdata/vocaset_FaceTalk_170725_00137_TA.ply")
+    m = mesh_from_training(*GRID[3])
+    fit = fit_head(apply(m, mesh.vertices), mesh.triangles)
+    assert fit.reference == "flame"
+    face = face_region(mesh.vertices)
+    err = np.linalg.norm(fit.transform.to_network(apply(m, mesh.vertices))[face] - mesh.vertices[face], axis=1).mean()
+    assert err * 1000 <= 5.0
+
+
 @pytest.mark.parametrize("name", ["oracle/FLAME_sample.ply", "testdata/biwi_F1.obj"])
 def test_the_mirror_stage_puts_the_face_own_mirror_plane_on_x_0(shared_dir, name):
     """A face turned 4 degrees (yaw), rolled 3 and shifted 6 mm sideways in the training space comes back to
