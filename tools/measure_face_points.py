@@ -11,6 +11,7 @@ These are measured positions, not a mesh: no geometry ships beyond these average
 
     .venv/bin/python tools/measure_face_points.py [--dataset flame|biwi|multiface] [--heads a.ply ...]
     .venv/bin/python tools/measure_face_points.py --ears      # where each head's ears sit (docs: thanos)
+    .venv/bin/python tools/measure_face_points.py --features  # nose, mouth, lips, eyes, ears: could they place thanos?
 
 --heads measures one reference from other heads (a leave-one-out check: bench/bench_alignment.py
 --leave-one-out uses measure() directly).
@@ -117,12 +118,94 @@ def print_ears() -> None:
         print(f"{name:48s} " + "; ".join(out))
 
 
+FEATURE_HEADS = {"flame": "oracle/FLAME_sample.ply", "vocaset": "testdata/vocaset_FaceTalk_170725_00137_TA.ply",
+                 "biwi": "testdata/biwi_F1.obj", "multiface": "testdata/multiface_20180226.ply",
+                 "thanos": "testdata/thanos.ply"}
+#: feature sets tried as the thing a hand placement matched (docs/alignment.md, thanos)
+FEATURE_SETS = (("nose tip",), ("eye sockets",), ("ears",), ("mouth corners", "lip line centre"),
+                ("mouth corners", "lip line centre", "upper lip front", "lower lip front"),
+                ("nose tip", "eye sockets", "ears"), ("nose tip", "upper lip front", "eye sockets", "ears"))
+
+
+def features(v: np.ndarray, f: np.ndarray) -> dict[str, np.ndarray]:
+    """Anatomical features of a head in the training space, (x, y, z) metres on the midline (x = 0; the
+    paired ones are left and right averaged): the nose tip (front-most midline vertex, |y| < 3 cm), the
+    mouth (every training head and thanos has an opening: its boundary in mouth.py's mouth box) -- the
+    corners (its outermost boundary vertices), the lip-line centre (the middle of the opening on the
+    midline), the upper and lower lips' front-most points within 15 mm of it; the eye sockets (deepest
+    front point at x = +-33 mm, y -5..40 mm) and the ears (as print_ears)."""
+    from scantalk_addon import mouth
+
+    d = {}
+    sel = np.flatnonzero((np.abs(v[:, 0]) < 0.005) & (np.abs(v[:, 1]) < 0.03))
+    d["nose tip"] = v[sel[np.argmax(v[sel, 2])]]
+    be = mouth._boundary_edges(f)
+    box = mouth._in_mouth_box(v)
+    hole = v[np.unique(be[box[be[:, 0]] & box[be[:, 1]]].ravel())]
+    if len(hole):
+        left, right = hole[np.argmin(hole[:, 0])], hole[np.argmax(hole[:, 0])]
+        d["mouth corners"] = np.array([0.0, (left[1] + right[1]) / 2, (left[2] + right[2]) / 2])
+        mid = hole[np.abs(hole[:, 0]) < 0.005]
+        top, bottom = mid[:, 1].max(), mid[:, 1].min()
+        d["lip line centre"] = np.array([0.0, (top + bottom) / 2, mid[:, 2].mean()])
+        for name, ys in (("upper lip front", np.arange(top, top + 0.015, 0.001)),
+                         ("lower lip front", np.arange(bottom - 0.015, bottom, 0.001))):
+            z = np.array([front_z(v, f, 0.0, y) for y in ys])
+            d[name] = np.array([0.0, ys[np.nanargmax(z)], np.nanmax(z)])
+    ys = np.arange(-0.005, 0.0401, 0.001)
+    z = np.array([0.5 * (front_z(v, f, 0.033, y) + front_z(v, f, -0.033, y)) for y in ys])
+    if np.isfinite(z).any() and np.nanmin(z) > 0.0:  # (Multiface: the ray passes through an open eye)
+        d["eye sockets"] = np.array([0.0, ys[np.nanargmin(z)], np.nanmin(z)])
+    sel = np.flatnonzero((v[:, 1] > -0.05) & (v[:, 1] < 0.04) & (v[:, 2] < 0.0) & (v[:, 2] > -0.12))
+    ears = [v[sel[s * v[sel, 0] > (s * v[sel, 0]).max() - 0.008]].mean(0) for s in (1, -1)] if len(sel) else []
+    if ears and max(e[2] for e in ears) < -0.03:  # (the BIWI mask has no ears: its outermost points are its edge)
+        d["ears"] = np.array([0.0, (ears[0][1] + ears[1][1]) / 2, (ears[0][2] + ears[1][2]) / 2])
+    return d
+
+
+def print_features() -> None:
+    """Each head's features (y, z mm) and thanos's offset from the FLAME/VOCASET mean; then, per feature
+    set, the error (bench_alignment.py's measure) of thanos placed by shifting its features onto
+    FLAME's/VOCASET's (it sits at its true placement as stored: the offset is the error), and of each
+    FLAME head shifted onto the other one's (leave-one-out: how well the feature holds FLAME's placement)."""
+    sys.path.insert(0, str(REPO / "bench"))
+    from bench_alignment import face_region
+
+    meshes = {k: load_mesh(SHARED / p) for k, p in FEATURE_HEADS.items()}
+    feats = {k: features(m.vertices, m.triangles) for k, m in meshes.items()}
+    ref = {n: (feats["flame"][n] + feats["vocaset"][n]) / 2 for n in feats["flame"]}
+    print("feature (y, z mm)  " + "".join(f"{k:>16s}" for k in FEATURE_HEADS) + "   thanos - FLAME/VOCASET mean")
+    for n in ref:
+        cells = "".join(f"  ({feats[k][n][1] * 1e3:+5.1f},{feats[k][n][2] * 1e3:+5.1f})" if n in feats[k]
+                        else f"{'n/a':>16s}" for k in FEATURE_HEADS)
+        d = (feats["thanos"][n] - ref[n]) * 1e3
+        print(f"{n:18s}{cells}   dy {d[1]:+5.1f} dz {d[2]:+5.1f}  |{np.linalg.norm(d):4.1f}|")
+
+    def err(k: str, shift: np.ndarray) -> float:  # a pure shift: every face vertex moves by it
+        v = meshes[k].vertices
+        return float(np.linalg.norm(np.broadcast_to(shift, v[face_region(v)].shape), axis=1).mean() * 1e3)
+
+    print("placed by shifting the feature set onto the reference's (mm off, face region):")
+    for names in FEATURE_SETS:
+        def shift(k: str, onto: dict, names: tuple = names) -> np.ndarray:
+            return np.mean([onto[n] - feats[k][n] for n in names], axis=0)
+        print(f"  {' + '.join(names):66s} thanos {err('thanos', shift('thanos', ref)):5.1f}   "
+              f"FLAME sample onto VOCASET {err('flame', shift('flame', feats['vocaset'])):4.1f}   "
+              f"VOCASET onto FLAME sample {err('vocaset', shift('vocaset', feats['flame'])):4.1f}   thanos onto "
+              + ", ".join(f"{k} {err('thanos', shift('thanos', feats[k])):4.1f}" if all(n in feats[k] for n in names)
+                          else f"{k} n/a" for k in ("biwi", "multiface")))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--dataset", choices=list(DATASETS), action="append")
     ap.add_argument("--heads", nargs="+", help="measure one reference from these heads (paths under ../shared)")
     ap.add_argument("--ears", action="store_true")
+    ap.add_argument("--features", action="store_true")
     args = ap.parse_args()
+    if args.features:
+        print_features()
+        return
     if args.ears:
         print_ears()
         return
