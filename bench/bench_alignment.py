@@ -9,6 +9,7 @@ placement of their nose tip and their scale are printed instead. Timing: fit_hea
 scan and on copies subdivided to 801k and 3.3M vertices.
 
     .venv/bin/python bench/bench_alignment.py [--copies 20] [--no-timing | --timing-only | --generalisation]
+    .venv/bin/python bench/bench_alignment.py --candidates testdata/thanos.ply   # every refined pose of one head
 
 --generalisation: the BIWI and Multiface references are measured on the very heads above (the one
 template of each dataset that ../shared holds), so their figures are in-sample. This prints what
@@ -83,7 +84,11 @@ def main() -> None:
     ap.add_argument("--no-timing", action="store_true")
     ap.add_argument("--timing-only", action="store_true")
     ap.add_argument("--generalisation", action="store_true")
+    ap.add_argument("--candidates", metavar="HEAD", help="a head under ../shared: its refined poses, refused or not")
     args = ap.parse_args()
+    if args.candidates:
+        candidates(args.candidates)
+        return
     if args.generalisation:
         generalisation(args.copies)
         return
@@ -164,6 +169,40 @@ def _error(v: np.ndarray, f: np.ndarray, m: np.ndarray) -> tuple[float, str]:
         return np.inf, "refused"
     face = face_region(v)
     return float(np.linalg.norm(fit.transform.to_network(moved)[face] - v[face], axis=1).mean() * 1000), fit.reference
+
+
+def candidates(name: str) -> None:
+    """The distinct poses fit_head refines for one head as it stands (truth: the identity), whether the fit
+    places or refuses it: error, where the training up (+Y) ends, score (median point + depth residual),
+    confidence before the up/down-ambiguity factor, and whether the mouth box holds an opening (docs: thanos)."""
+    from scantalk_addon import headfit, mouth
+
+    mesh = load_mesh(SHARED / name)
+    v, f = mesh.vertices, mesh.triangles
+    seen = []
+    refine = headfit._refine
+
+    def recording(*a, **k):
+        seen.append(refine(*a, **k))
+        return seen[-1]
+
+    headfit._refine = recording
+    try:
+        fit = fit_head(v, f)
+        print(f"{name}: placed, confidence {fit.confidence:.2f}, reference {fit.reference}")
+    except AlignmentError as e:
+        print(f"{name}: {str(e).split('; align it by hand')[0]}")
+    finally:
+        headfit._refine = refine
+    face = face_region(v)
+    edges = mouth._boundary_edges(f)
+    for scale, r, t, dist, depth, ref in seen:
+        placed = scale * v @ r.T + t
+        box = mouth._in_mouth_box(placed)
+        print(f"  pose: {np.linalg.norm(placed[face] - v[face], axis=1).mean() * 1000:6.1f} mm off, its +Y (true up) -> "
+              f"{np.array2string(r[:, 1], precision=2, sign='+')}, score {(np.median(dist) + np.median(depth)) * 1000:5.2f} mm, "
+              f"confidence at most {headfit._confidence(dist, depth, 0.0):.2f} (before the symmetry and up/down factors), "
+              f"{ref.name}, mouth opening edges {int((box[edges[:, 0]] & box[edges[:, 1]]).sum())}")
 
 
 def generalisation(copies: int) -> None:

@@ -615,9 +615,12 @@ def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | 
         transform = Similarity.identity()
     confidence = _confidence(dist, depth, sym_res / s0 * scale) * min(1.0, (margin - 1.0) / _AMBIGUOUS_MARGIN)
     if confidence < CONFIDENCE_THRESHOLD:
+        # say when up and down could not be told apart (thanos): the artist then knows what to check
+        ambiguous = (f"; it fits turned over about as well as it does this way up ({(margin - 1) * 100:.0f} % apart), "
+                     "so its up and down cannot be told from its shape") if margin < 1 + _AMBIGUOUS_MARGIN else ""
         raise AlignmentError(
             f"cannot place the mesh as a head: confidence {confidence:.2f} is below {CONFIDENCE_THRESHOLD} "
-            f"(face fit residual {min(float(np.median(dist)) * 1000, 999.0):.3g} mm); {_HAND_ALIGN}"
+            f"(face fit residual {min(float(np.median(dist)) * 1000, 999.0):.3g} mm){ambiguous}; {_HAND_ALIGN}"
         )
     return HeadFit(transform, confidence, tuple(warnings), ref.name)
 

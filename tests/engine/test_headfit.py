@@ -171,9 +171,9 @@ def test_fit_is_equivariant_under_similarity_transforms(shared_dir):
 # differs in shape from every reference face: strict, so a fix that meets the target turns this into a
 # failure and the list cannot go stale.
 _KNOWN_OFF = {
-    "testdata/thanos.ply": "refused (confidence 0.10): its face stands ~12 mm and its ears ~10 mm in front of "
-                           "FLAME's where it sits in the training space, and upside down it fits about as well as "
-                           "upright",
+    "testdata/thanos.ply": "refused (confidence 0.10): upside down it fits about as well as upright, and upright "
+                           "it lands 17.9 mm off (confidence 0.28 even then); no feature set (nose, mouth, lips, "
+                           "eyes, ears: tools/measure_face_points.py --features) places it within 7 mm",
 }
 _HEADS = ["oracle/FLAME_sample.ply", "oracle/flame_decimated.ply", "testdata/vocaset_FaceTalk_170725_00137_TA.ply",
           "testdata/biwi_F1.obj", "testdata/multiface_20180226.ply"] + [
@@ -393,6 +393,15 @@ def test_non_heads_at_head_size_are_refused_with_how_to_align_by_hand(name):
     with pytest.raises(AlignmentError, match="cannot place the mesh as a head") as info:
         fit_head(np.asarray(shape.vertices) * 1000.0, np.asarray(shape.faces))  # millimetres, like a scan
     assert "EMPTY" in str(info.value) and "--align blender" in str(info.value) and "T.json" in str(info.value)
+
+
+def test_thanos_is_refused_saying_its_up_and_down_cannot_be_told_apart(shared_dir):
+    """thanos (a head: refused, not placed 18 mm off) gets the reason a user can act on: its shape fits
+    turned over about as well as upright (docs/alignment.md)."""
+    mesh = head(shared_dir, "testdata/thanos.ply")
+    with pytest.raises(AlignmentError, match="cannot place the mesh as a head") as info:
+        fit_head(apply(mesh_from_training(*GRID[1]), mesh.vertices), mesh.triangles)
+    assert "up and down cannot be told" in str(info.value) and "EMPTY" in str(info.value)
 
 
 def test_too_small_a_mesh_is_refused():
