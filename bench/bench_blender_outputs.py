@@ -58,7 +58,7 @@ def main() -> int:
     t0 = time.perf_counter()
     c = compact.compact(np.asarray(disp, np.float32), max_k=args.max_k)
     out["factor_s"] = round(time.perf_counter() - t0, 3)
-    out.update(k=c.k, max_error_mm=round(c.max_error * 1000, 4), capped=c.capped, frames=int(disp.shape[0]))
+    out.update(k=c.k, offset_key=c.has_offset, max_error_mm=round(c.max_error * 1000, 4), capped=c.capped, frames=int(disp.shape[0]))
 
     bpy.ops.wm.read_homefile(use_empty=True)
     sc = bpy.context.scene
@@ -68,8 +68,9 @@ def main() -> int:
     ob = bpy.data.objects.new("Face", me)
     sc.collection.objects.link(ob)
     t0 = time.perf_counter()
-    kt = timing.weight_keyframes(c.weights, 1, 30.0, 30)
-    results.write_compact_keys(ob, c.basis, kt)
+    names, shapes, weights = c.keys()
+    kt = timing.weight_keyframes(weights, 1, 30.0, 30)
+    results.write_compact_keys(ob, names, shapes, kt)
     out["write_s"] = round(time.perf_counter() - t0, 3)
     sc.frame_end = disp.shape[0]
 

@@ -21,6 +21,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, St
 import numpy as np
 
 from ..scantalk_addon import jobs, timing
+from ..scantalk_addon.compact import key_layout
 from ..scantalk_addon.errors import CancelledError, OutputError, ScanTalkError
 from ..scantalk_addon.formats import read_pc2
 from ..scantalk_addon.motion import BLEND_MAX, OFFSET_MAX, SMOOTHING_MAX
@@ -179,12 +180,12 @@ class Run:
             results.write_mesh_cache(ob, mod_path, timing.mesh_cache_timing(req.frame_start, sfps, done.fps))
             ob.scantalk.result_cache_path = mod_path
         elif req.output == "COMPACT_KEYS":
-            basis, weights = read_compact(done.output, done.frames, done.vertices)
+            k, names, shapes, weights = read_compact(done.output, done.frames, done.vertices)
             kt = timing.weight_keyframes(weights, req.frame_start, sfps, done.fps)
-            results.replace_result(ob, results.write_compact_keys, basis, kt)
+            results.replace_result(ob, results.write_compact_keys, names, shapes, kt)
             summary = done.compact or {}
             s = ob.scantalk
-            s.result_compact_k = basis.shape[0]
+            s.result_compact_k = k
             s.result_compact_max_error = float(summary.get("max_error", 0.0))
             s.result_compact_rms_error = float(summary.get("rms_error", 0.0))
             s.result_compact_max_error_m = float(summary.get("max_error_m", 0.0))
@@ -243,21 +244,24 @@ class Run:
         )
 
 
-def read_compact(path: str, frames: int, vertices: int) -> tuple[np.ndarray, np.ndarray]:
-    """(basis (K, V, 3), weights (T, K)) float32 of the worker's compact .npz, checked against the run."""
+def read_compact(path: str, frames: int, vertices: int) -> tuple[int, list[str], np.ndarray, np.ndarray]:
+    """The worker's compact .npz, checked against the run: (K basis shapes, the key names, shapes (K', V, 3),
+    weights (T, K')) float32, K' = K + the offset key (compact.key_layout)."""
     try:
         with np.load(path, allow_pickle=False) as z:
             basis = np.asarray(z["basis"], dtype=np.float32)
             weights = np.asarray(z["weights"], dtype=np.float32)
+            offset = np.asarray(z["offset"], dtype=np.float32)
     except (OSError, KeyError, ValueError) as exc:
         raise OutputError(f"cannot read the worker's compact result {path}: {exc}") from exc
     k = basis.shape[0] if basis.ndim == 3 else -1
-    if basis.shape != (k, vertices, 3) or weights.shape != (frames, k):
-        raise OutputError(f"the worker's compact result has basis {basis.shape} and weights {weights.shape}, "
-                          f"expected (K, {vertices}, 3) and ({frames}, K)")
-    if not np.isfinite(weights).all() or (weights.size and float(np.abs(weights).max()) > 1.0 + 1e-5):
-        raise OutputError("the worker's compact weights are not all within [-1, 1]; nothing was changed")
-    return basis, weights
+    if basis.shape != (k, vertices, 3) or weights.shape != (frames, k) or offset.shape != (vertices, 3):
+        raise OutputError(f"the worker's compact result has basis {basis.shape}, weights {weights.shape} and offset "
+                          f"{offset.shape}, expected (K, {vertices}, 3), ({frames}, K) and ({vertices}, 3)")
+    if not np.isfinite(weights).all() or (weights.size and not 0.0 <= float(weights.min()) <= float(weights.max()) <= 1.0):
+        raise OutputError("the worker's compact weights are not all within [0, 1]; nothing was changed")
+    names, shapes, weights = key_layout(basis, weights, offset)
+    return k, names, shapes, weights
 
 
 def network_matrix(req: request.Request, done: jobs.Done) -> list:

@@ -3,8 +3,8 @@
 
 What ScanTalk owns on an object, and nothing else is ever changed or removed:
 * shape keys named `ScanTalk_0000`, `ScanTalk_0001`, ... (Shape Keys: one per frame) or
-  `ScanTalk_B00`, `ScanTalk_B01`, ... (Compact Shape Keys: basis keys), and the Basis, if ScanTalk
-  created it;
+  `ScanTalk_B00`, `ScanTalk_B01`, ... and `ScanTalk_Offset` (Compact Shape Keys: basis keys and the
+  constant offset), and the Basis, if ScanTalk created it;
 * the F-curves `key_blocks["ScanTalk_…"].value` — in the Key's existing action if the artist has
   one (added alongside the artist's curves), else in an action ScanTalk creates and owns;
 * the modifier named `ScanTalk` (MESH_CACHE) and its PC2 file `//scantalk/<object>.pc2`;
@@ -26,7 +26,6 @@ from ..scantalk_addon.errors import MeshError, OutputError
 from .. import compat
 
 KEY_PREFIX = "ScanTalk_"
-BASIS_PREFIX = KEY_PREFIX + "B"  # Compact Shape Keys: ScanTalk_B00, ScanTalk_B01, ...
 MODIFIER_NAME = "ScanTalk"
 FCURVE_PREFIX = f'key_blocks["{KEY_PREFIX}'
 OWNED_TAG = "scantalk_owned"
@@ -286,16 +285,11 @@ def write_shape_keys(ob: bpy.types.Object, frames: np.ndarray, kt: timing.Keyfra
     _key_curves(ob, names, kt)
 
 
-def write_compact_keys(ob: bpy.types.Object, basis: np.ndarray, kt: timing.KeyframeTable) -> None:
-    """K relative basis keys `ScanTalk_B00`... (reference key + basis[k]) whose values are keyed
-    with the weights (LINEAR). The weights lie in [-1, 1] (scantalk_addon.compact), so each key's
-    slider is -1..1: Blender clamps an animated value to the slider range."""
-    names = [f"{BASIS_PREFIX}{k:02d}" for k in range(basis.shape[0])]
-    ob.scantalk.result_created_basis = _add_keys(ob, basis, names, absolute=False)
-    key_blocks = ob.data.shape_keys.key_blocks
-    for name in names:
-        kb = key_blocks[name]
-        kb.slider_min, kb.slider_max = -1.0, 1.0
+def write_compact_keys(ob: bpy.types.Object, names: list[str], shapes: np.ndarray, kt: timing.KeyframeTable) -> None:
+    """Relative keys `names` (`ScanTalk_B00`..., `ScanTalk_Offset`: scantalk_addon.compact.key_layout),
+    reference key + shapes[i], whose values are keyed with the weights (LINEAR). The weights lie in
+    [0, 1], so the keys keep Blender's default 0..1 sliders (an animated value is clamped to them)."""
+    ob.scantalk.result_created_basis = _add_keys(ob, shapes, names, absolute=False)
     _key_curves(ob, names, kt)
 
 

@@ -115,9 +115,11 @@ def build_parser() -> argparse.ArgumentParser:
             "output formats (by --output):\n"
             "  *.npy   float32 array (frames, vertices, 3) of absolute positions (default)\n"
             "  *.pc2   PointCache2, for Blender's Mesh Cache modifier\n"
-            "  *.glb   glTF 2.0 binary: the mesh (vertex order kept), K morph targets and a LINEAR\n"
-            "          weights animation at the style's frame rate (audio not embedded)\n"
-            "  *.npz   the same compact form as arrays: basis (K,V,3), weights (T,K), fps, k, errors\n"
+            "  *.glb   glTF 2.0 binary: the mesh (vertex order kept), K morph targets + ScanTalk_Offset\n"
+            "          and a LINEAR weights animation (weights in [0, 1]) at the style's frame rate\n"
+            "          (audio not embedded)\n"
+            "  *.npz   the same compact form as arrays: basis (K,V,3), weights (T,K), offset (V,3),\n"
+            "          fps, k, errors\n"
             "  DIR/    a folder (trailing slash or no suffix) with frame_0000.ply, ... one per frame\n"
             "the default --output is <mesh stem>_<audio stem>.npy in the current directory.\n"
             "checkpoint lookup: --checkpoint, else $SCANTALK_CHECKPOINT, else the weights installed\n"
@@ -298,7 +300,7 @@ def _animate(args: argparse.Namespace) -> int:
                                             max_error=max_error, max_k=max_keys, scale=anim.scale)
         for w in caught:
             _say(f"warning: {_one_line(str(w.message))}")
-        _say(f"compact: {result.k} keys, max error {result.max_error_m * 1e3:.3f} mm "
+        _say(f"compact: {result.k} keys{' + offset' if result.has_offset else ''}, max error {result.max_error_m * 1e3:.3f} mm "
              f"(target {max_error * 1e3:g} mm), rms {result.rms_error * anim.scale * 1e3:.4f} mm")
     else:
         written = write_output(output, anim.frames, mesh.triangles)

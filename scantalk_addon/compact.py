@@ -32,10 +32,23 @@ frame outside the sample fails, it joins the sample and the search goes on). Onl
 move are factored. Measured: a 2-minute FLAME clip (3,599 × 5,023) in well under 2 s, see
 docs/benchmarks.md.
 
-**Weight range.** Each basis shape is scaled so that its weight's largest magnitude over the
-clip is exactly 1, at a positive value: every weight lies in [-1, 1] (set a Blender shape key's
-slider_min to -1; its default range 0..1 would clip negative weights). The basis shape is then
-the offset the key contributes at its strongest frame.
+**Weight range [0, 1].** Blender's shape-key sliders default to 0..1 and its glTF importer keeps
+them there (clamping anything below 0), Unity clamps blend shapes to 0..100 % and many engines
+refuse negative morph weights, so every weight lies in [0, 1]. Each SVD shape B_k is first scaled
+so that its weight w_k peaks at exactly +1 over the clip; its weights then lie in [m_k, 1], with m_k
+the clip's minimum. A shape whose m_k < 0 is re-based: weight u_k = (w_k - m_k) / (1 - m_k) (0 at
+its lowest frame, 1 at its highest), shape (1 - m_k) B_k, and the constant Σ m_k B_k that this
+takes out goes to one extra shape, the **offset** (`Compact.offset`, the `ScanTalk_Offset` key or
+morph target), whose weight is 1 at every frame:
+
+    frame t = rest + offset + Σ_k u_k(t) · (1 - m_k) B_k  =  rest + Σ_k w_k(t) · B_k
+
+— the same reconstruction, exact in real arithmetic; the error pass below measures the final
+float32 arrays (offset included), so `max_error` is what a player shows. A shape whose weight never
+goes below 0 is kept as it is. K counts the basis shapes; the offset is an extra key when it is not
+zero (`has_offset`; with SVD shapes it nearly always is: speech displacements are mostly one
+constant offset from the rest mesh). `keys()` lists all the keys a writer makes, the offset's
+weight column (ones) included.
 """
 
 from __future__ import annotations
@@ -49,6 +62,8 @@ import numpy as np
 
 from .errors import MotionError
 
+BASIS_PREFIX = "ScanTalk_B"  # basis keys / morph targets ScanTalk_B00, ScanTalk_B01, ...
+OFFSET_NAME = "ScanTalk_Offset"  # the constant shape, weight 1 over the clip
 DEFAULT_MAX_ERROR_M = 2e-4  # 0.2 mm in the network's space
 DEFAULT_MAX_K = 64
 MAX_K_LIMIT = 256  # more shapes than this is no longer "compact"; use the PC2/Mesh Cache output
@@ -59,10 +74,11 @@ _CHUNK = 256  # frames per block in the exact error pass (keeps the residual in 
 
 @dataclass
 class Compact:
-    """A factored animation: frame t = rest + weights[t] @ basis (over K)."""
+    """A factored animation: frame t = rest + offset + weights[t] @ basis (over K)."""
 
     basis: np.ndarray  # (K, V, 3) float32, caller's units
-    weights: np.ndarray  # (T, K) float32, each column's max |value| is 1 (in [-1, 1])
+    weights: np.ndarray  # (T, K) float32 in [0, 1], each column's max is exactly 1
+    offset: np.ndarray  # (V, 3) float32, caller's units: the constant shape (weight 1 at every frame)
     max_error: float  # caller's units: max over frames and vertices of |reconstruction - input|
     rms_error: float  # caller's units: RMS of that distance over all frames and vertices
     k: int
@@ -75,16 +91,47 @@ class Compact:
     def max_error_m(self) -> float:
         return self.max_error * self.scale
 
+    @property
+    def has_offset(self) -> bool:
+        """Whether the offset shape is needed (not all zero): writers add its key only then."""
+        return bool(self.offset.any())
+
+    def keys(self) -> tuple[list[str], np.ndarray, np.ndarray]:
+        """What a writer makes: names, shapes (K', V, 3) and weights (T, K') float32, K' = K + has_offset.
+
+        The basis keys `ScanTalk_B00`... come first, then `ScanTalk_Offset` (weight 1 at every frame).
+        """
+        return key_layout(self.basis, self.weights, self.offset)
+
     def reconstruct(self, frames: slice | np.ndarray | None = None) -> np.ndarray:
         """Displacements (T', V, 3) float32 of the given frames (all by default)."""
         w = self.weights if frames is None else self.weights[frames]
         k, v = self.basis.shape[0], self.basis.shape[1]
-        return (w @ self.basis.reshape(k, v * 3)).reshape(len(w), v, 3).astype(np.float32, copy=False)
+        out = (w @ self.basis.reshape(k, v * 3)).reshape(len(w), v, 3)
+        out += self.offset[None]
+        return out.astype(np.float32, copy=False)
 
     def summary(self) -> dict[str, object]:
         """The JSON fields a caller reports (worker "done" message, CLI)."""
         return {"k": self.k, "max_error": self.max_error, "rms_error": self.rms_error,
                 "max_error_m": self.max_error_m, "target_m": self.target * self.scale, "capped": self.capped}
+
+
+def key_layout(basis: np.ndarray, weights: np.ndarray, offset: np.ndarray) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Names, shapes (K', V, 3) and weights (T, K') float32 of the keys for basis (K, V, 3), weights
+    (T, K) and offset (V, 3): the K basis keys, then the offset key (weights all 1) unless it is zero."""
+    basis = np.asarray(basis, dtype=np.float32)
+    weights = np.asarray(weights, dtype=np.float32)
+    offset = np.asarray(offset, dtype=np.float32)
+    k = basis.shape[0]
+    if basis.ndim != 3 or offset.shape != basis.shape[1:] or weights.ndim != 2 or weights.shape[1] != k:
+        raise ValueError(f"basis (K, V, 3), weights (T, K) and offset (V, 3) do not fit: {basis.shape}, "
+                         f"{weights.shape}, {offset.shape}")
+    names = [f"{BASIS_PREFIX}{i:02d}" for i in range(k)]
+    if not offset.any():
+        return names, basis, weights
+    shapes = np.concatenate([basis, offset[None]])
+    return names + [OFFSET_NAME], shapes, np.concatenate([weights, np.ones((len(weights), 1), np.float32)], axis=1)
 
 
 def check_settings(max_error: float, max_k: int) -> tuple[float, int]:
@@ -115,15 +162,17 @@ def _orthonormal(a: np.ndarray) -> np.ndarray:
     return q.astype(np.float32)
 
 
-def _frame_errors(x: np.ndarray, w: np.ndarray, b: np.ndarray,
-                  rows: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-    """Per-frame max vertex distance |x - w @ b| (float64 (T',)) over `rows`, and the sum of squared distances."""
+def _frame_errors(x: np.ndarray, w: np.ndarray, b: np.ndarray, rows: np.ndarray | None = None,
+                  offset: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """Per-frame max vertex distance |x - (offset + w @ b)| (float64 (T',)) over `rows`, and the sum of squared distances."""
     n = len(x) if rows is None else len(rows)
     out = np.empty(n, dtype=np.float64)
     sq = 0.0
     for s in range(0, n, _CHUNK):
         r = slice(s, min(s + _CHUNK, n)) if rows is None else rows[s:s + _CHUNK]  # a slice copies nothing
         diff = w[r] @ b
+        if offset is not None:
+            diff += offset
         diff -= x[r]
         np.square(diff, out=diff)
         d2 = diff[:, 0::3] + diff[:, 1::3]
@@ -131,6 +180,16 @@ def _frame_errors(x: np.ndarray, w: np.ndarray, b: np.ndarray,
         out[s:s + len(d2)] = np.sqrt(d2.max(axis=1))
         sq += float(d2.sum(dtype=np.float64))
     return out, sq
+
+
+def _rebase(w64: np.ndarray, b64: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Weights in [0, 1]: (u (T, k), shapes (k, n), offset (n,)) float32 from weights w64 (T, k) peaking at
+    +1 and shapes b64 (k, n), float64; see the module docstring. u @ shapes + offset = w64 @ b64 exactly
+    (before the float32 rounding)."""
+    m = np.minimum(w64.min(axis=0), 0.0)  # a shape whose weights never go below 0 stays as it is
+    span = 1.0 - m  # >= 1
+    u = (w64 - m) / span  # the peak row gives (1 - m) / (1 - m) = 1 and the lowest 0, exactly
+    return u.astype(np.float32), (b64 * span[:, None]).astype(np.float32), (m @ b64).astype(np.float32)
 
 
 def compact(displacements: np.ndarray, max_error: float = DEFAULT_MAX_ERROR_M, max_k: int = DEFAULT_MAX_K,
@@ -154,16 +213,19 @@ def compact(displacements: np.ndarray, max_error: float = DEFAULT_MAX_ERROR_M, m
     moving = np.flatnonzero((disp.max(axis=0) != 0.0).any(axis=1) | (disp.min(axis=0) != 0.0).any(axis=1))
     x = disp[:, moving].reshape(n_frames, -1) if len(moving) < n_verts else disp.reshape(n_frames, -1)
 
-    def result(k: int, w: np.ndarray, b: np.ndarray, frame_err: np.ndarray, sq: float, capped: bool) -> Compact:
+    def result(k: int, w: np.ndarray, b: np.ndarray, off: np.ndarray, frame_err: np.ndarray, sq: float,
+               capped: bool) -> Compact:
         basis = np.zeros((k, n_verts, 3), dtype=np.float32)
         basis[:, moving] = b.reshape(k, len(moving), 3)
+        offset = np.zeros((n_verts, 3), dtype=np.float32)
+        offset[moving] = off.reshape(len(moving), 3)
         rms = math.sqrt(sq / (n_frames * n_verts))
-        return Compact(basis=basis, weights=np.ascontiguousarray(w, dtype=np.float32),
+        return Compact(basis=basis, weights=np.ascontiguousarray(w, dtype=np.float32), offset=offset,
                        max_error=float(frame_err.max()), rms_error=rms, k=k, frame_errors=frame_err,
                        target=target, scale=float(scale), capped=capped)
 
     if len(moving) == 0:  # nothing moves: no shapes needed
-        return result(0, np.zeros((n_frames, 0), np.float32), np.zeros((0, 0), np.float32),
+        return result(0, np.zeros((n_frames, 0), np.float32), np.zeros((0, 0), np.float32), np.zeros(0, np.float32),
                       np.zeros(n_frames), 0.0, False)
 
     # Randomized range finder in the 3V' (row) space: start from `width` random frames (the shapes
@@ -178,11 +240,13 @@ def compact(displacements: np.ndarray, max_error: float = DEFAULT_MAX_ERROR_M, m
     vecs = (q @ wt.T.astype(np.float32)).T  # (l, 3V') float32, orthonormal rows, by decreasing s
     kmax = min(max_k, len(s))
 
-    # Normalise: each shape scaled so its weight peaks at exactly +1 over the clip.
+    # Normalise: each shape scaled so its weight peaks at exactly +1 over the clip (in [-1, 1] here;
+    # re-based into [0, 1] with the offset shape for the result, `_rebase`).
     peak_rows = np.abs(proj[:, :kmax]).argmax(axis=0)
     peaks = proj[peak_rows, np.arange(kmax)]
     peaks[peaks == 0.0] = 1.0
-    weights = (proj[:, :kmax] / peaks).astype(np.float32)
+    w64 = proj[:, :kmax] / peaks
+    weights = w64.astype(np.float32)
     basis = (vecs[:kmax] * peaks[:, None].astype(np.float32)).astype(np.float32)
 
     # Residual energy per frame after k shapes (exact for orthonormal shapes), to pick sample frames.
@@ -207,7 +271,9 @@ def compact(displacements: np.ndarray, max_error: float = DEFAULT_MAX_ERROR_M, m
                 else:
                     lo = mid + 1
         k = hi
-        frame_err, sq = _frame_errors(x, weights[:, :k], basis[:k])
+        # the exact pass, on the arrays that are written: weights in [0, 1], their shapes and the offset
+        w01, shapes, off = _rebase(w64[:, :k], vecs[:k].astype(np.float64) * peaks[:k, None])
+        frame_err, sq = _frame_errors(x, w01, shapes, offset=off)
         failing = np.flatnonzero(frame_err > target)
         if len(failing) == 0 or k == kmax:
             break
@@ -219,7 +285,7 @@ def compact(displacements: np.ndarray, max_error: float = DEFAULT_MAX_ERROR_M, m
             f"{kmax} compact shapes reach a max error of {frame_err.max() * scale * 1e3:.3f} mm, above the "
             f"{err_m * 1e3:.3f} mm target; raise the key cap (max {MAX_K_LIMIT}) or the error target",
             UserWarning, stacklevel=2)
-    return result(k, weights[:, :k], basis[:k], frame_err, sq, capped)
+    return result(k, w01, shapes, off, frame_err, sq, capped)
 
 
 def compact_animation(frames: np.ndarray, rest: np.ndarray, max_error: float = DEFAULT_MAX_ERROR_M,
@@ -237,7 +303,8 @@ def save_npz(path: str | Path, result: Compact, fps: int) -> Path:
     from .formats import _atomic_write
 
     arrays = {
-        "basis": result.basis, "weights": result.weights, "fps": np.int64(fps), "k": np.int64(result.k),
+        "basis": result.basis, "weights": result.weights, "offset": result.offset, "fps": np.int64(fps),
+        "k": np.int64(result.k),
         "max_error": np.float64(result.max_error), "rms_error": np.float64(result.rms_error),
         "max_error_m": np.float64(result.max_error_m),
     }

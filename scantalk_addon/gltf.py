@@ -6,10 +6,12 @@ What the file holds (one scene, one node, one mesh, one primitive):
   ``POSITION`` (float32 VEC3, with the min/max the spec requires), optional ``NORMAL`` (area-weighted
   vertex normals of the rest mesh; a vertex in no face gets +Z) and triangle ``indices`` (uint32);
 * K morph targets, each a ``POSITION`` delta (compact.py's basis shapes), named
-  ``ScanTalk_B00`` … in ``mesh.extras.targetNames`` (Blender's importer names shape keys from it);
-* one animation whose LINEAR sampler keys the K weights at time ``i / fps`` for output frame i, so
-  a glTF player shows frame i as ``rest + Σ_k w[i, k] · target_k`` — the engine's output to within
-  compact.py's error.
+  ``ScanTalk_B00`` … in ``mesh.extras.targetNames`` (Blender's importer names shape keys from it),
+  then, when compact.py's offset shape is not zero, one more, ``ScanTalk_Offset``;
+* one animation whose LINEAR sampler keys all the weights at time ``i / fps`` for output frame i
+  (every weight in [0, 1]; the offset's is 1 at every frame), so a glTF player shows frame i as
+  ``rest + Σ_k w[i, k] · target_k`` — the engine's output to within compact.py's error. The mesh's
+  default ``weights`` are all 0: without the animation it shows the rest mesh.
 
 The coordinates are the input's own (glTF calls its units metres with +Y up; a mesh stored otherwise
 shows as it is stored). The audio is not embedded (glTF has no audio in its core spec): play the
@@ -36,7 +38,6 @@ CHUNK_BIN = 0x004E4942  # "BIN\0"
 FLOAT, UINT32 = 5126, 5125
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
 TRIANGLES = 4
-TARGET_PREFIX = "ScanTalk_B"
 
 
 def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -98,7 +99,8 @@ def glb_bytes(vertices: np.ndarray, triangles: np.ndarray, result: Compact, fps:
         raise ValueError(f"the basis is for {result.basis.shape[1]} vertices, the mesh has {len(verts)}")
     if not fps > 0:
         raise ValueError(f"fps must be positive, got {fps!r}")
-    k, n_frames = result.k, result.weights.shape[0]
+    names, shapes, weights = result.keys()
+    k, n_frames = len(names), weights.shape[0]
 
     b = _Builder()
     attributes = {"POSITION": b.add(verts, FLOAT, "VEC3", ARRAY_BUFFER, min_max=True)}
@@ -115,9 +117,8 @@ def glb_bytes(vertices: np.ndarray, triangles: np.ndarray, result: Compact, fps:
         "meshes": [mesh],
     }
     if k:
-        names = [f"{TARGET_PREFIX}{i:02d}" for i in range(k)]
         primitive["targets"] = [
-            {"POSITION": b.add(np.ascontiguousarray(result.basis[i], dtype="<f4"), FLOAT, "VEC3", ARRAY_BUFFER,
+            {"POSITION": b.add(np.ascontiguousarray(shapes[i], dtype="<f4"), FLOAT, "VEC3", ARRAY_BUFFER,
                                min_max=True)}
             for i in range(k)
         ]
@@ -125,7 +126,7 @@ def glb_bytes(vertices: np.ndarray, triangles: np.ndarray, result: Compact, fps:
         mesh["extras"] = {"targetNames": names}
         times = (np.arange(n_frames, dtype=np.float64) / float(fps)).astype("<f4")
         t_in = b.add(times, FLOAT, "SCALAR", min_max=True)
-        w_out = b.add(np.ascontiguousarray(result.weights, dtype="<f4").reshape(-1), FLOAT, "SCALAR")
+        w_out = b.add(np.ascontiguousarray(weights, dtype="<f4").reshape(-1), FLOAT, "SCALAR")
         doc["animations"] = [{
             "name": f"{name}_speech",
             "samplers": [{"input": t_in, "output": w_out, "interpolation": "LINEAR"}],

@@ -22,8 +22,8 @@ Job file (JSON object; paths absolute):
                    motion controls (optional, default 0; motion.MotionControls): temporal smoothing
                    width in frames, shift in whole frames (negative = earlier), ease in/out frames
     output_format  "pc2" (default) or "compact": write "output" as an .npz of K basis shapes and
-                   weights (compact.save_npz: basis (K,V,3), weights (T,K) in [-1, 1], fps, k,
-                   max_error, rms_error, max_error_m; no pickle) instead of the PC2
+                   weights (compact.save_npz: basis (K,V,3), weights (T,K) in [0, 1], offset (V,3)
+                   (weight 1), fps, k, max_error, rms_error, max_error_m; no pickle) instead of the PC2
     compact_max_k, compact_max_error
                    the compact output's key cap (default 64) and max error in network metres (2e-4)
     cache_dir      operator cache directory or null (engine default)

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scantalk_addon.compact import Compact, compact, compact_animation, save_npz
+from scantalk_addon.compact import OFFSET_NAME, Compact, _rebase, compact, compact_animation, save_npz
 from scantalk_addon.errors import MotionError
 from scantalk_addon.meshio import load_mesh
 
@@ -23,8 +23,9 @@ def flame():
 
 
 def vertex_errors(result: Compact, disp: np.ndarray) -> np.ndarray:
-    """(T, V) distances, recomputed here from the stored float32 arrays."""
+    """(T, V) distances, recomputed here from the stored float32 arrays (offset + weights @ basis)."""
     rec = np.einsum("tk,kvc->tvc", result.weights.astype(np.float64), result.basis.astype(np.float64))
+    rec += result.offset.astype(np.float64)[None]
     return np.linalg.norm(rec - disp, axis=2)
 
 
@@ -46,12 +47,53 @@ def test_every_frame_meets_the_target_with_the_fewest_shapes(flame):
     assert compact(disp, max_error=1e-3, max_k=128).k < result.k
 
 
-def test_weights_lie_in_minus_one_to_one_and_each_key_peaks_at_plus_one(flame):
+def test_weights_lie_in_zero_to_one_with_the_constant_in_the_offset_shape(flame):
+    """Every weight in [0, 1] (Blender's default sliders, what its glTF importer and game engines
+    accept); each key peaks at exactly 1, a re-based one reaches exactly 0; the offset key carries
+    the constant, and the keys a writer makes reproduce the reconstruction."""
+    disp = flame[2]
     with pytest.warns(UserWarning):  # 32 shapes do not reach 0.5 mm on this output; the range holds anyway
-        result = compact(flame[2], max_error=5e-4, max_k=32)
+        result = compact(disp, max_error=5e-4, max_k=32)
     w = result.weights
-    assert np.abs(w).max() <= 1.0 + 1e-6
-    assert np.allclose(w.max(axis=0), 1.0, atol=1e-6)
+    assert w.min() >= 0.0 and w.max() <= 1.0 and np.all(w.max(axis=0) == 1.0)
+    rebased = w.min(axis=0) == 0.0
+    assert rebased.sum() >= result.k - 1, w.min(axis=0)  # SVD shapes swing both ways: nearly all are re-based
+    assert result.has_offset and result.offset.dtype == np.float32 and result.offset.shape == disp.shape[1:]
+    # the reported error is that of the arrays as written, offset included
+    assert result.max_error == pytest.approx(vertex_errors(result, disp).max(), rel=1e-4)
+    names, shapes, keyed = result.keys()
+    assert names == [f"ScanTalk_B{k:02d}" for k in range(result.k)] + [OFFSET_NAME]
+    assert shapes.shape == (result.k + 1, *disp.shape[1:]) and keyed.shape == (len(disp), result.k + 1)
+    assert np.array_equal(keyed[:, -1], np.ones(len(disp))) and np.array_equal(keyed[:, :-1], w)
+    assert np.array_equal(shapes[-1], result.offset) and np.array_equal(shapes[:-1], result.basis)
+    rec = np.einsum("tk,kvc->tvc", keyed.astype(np.float64), shapes.astype(np.float64))
+    assert np.abs(rec - result.reconstruct()).max() <= 1e-7
+
+
+def test_rebasing_keeps_the_reconstruction_to_float32_rounding():
+    """u @ shapes + offset == w @ b for signed weights w that peak at +1 (the form before the re-base)."""
+    rng = np.random.default_rng(5)
+    w = rng.uniform(-1.0, 1.0, size=(300, 6))
+    w /= w.max(axis=0)  # each column peaks at exactly +1; its minimum is below 0
+    w[:, 5] = np.abs(w[:, 5]) / np.abs(w[:, 5]).max()  # one column never below 0: kept as it is
+    b = rng.normal(scale=1e-2, size=(6, 900))
+    u, shapes, off = _rebase(w, b)
+    assert u.dtype == shapes.dtype == off.dtype == np.float32
+    assert u.min() == 0.0 and u.max() == 1.0 and np.all(u.min(axis=0)[:5] == 0.0) and np.all(u.max(axis=0) == 1.0)
+    assert np.array_equal(u[:, 5], w[:, 5].astype(np.float32)) and np.array_equal(shapes[5], b[5].astype(np.float32))
+    want = w @ b
+    got = u.astype(np.float64) @ shapes.astype(np.float64) + off.astype(np.float64)
+    assert np.abs(got - want).max() <= 8 * np.finfo(np.float32).eps * np.abs(want).max()
+
+
+def test_a_motion_whose_weights_never_go_negative_needs_no_offset_key():
+    rng = np.random.default_rng(7)
+    shape = rng.normal(scale=3e-3, size=(1, 400, 3)).astype(np.float32)
+    w = np.abs(np.sin(np.linspace(0.0, 9.0, 90)))[:, None].astype(np.float32)  # jaw opening: 0..1, never below
+    result = compact(np.einsum("tk,kvc->tvc", w, shape), max_error=1e-6)
+    assert result.k == 1 and not result.has_offset and not result.offset.any()
+    names, shapes, keyed = result.keys()
+    assert names == ["ScanTalk_B00"] and shapes.shape == (1, 400, 3) and keyed.shape == (90, 1)
 
 
 def test_the_cap_keeps_max_k_shapes_reports_the_error_and_warns(flame):
@@ -78,10 +120,11 @@ def test_still_vertices_stay_exactly_still_and_nothing_moving_needs_no_shape(fla
     disp = flame[2][:60].copy()
     disp[:, 1000:] = 0.0  # a region: only the first 1,000 vertices move
     result = compact(disp, max_error=3e-4, max_k=64)
-    assert not result.basis[:, 1000:].any()
+    assert not result.basis[:, 1000:].any() and not result.offset[1000:].any()
     assert vertex_errors(result, disp).max() <= 3e-4
     nothing = compact(np.zeros((7, 20, 3), np.float32))
     assert nothing.k == 0 and nothing.basis.shape == (0, 20, 3) and nothing.weights.shape == (7, 0)
+    assert not nothing.has_offset and nothing.keys()[0] == []
     assert nothing.max_error == 0.0
 
 
@@ -98,8 +141,9 @@ def test_npz_holds_plain_arrays(flame, tmp_path):
     result = compact(flame[2][:40], max_error=5e-4, max_k=64)
     path = save_npz(tmp_path / "c.npz", result, fps=30)
     with np.load(path, allow_pickle=False) as z:
-        assert set(z.files) == {"basis", "weights", "fps", "k", "max_error", "rms_error", "max_error_m"}
+        assert set(z.files) == {"basis", "weights", "offset", "fps", "k", "max_error", "rms_error", "max_error_m"}
         assert np.array_equal(z["basis"], result.basis) and np.array_equal(z["weights"], result.weights)
+        assert np.array_equal(z["offset"], result.offset)
         assert int(z["fps"]) == 30 and int(z["k"]) == result.k and float(z["max_error"]) == result.max_error
 
 

@@ -92,7 +92,11 @@ def test_positions_at_sampled_frames_are_the_engines_within_half_a_millimetre(gl
     weights = accessor(doc, blob, sampler["output"]).reshape(len(times), len(targets)).astype(np.float64)
     expected = np.load(ORACLE / "decimated_speech_a_expected.npy")
     assert len(times) == len(expected) and np.allclose(times, np.arange(len(expected)) / 25.0, atol=1e-6)
-    assert doc["meshes"][0]["extras"]["targetNames"][0] == "ScanTalk_B00"
+    names = doc["meshes"][0]["extras"]["targetNames"]
+    assert names == [f"ScanTalk_B{k:02d}" for k in range(len(targets) - 1)] + ["ScanTalk_Offset"], names
+    # every weight in [0, 1] (importers' default slider range, engines' blend-shape range); the offset's is 1
+    assert weights.min() >= 0.0 and weights.max() <= 1.0 and np.all(weights[:, -1] == 1.0)
+    assert doc["meshes"][0]["weights"] == [0.0] * len(targets)  # no animation playing: the rest mesh
     frames = [0, 1, 40, 77, len(expected) - 1]
     for i in frames:
         pos = base + np.tensordot(weights[i], targets, axes=1)

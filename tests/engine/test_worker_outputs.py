@@ -35,12 +35,12 @@ def test_compact_job_writes_the_npz_blender_reads_with_the_motion_applied(tmp_pa
     want = apply_motion(np.load(ORACLE / "decimated_speech_a_expected.npy") - rest[None],
                         MotionControls(smoothing=2, offset=-1, blend_frames=3))
     with np.load(out, allow_pickle=False) as z:
-        basis, weights, k = z["basis"], z["weights"], int(z["k"])
+        basis, weights, offset, k = z["basis"], z["weights"], z["offset"], int(z["k"])
         assert int(z["fps"]) == done.fps == 25 and float(z["max_error"]) == done.compact["max_error"]
     assert done.output == str(out) and done.frames == len(want) and done.vertices == len(rest)
     assert basis.shape == (k, len(rest), 3) and weights.shape == (len(want), k) and k == done.compact["k"]
-    assert np.abs(weights).max() <= 1.0 + 1e-6
-    rec = np.einsum("tk,kvc->tvc", weights, basis)
+    assert weights.min() >= 0.0 and weights.max() <= 1.0 and offset.shape == rest.shape  # Blender's 0..1 sliders
+    rec = np.einsum("tk,kvc->tvc", weights, basis) + offset[None]
     err = np.linalg.norm(rec - want, axis=2).max()
     assert err <= 2e-4 + 1e-5 and not done.compact["capped"]  # the engine's own error plus the oracle tolerance
     assert done.compact["target_m"] == pytest.approx(2e-4) and "compact" in done.timings
