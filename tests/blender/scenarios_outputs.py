@@ -75,16 +75,22 @@ def s_compact_keys(p: dict) -> dict:
     names = [kb.name for kb in key.key_blocks]
     assert names[:2] == ["Basis", "Smile"], names[:3]
     ours = names[2:]
-    assert ours == [f"ScanTalk_B{k:02d}" for k in range(K)], ours
+    # K basis keys, then the offset key that carries the constant part (its weight is 1 over the clip)
+    assert ours == [f"ScanTalk_B{k:02d}" for k in range(K)] + ["ScanTalk_Offset"], ours
     assert all(key.key_blocks[n].relative_key == key.reference_key for n in ours)
-    assert all((key.key_blocks[n].slider_min, key.key_blocks[n].slider_max) == (-1.0, 1.0) for n in ours)
+    # every weight lies in [0, 1]: Blender's default sliders, left as they are
+    assert all((key.key_blocks[n].slider_min, key.key_blocks[n].slider_max) == (0.0, 1.0) for n in ours)
     assert key.animation_data.action.name == artist_action, "the artist's action was replaced"
     fcs = _fcurve_objects(key)
     assert fcs['key_blocks["Smile"].value'] is not None
     linear = {kp.interpolation for n in ours for kp in fcs[f'key_blocks["{n}"].value'].keyframe_points}
     assert linear == {"LINEAR"}, linear
-    times = _keyframes(fcs[f'key_blocks["{ours[0]}"].value'])[:, 0]
-    np.testing.assert_allclose(times, 1 + np.arange(T), atol=1e-4)  # a keyframe at every output frame
+    keyed = {n: _keyframes(fcs[f'key_blocks["{n}"].value']) for n in ours}
+    for n in ours:  # a keyframe at every output frame
+        np.testing.assert_allclose(keyed[n][:, 0], 1 + np.arange(T), atol=1e-4)
+    values = np.stack([keyed[n][:, 1] for n in ours[:K]])
+    assert values.min() == 0.0 and values.max() == 1.0, (values.min(), values.max())
+    assert np.all(keyed["ScanTalk_Offset"][:, 1] == 1.0)
     assert [m.name for m in ob.modifiers] == ["ArtistSmooth"]
 
     # The evaluated mesh reproduces the engine's output at every output frame (all T of them).
@@ -92,11 +98,16 @@ def s_compact_keys(p: dict) -> dict:
     for m in range(T):
         worst = max(worst, float(np.abs(evaluated(ob, 1 + m).astype(np.float64) - oracle[m]).max()))
     half = float(np.abs(evaluated(ob, 1 + 40.5).astype(np.float64) - (oracle[40] + oracle[41]) / 2).max())
+    # outside the clip the mesh holds the first and the last frame, as for the other outputs (the curves,
+    # the offset's included, hold their end values)
+    before = float(np.abs(evaluated(ob, 0).astype(np.float64) - oracle[0]).max())
+    after = float(np.abs(evaluated(ob, T + 6).astype(np.float64) - oracle[-1]).max())
+    assert max(before, after) <= COMPACT_TOL_M + ORACLE_TOL_M, (before, after)
     assert worst <= COMPACT_TOL_M + ORACLE_TOL_M, worst
     assert half <= COMPACT_TOL_M + ORACLE_TOL_M, half  # between frames: the linear blend, as the other outputs
     assert abs(s.result_compact_max_error_m - s.result_compact_max_error) < 1e-12  # a head in metres, scale 1
     assert worst <= s.result_compact_max_error + ORACLE_TOL_M, (worst, s.result_compact_max_error)
-    info.update(k=K, worst_m=worst, half_m=half, reported_max_m=s.result_compact_max_error,
+    info.update(k=K, worst_m=worst, half_m=half, outside_m=max(before, after), reported_max_m=s.result_compact_max_error,
                 reported_rms_m=s.result_compact_rms_error, write_s=s.last_write_s)
     drawn = draw_panel()
     label = f"{K} keys, max error {s.result_compact_max_error_m * 1000:.3f} mm"
@@ -162,11 +173,9 @@ def _gltf_round_trip(p: dict, ob, oracle: np.ndarray) -> dict:
     ikey = imp.data.shape_keys
     k = ob.scantalk.result_compact_k
     assert ikey is not None and len(ikey.key_blocks) - 1 >= k, (ikey, k)
-    # Blender's importer leaves each key's slider at 0..1 (widened only to the mesh's default weight), so the
-    # animated weights below 0 would be clamped: open the sliders as ScanTalk's own keys have them.
-    clamped = sum(1 for kb in ikey.key_blocks[1:] if kb.slider_min > -1.0)
-    for kb in ikey.key_blocks[1:]:
-        kb.slider_min = -1.0
+    # Used as the importer leaves it: its sliders are 0..1, which clamp nothing since every weight is in [0, 1].
+    sliders = sorted({(kb.slider_min, kb.slider_max) for kb in ikey.key_blocks[1:]})
+    assert "ScanTalk_Offset" in ikey.key_blocks, [kb.name for kb in ikey.key_blocks]
 
     # Match the imported vertices to the original ones by rest position (world space).
     bpy.context.view_layer.update()
@@ -199,7 +208,7 @@ def _gltf_round_trip(p: dict, ob, oracle: np.ndarray) -> dict:
         bpy.data.actions.remove(imp_action)
     bpy.context.view_layer.update()
     activate(ob)
-    return {"rows": rows, "worst_m": worst, "export_s": t_export, "importer_clamped_keys": clamped, "split": len(imp_rest) - len(rest_w),
+    return {"rows": rows, "worst_m": worst, "export_s": t_export, "imported_sliders": sliders, "split": len(imp_rest) - len(rest_w),
             "options_missing": missing + imissing, "bytes": os.path.getsize(path)}
 
 

@@ -24,7 +24,8 @@ def test_compact_keys_motion_controls_and_gltf_round_trip(blender, params):
     print(f"\n[scantalk] compact: K={info['k']}, worst {info['worst_m'] * 1000:.3f} mm (reported "
           f"{info['reported_max_m'] * 1000:.3f} mm, RMS {info['reported_rms_m'] * 1000:.4f} mm), Blender write "
           f"{info['write_s']:.3f} s; glTF round trip worst {g['worst_m'] * 1000:.3f} mm, {g['bytes']} bytes, "
-          f"{g['split']} split vertices, options this line lacks: {g['options_missing']}")
+          f"{g['split']} split vertices, imported sliders {g['imported_sliders']}, "
+          f"options this line lacks: {g['options_missing']}")
 
 
 def test_long_clip_recommends_compact_or_mesh_cache(blender, params):
