@@ -14,6 +14,7 @@ and ``--version`` are instant.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -233,7 +234,7 @@ class _Progress:
 def _animate(args: argparse.Namespace) -> int:
     from .alignment import FIXED_MODES, space_warnings
     from .compact import check_settings, write_compact
-    from .formats import COMPACT_SUFFIXES, check_output_path, is_directory_output, write_output
+    from .formats import COMPACT_SUFFIXES, check_output_path, is_directory_output, stream_output, write_output
     from .meshio import load_mesh
     from .motion import MotionControls
     from .paths import find_checkpoint
@@ -270,42 +271,50 @@ def _animate(args: argparse.Namespace) -> int:
     if args.align in FIXED_MODES:
         for warning in space_warnings(head, args.align):
             _say(f"warning: {warning}")
-    anim = animate(
-        mesh.vertices,
-        mesh.triangles,
-        str(audio),
-        str(checkpoint),
-        style=args.style,
-        align=args.align,
-        progress=_Progress(),
-        use_cache=not args.no_cache,
-        region=region,
-        motion=motion,
-        proxy=args.proxy,
-    )
-    if anim.proxy_vertices is not None:
-        _say(f"proxy: the network ran on {anim.proxy_vertices} vertices; their motion was carried to all "
-             f"{len(mesh.vertices)} (--proxy off for the whole mesh)")
-    if anim.alignment is not None:
-        _say(_fit_summary(anim.alignment))
-    for warning in anim.warnings:
-        _say(f"warning: {_one_line(warning)}")
-    t1 = time.perf_counter()
-    if not is_directory_output(output) and Path(output).suffix.lower() in COMPACT_SUFFIXES:
-        import warnings
+    # .npy and .pc2 are written as the decoder goes (a 60-minute clip on FLAME is 6.5 GB of frames);
+    # leaving this block without commit() — an error, Ctrl-C, out of memory — removes the temporary file
+    stream = stream_output(output)
+    with stream if stream is not None else contextlib.nullcontext():
+        anim = animate(
+            mesh.vertices,
+            mesh.triangles,
+            str(audio),
+            str(checkpoint),
+            style=args.style,
+            align=args.align,
+            progress=_Progress(),
+            use_cache=not args.no_cache,
+            region=region,
+            motion=motion,
+            proxy=args.proxy,
+            sink=stream,
+        )
+        if anim.proxy_vertices is not None:
+            _say(f"proxy: the network ran on {anim.proxy_vertices} vertices; their motion was carried to all "
+                 f"{len(mesh.vertices)} (--proxy off for the whole mesh)")
+        if anim.alignment is not None:
+            _say(_fit_summary(anim.alignment))
+        for warning in anim.warnings:
+            _say(f"warning: {_one_line(warning)}")
+        t1 = time.perf_counter()
+        if not is_directory_output(output) and Path(output).suffix.lower() in COMPACT_SUFFIXES:
+            import warnings
 
-        with warnings.catch_warnings(record=True) as caught:  # the key-cap warning, as one `warning:` line
-            warnings.simplefilter("always", UserWarning)
-            written, result = write_compact(output, anim.frames, mesh.vertices, mesh.triangles, anim.fps,
-                                            max_error=max_error, max_k=max_keys, scale=anim.scale)
-        for w in caught:
-            _say(f"warning: {_one_line(str(w.message))}")
-        _say(f"compact: {result.k} keys{' + offset' if result.has_offset else ''}, max error {result.max_error_m * 1e3:.3f} mm "
-             f"(target {max_error * 1e3:g} mm), rms {result.rms_error * anim.scale * 1e3:.4f} mm")
-    else:
-        written = write_output(output, anim.frames, mesh.triangles)
-    t_write = time.perf_counter() - t1
-    n_frames = int(anim.frames.shape[0])
+            with warnings.catch_warnings(record=True) as caught:  # the key-cap warning, as one `warning:` line
+                warnings.simplefilter("always", UserWarning)
+                written, result = write_compact(output, anim.frames, mesh.vertices, mesh.triangles, anim.fps,
+                                                max_error=max_error, max_k=max_keys, scale=anim.scale)
+            for w in caught:
+                _say(f"warning: {_one_line(str(w.message))}")
+            _say(f"compact: {result.k} keys{' + offset' if result.has_offset else ''}, "
+                 f"max error {result.max_error_m * 1e3:.3f} mm "
+                 f"(target {max_error * 1e3:g} mm), rms {result.rms_error * anim.scale * 1e3:.4f} mm")
+        elif stream is not None:
+            written = stream.commit()
+        else:
+            written = write_output(output, anim.frames, mesh.triangles)
+        t_write = time.perf_counter() - t1
+    n_frames = anim.n_frames
     _say(f"wrote {n_frames} frames at {anim.fps} fps ({n_frames / anim.fps:.2f} s, style {args.style}) to {written}")
     if args.timings:
         t = anim.timings

@@ -248,21 +248,29 @@ def frames_per_chunk(n_vertices: int, width: int, n_frames: int, workers: int = 
 
 def decode_frames(decoder: FrameDecoder, latent: torch.Tensor,
                   on_chunk: Callable[[int, int], None] | None = None,
-                  chunk: int | None = None, pool: Executor | None = None, workers: int = 1) -> torch.Tensor:
+                  chunk: int | None = None, pool: Executor | None = None, workers: int = 1,
+                  sink: Callable[[int, torch.Tensor], None] | None = None) -> torch.Tensor | None:
     """(T, h) latents → (T, V, C_out) displacements, decoded chunk by chunk.
 
     With `pool` (of `workers` threads), chunks run concurrently (torch releases the GIL);
     `on_chunk` is called on the calling thread as chunks finish, and an exception it raises
-    (e.g. a cancel) stops the chunks not yet started.
+    (e.g. a cancel) stops the chunks not yet started. With `sink`, nothing is kept and None is
+    returned: each chunk goes to `sink(start, frames)` — frames (N, V, C_out) contiguous float32,
+    the values the returned array would hold at [start, start + N) — on the thread that decoded
+    it, as soon as it is done, so in any order and possibly from two threads at once; an
+    exception it raises stops the run as one from `on_chunk` does.
     """
     t = latent.shape[0]
     step = chunk or frames_per_chunk(decoder.n_vertices, decoder.width, t, workers if pool else 1)
-    out = torch.empty((t, decoder.n_vertices, decoder.net.config.c_out))
+    out = None if sink is not None else torch.empty((t, decoder.n_vertices, decoder.net.config.c_out))
 
     def run(start: int) -> int:
         with torch.inference_mode():
             part = decoder.decode(latent[start:start + step])  # (V, N, C_out)
-            out[start:start + part.shape[1]] = part.permute(1, 0, 2)
+            if out is None:
+                sink(start, part.permute(1, 0, 2).contiguous())
+            else:
+                out[start:start + part.shape[1]] = part.permute(1, 0, 2)
         return part.shape[1]
 
     starts = range(0, t, step)

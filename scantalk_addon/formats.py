@@ -39,6 +39,7 @@ PC2_HEADER = struct.Struct("<12siiffi")  # magic, version, points, start, rate, 
 #: What `write_output` accepts, for messages and help texts.
 SUPPORTED_OUTPUTS = ".npy, .pc2, .glb, .npz (compact), or a directory (one PLY per frame)"
 COMPACT_SUFFIXES = (".glb", ".npz")  # compact.write_compact writes these
+STREAMED_SUFFIXES = (".npy", ".pc2")  # FrameStream writes these frame by frame
 
 _FRAME_RE = re.compile(r"^frame_(\d+)\.ply$")
 
@@ -128,6 +129,110 @@ def write_pc2(path: str | os.PathLike[str], frames: np.ndarray, start: float = 0
         fh.write(arr.tobytes(order="C"))
 
     return _atomic_write(Path(path), write)
+
+
+class FrameStream:
+    """A .npy or .pc2 output written frame by frame, as a run produces them: the (T, V, 3) array is
+    never held. The bytes are those `write_output` writes for the whole array.
+
+    `begin(n_frames, n_vertices)` creates a temporary file next to the destination and writes the
+    header; `write(start, frames)` appends the next frames (in order); `commit()` checks that every
+    frame came, syncs and moves the file into place (`os.replace`). Leaving the `with` block without
+    `commit()` — an error, a cancel, an out-of-memory, Ctrl-C — removes the temporary file, so
+    nothing partial is left and an earlier file at the destination stays as it was.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self.suffix = self.path.suffix.lower()
+        if self.suffix not in STREAMED_SUFFIXES:
+            raise OutputError(f"{self.path}: only {' and '.join(STREAMED_SUFFIXES)} outputs are written as a stream")
+        self.n_frames = self.n_vertices = 0
+        self.written = 0
+        self._fh: BinaryIO | None = None
+        self._tmp: str | None = None
+
+    def begin(self, n_frames: int, n_vertices: int) -> None:
+        if self._fh is not None or n_frames < 1 or n_vertices < 1:
+            raise ValueError(f"begin() once, with n_frames, n_vertices >= 1 (got {n_frames}, {n_vertices})")
+        self.n_frames, self.n_vertices = int(n_frames), int(n_vertices)
+        parent = _check_parent(self.path)
+        if self.path.is_dir():
+            raise OutputError(f"cannot write output {self.path}: a folder of that name exists; choose another --output")
+        try:
+            fd, self._tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=parent)
+            self._fh = os.fdopen(fd, "wb")
+            if self.suffix == ".npy":
+                np.lib.format.write_array_header_1_0(  # np.save's header for this array (version 1.0 fits)
+                    self._fh, {"descr": np.lib.format.dtype_to_descr(np.dtype("<f4")), "fortran_order": False,
+                               "shape": (self.n_frames, self.n_vertices, 3)})
+            else:
+                self._fh.write(PC2_HEADER.pack(PC2_MAGIC, 1, self.n_vertices, 0.0, 1.0, self.n_frames))
+        except OSError as exc:
+            self.abort()
+            raise _output_error(self.path, exc) from exc
+
+    def write(self, start: int, frames: np.ndarray) -> None:
+        if self._fh is None:
+            raise ValueError("write() before begin() or after commit()/abort()")
+        arr = np.ascontiguousarray(frames, dtype="<f4")
+        if start != self.written or arr.ndim != 3 or arr.shape[1:] != (self.n_vertices, 3) \
+                or self.written + arr.shape[0] > self.n_frames:
+            raise ValueError(f"frames {start}.. of shape {arr.shape} do not follow the {self.written} written "
+                             f"of ({self.n_frames}, {self.n_vertices}, 3)")
+        try:
+            self._fh.write(memoryview(arr).cast("B"))
+        except OSError as exc:
+            self.abort()
+            raise _output_error(self.path, exc) from exc
+        self.written += arr.shape[0]
+
+    def commit(self) -> Path:
+        if self._fh is None or self._tmp is None:
+            raise ValueError("commit() before begin() or after commit()/abort()")
+        if self.written != self.n_frames:
+            self.abort()
+            raise ValueError(f"{self.written} of {self.n_frames} frames were written; nothing was kept")
+        try:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self._fh.close()
+            self._fh = None
+            os.replace(self._tmp, self.path)
+            self._tmp = None
+        except OSError as exc:
+            self.abort()
+            raise _output_error(self.path, exc) from exc
+        return self.path
+
+    def abort(self) -> None:
+        """Close and remove the temporary file (no-op once committed)."""
+        fh, self._fh = self._fh, None
+        tmp, self._tmp = self._tmp, None
+        if fh is not None:
+            try:
+                fh.close()
+            except OSError:
+                pass
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+
+    def __enter__(self) -> "FrameStream":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.abort()
+
+
+def stream_output(path: str | os.PathLike[str]) -> FrameStream | None:
+    """A `FrameStream` for `path` when its format is written frame by frame (.npy, .pc2); None for
+    the others (a folder of PLYs, the compact .glb/.npz), which need the whole array."""
+    if is_directory_output(path) or Path(path).suffix.lower() not in STREAMED_SUFFIXES:
+        return None
+    return FrameStream(path)
 
 
 def read_pc2(path: str | os.PathLike[str]) -> tuple[np.ndarray, float, float]:

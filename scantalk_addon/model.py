@@ -85,7 +85,10 @@ class ScanTalk:
     def displacements(self, vertices: torch.Tensor, latent: torch.Tensor, ops: SpectralOperators,
                       on_chunk: Callable[[int, int], None] | None = None,
                       chunk: int | None = None, pool: Executor | None = None,
-                      workers: int = 1) -> torch.Tensor:
-        """(V, 3) neutral positions, (T, h) latents → (T, V, 3) float32 displacements."""
+                      workers: int = 1,
+                      sink: Callable[[int, torch.Tensor], None] | None = None) -> torch.Tensor | None:
+        """(V, 3) neutral positions, (T, h) latents → (T, V, 3) float32 displacements; with `sink`,
+        None: the frames go to it chunk by chunk instead (diffusion_net.decode_frames)."""
         decoder = FrameDecoder(self.decoder, self.vertex_features(vertices, ops), ops)
-        return decode_frames(decoder, latent, on_chunk=on_chunk, chunk=chunk, pool=pool, workers=workers)
+        return decode_frames(decoder, latent, on_chunk=on_chunk, chunk=chunk, pool=pool, workers=workers,
+                             sink=sink)

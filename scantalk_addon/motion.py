@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import operator
 from dataclasses import dataclass, replace
+from typing import Callable
 
 import numpy as np
 
@@ -131,3 +132,94 @@ def apply_motion(displacements: np.ndarray, controls: MotionControls | None = No
     if controls.blend_frames:
         out *= blend_envelope(n, controls.blend_frames)[:, None, None]
     return out
+
+
+class MotionStream:
+    """`apply_motion` for a clip that arrives a run of frames at a time, in order: bounded memory.
+
+    `push(d)` hands over the next displacements (n, V, 3) float32 (frames [pushed, pushed + n));
+    `close()` follows the last. `emit(start, out)` receives the result in order, as runs of
+    output frames: exactly the values ``apply_motion(whole clip, controls)[start:start + len(out)]``
+    would hold, bit for bit. Smoothing is a per-frame weighted sum over the frames within its radius
+    (``int(4 sigma + 0.5)``, scipy's), so a run is computed once the frames a radius beyond it have
+    arrived, from a window that holds all of its neighbours (the clip's own ends are held as
+    `apply_motion` holds them); at most about two radii plus `min_run` frames are kept. The offset
+    is a shift of the frame index (the rest pose, zeros, shifted in), blending a per-frame factor.
+    """
+
+    def __init__(self, controls: MotionControls | None, n_frames: int, frame_shape: tuple[int, ...],
+                 emit: Callable[[int, np.ndarray], None], min_run: int = 64) -> None:
+        self.controls = controls if controls is not None else MotionControls()
+        self.n = int(n_frames)
+        self.frame_shape = tuple(frame_shape)
+        self.emit = emit
+        self.min_run = max(1, int(min_run))
+        c = self.controls
+        self._env = blend_envelope(self.n, c.blend_frames) if c.blend_frames else None
+        self._sigma = c.smoothing / _FWHM_PER_SIGMA if c.smoothing > 0.0 and self.n > 1 else None
+        # one frame beyond scipy's radius: a wider window changes nothing inside it
+        self._radius = int(4.0 * self._sigma + 0.5) + 1 if self._sigma is not None else 0
+        self._buf = np.empty((0,) + self.frame_shape, dtype=np.float32)  # frames [_buf_lo, _pushed)
+        self._buf_lo = 0
+        self._pushed = 0
+        self._smoothed = 0  # frames [0, _smoothed) of the smoothed clip are done
+        self._out = 0  # output frames [0, _out) emitted
+
+    def push(self, disp: np.ndarray) -> None:
+        d = np.asarray(disp)
+        if d.shape[1:] != self.frame_shape or self._pushed + d.shape[0] > self.n:
+            raise ValueError(f"expected frames of shape {self.frame_shape}, at most {self.n} in all; "
+                             f"got {d.shape} after {self._pushed}")
+        if self.controls.strength != 1.0:
+            d = d.astype(np.float32) * np.float32(self.controls.strength)
+        start = self._pushed
+        self._pushed += d.shape[0]
+        if self._sigma is None:
+            self._shifted(start, d)
+            return
+        self._buf = np.concatenate([self._buf, d.astype(np.float32, copy=False)])
+        self._smooth()
+
+    def close(self) -> None:
+        if self._pushed != self.n:
+            raise ValueError(f"the clip has {self.n} frames but {self._pushed} were pushed")
+        if self._sigma is not None:
+            self._smooth()
+        self._zeros_until(self.n)
+
+    def _smooth(self) -> None:
+        from scipy.ndimage import gaussian_filter1d
+
+        r = self._radius
+        limit = self.n if self._pushed == self.n else self._pushed - r
+        if limit <= self._smoothed or (limit < self.n and limit - self._smoothed < self.min_run):
+            return
+        lo = max(0, self._smoothed - r)
+        hi = min(self.n, limit + r)
+        window = self._buf[lo - self._buf_lo:hi - self._buf_lo]
+        out = gaussian_filter1d(window, self._sigma, axis=0, mode="nearest", truncate=4.0)
+        self._shifted(self._smoothed, out[self._smoothed - lo:limit - lo].astype(np.float32, copy=False))
+        self._smoothed = limit
+        keep = max(0, limit - r)
+        self._buf = self._buf[keep - self._buf_lo:].copy()
+        self._buf_lo = keep
+
+    def _shifted(self, start: int, run: np.ndarray) -> None:
+        """Frames [start, start + len(run)) of the smoothed clip → output frames shifted by the offset."""
+        k = self.controls.offset
+        a, b = max(start + k, 0), min(start + len(run) + k, self.n)
+        if b <= a:
+            return
+        self._zeros_until(a)
+        self._send(a, run[a - k - start:b - k - start])
+
+    def _zeros_until(self, t: int) -> None:
+        while self._out < t:
+            self._send(self._out, np.zeros((min(t - self._out, self.min_run),) + self.frame_shape, np.float32))
+
+    def _send(self, start: int, run: np.ndarray) -> None:
+        assert start == self._out, (start, self._out)
+        if self._env is not None:
+            run = run * self._env[start:start + len(run), None, None]
+        self._out += len(run)
+        self.emit(start, run)

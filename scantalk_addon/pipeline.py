@@ -9,12 +9,13 @@ stays exactly where it was), scales the displacements, and maps the result back.
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
 import scipy.sparse
@@ -26,7 +27,7 @@ from .diffusion_net import SpectralOperators
 from .errors import AudioError, CancelledError
 from .meshio import validate_mesh
 from .model import ScanTalk
-from .motion import MotionControls, apply_motion
+from .motion import MotionControls, MotionStream, apply_motion
 from .opcache import load_or_compute
 from .proxy import Proxy, proxy_size, small_pages
 from .proxy import load_or_build as load_or_build_proxy
@@ -36,8 +37,20 @@ from .styles import canonical_style, style_fps
 ProgressFn = Callable[[str, float], None]
 CancelFn = Callable[[], bool]
 
+
+class FrameSink(Protocol):
+    """Where `animate(..., sink=)` puts the frames instead of returning them (formats.FrameStream)."""
+
+    def begin(self, n_frames: int, n_vertices: int) -> None: ...
+
+    def write(self, start: int, frames: np.ndarray) -> None: ...
+
+
 K_EIG = 128
 MIN_SAMPLES = 400  # HuBERT's conv stack needs 25 ms for a single 50 Hz feature
+
+#: Bytes of output frames handed to a sink at once (a 1.28M-vertex mesh: 4 frames).
+SINK_RUN_BYTES = 64 << 20
 
 # Share of the job each stage reports, so a progress bar moves evenly.
 _STAGE_SPAN = {"audio": (0.0, 0.02), "load": (0.02, 0.12), "operators": (0.12, 0.25), "network": (0.25, 1.0)}
@@ -47,7 +60,7 @@ _STAGE_SPAN = {"audio": (0.0, 0.02), "load": (0.02, 0.12), "operators": (0.12, 0
 class Animation:
     """Result of one run: absolute positions per frame, in the caller's vertex order and space."""
 
-    frames: np.ndarray  # (T, V, 3) float32
+    frames: np.ndarray | None  # (T, V, 3) float32; None when they went to a sink (animate's `sink=`)
     fps: int
     timings: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
@@ -55,6 +68,8 @@ class Animation:
     lip_line: np.ndarray | None = None  # closed mouth: indices of the lip-line vertices (caller's order)
     proxy_vertices: int | None = None  # the network ran on a proxy of this many vertices (proxy.py)
     scale: float = 1.0  # network metres per caller unit (the alignment's scale): caller error * scale = metres
+    n_frames: int = 0  # T, whether the frames are held or went to a sink
+    n_vertices: int = 0  # V
 
 
 @contextlib.contextmanager
@@ -113,7 +128,8 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
             should_cancel: CancelFn | None = None, use_cache: bool = True,
             cache_dir: str | Path | None = None, threads: int | None = None,
             region: np.ndarray | None = None, strength: float = 1.0,
-            proxy: str | int | None = "auto", motion: MotionControls | None = None) -> Animation:
+            proxy: str | int | None = "auto", motion: MotionControls | None = None,
+            sink: FrameSink | None = None) -> Animation:
     """Animate a mesh from speech.
 
     vertices (V, 3) and triangles (F, 3) in the caller's space (`align` says which); returns
@@ -126,6 +142,13 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     carried to every vertex. `motion` (motion.MotionControls: strength, smoothing, offset,
     blend_frames) is applied to the displacements in the network's space; its strength replaces
     `strength=` (give one of them).
+
+    `sink` (e.g. formats.FrameStream): the frames are not returned (`Animation.frames` is None)
+    but handed over as the decoder produces them — `sink.begin(T, V)`, then `sink.write(start,
+    frames)` in order, runs of ≤ SINK_RUN_BYTES — so that memory does not grow with the clip. The
+    values are bit for bit those of the returned array; smoothing, offset and blending included
+    (motion.MotionStream). An exception (cancel, out of memory) stops it midway: the caller
+    discards what the sink got.
     """
     report = _Reporter(progress, should_cancel)
     timings: dict[str, float] = {}
@@ -186,6 +209,7 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
         # HuBERT runs on a pool thread while this thread computes the mesh operators.
         t0 = time.perf_counter()
         latent_future = pool.submit(model.audio_latent, torch.from_numpy(wave), fps)
+        del wave  # the task holds it until HuBERT is done (60 min: 230 MB no longer held while decoding)
         px = None
         if n_proxy is not None:  # operators and network on the proxy; its motion is carried back below
             px, _ = load_or_build_proxy(sub_vertices, sub_triangles, n_proxy, cache_dir=cache_dir,
@@ -203,64 +227,153 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
         def on_chunk(done: int, total: int) -> None:
             report.stage("network", 0.1 + 0.9 * done / total)
 
-        disp = model.displacements(torch.from_numpy(sub_vertices), latent, ops, on_chunk=on_chunk,
-                                   pool=pool, workers=workers).numpy()  # (T, V', 3)
+        if sink is None:
+            disp = model.displacements(torch.from_numpy(sub_vertices), latent, ops, on_chunk=on_chunk,
+                                       pool=pool, workers=workers).numpy()  # (T, V', 3)
+        else:
+            n_frames = int(latent.shape[0])
+            sink.begin(n_frames, len(vertices))
+            finish = (_direct_finish(vertices, sub_vertices, sub, transform) if px is None
+                      else _ProxyCarry(px, vertices, sub.moving, transform, strength, weights))
+            stream = _Streamer(sink, finish, n_frames, sub_vertices.shape, motion.timing_only(),
+                               None if px is not None else _scale(strength, weights, moving), len(vertices))
+            model.displacements(torch.from_numpy(sub_vertices), latent, ops, on_chunk=on_chunk,
+                                pool=pool, workers=workers, sink=stream)
+            stream.close()
     # HuBERT overlapped the operators: "network" is the time the network added beyond them, so
     # operators + network is the wall time of the two stages together.
     timings["network"] = time.perf_counter() - t0 - timings["operators"]
+    info = dict(timings=timings, warnings=warnings, alignment=fit, lip_line=lip_line, scale=float(transform.scale),
+                proxy_vertices=None if px is None else len(px.vertices), n_vertices=len(vertices))
+    if sink is not None:  # (with a proxy, "network" includes carrying the motion to every vertex)
+        return Animation(frames=None, fps=fps, n_frames=n_frames, **info)
     if px is not None:
         t0 = time.perf_counter()
         # smoothing, offset and blending act on each vertex's track linearly, so on the proxy's as well
         disp = apply_motion(disp, motion.timing_only())
         frames = _through_proxy(px, disp, vertices, sub.moving, transform, strength, weights, workers)
         timings["transfer"] = time.perf_counter() - t0
-        return Animation(frames=frames, fps=fps, timings=timings, warnings=warnings, alignment=fit,
-                         lip_line=lip_line, proxy_vertices=len(px.vertices), scale=float(transform.scale))
+        return Animation(frames=frames, fps=fps, n_frames=len(frames), **info)
 
-    scale = np.float32(strength) if weights is None else (strength * weights[moving]).astype(np.float32)[:, None]
-    if weights is not None or strength != 1.0:  # x * 1 is exact; skip the pass in the common case
+    scale = _scale(strength, weights, moving)
+    if scale is not None:
         disp *= scale
     moved = apply_motion(disp, motion.timing_only())  # the defaults return disp itself
-    moved += sub_vertices[None]
-    if not transform.is_identity:
-        moved = transform.from_network(moved).astype(np.float32)
-    if sub.everything:
-        frames = moved
-    else:  # the still vertices keep the caller's own coordinates, not a round trip through the network's space
-        frames = np.broadcast_to(vertices.astype(np.float32), (disp.shape[0],) + vertices.shape).copy()
-        frames[:, moving] = moved
-    return Animation(frames=np.ascontiguousarray(frames, dtype=np.float32), fps=fps,
-                     timings=timings, warnings=warnings, alignment=fit, lip_line=lip_line,
-                     scale=float(transform.scale))
+    frames = _direct_finish(vertices, sub_vertices, sub, transform)(moved)
+    return Animation(frames=np.ascontiguousarray(frames, dtype=np.float32), fps=fps, n_frames=len(frames), **info)
+
+
+def _scale(strength: float, weights: np.ndarray | None, moving: np.ndarray) -> np.float32 | np.ndarray | None:
+    """What the sub-mesh's displacements are multiplied by; None for 1 (x * 1 is exact: the pass is skipped)."""
+    if weights is None and strength == 1.0:
+        return None
+    return np.float32(strength) if weights is None else (strength * weights[moving]).astype(np.float32)[:, None]
+
+
+def _direct_finish(vertices: np.ndarray, sub_vertices: np.ndarray, sub, transform: Similarity
+                   ) -> Callable[[np.ndarray], np.ndarray]:
+    """Displacements (N, V', 3) of the sub-mesh in the network's space (modified) → (N, V, 3) positions
+    in the caller's space, frame by frame."""
+    def finish(moved: np.ndarray) -> np.ndarray:
+        moved += sub_vertices[None]
+        if not transform.is_identity:
+            moved = transform.from_network(moved).astype(np.float32)
+        if sub.everything:
+            return moved
+        # the still vertices keep the caller's own coordinates, not a round trip through the network's space
+        frames = np.broadcast_to(vertices.astype(np.float32), (moved.shape[0],) + vertices.shape).copy()
+        frames[:, sub.moving] = moved
+        return frames
+
+    return finish
+
+
+class _Streamer:
+    """The decoder's chunks (any order, any thread) → scaled, in order → motion controls → positions → sink.
+
+    Chunks are put in order under a lock (two decoder threads finish out of order by a chunk or so);
+    only the chunks that arrived ahead of their turn, and MotionStream's window, are held.
+    """
+
+    def __init__(self, sink: FrameSink, finish: Callable[[np.ndarray], np.ndarray], n_frames: int,
+                 frame_shape: tuple[int, ...], controls: MotionControls, scale, n_vertices: int) -> None:
+        self.sink = sink
+        self.finish = finish
+        self.scale = scale
+        self.run = max(1, SINK_RUN_BYTES // (12 * max(1, n_vertices)))
+        self.motion = MotionStream(controls, n_frames, frame_shape, self._emit, min_run=min(64, self.run))
+        self.lock = threading.Lock()
+        self.pending: dict[int, np.ndarray] = {}
+        self.next = 0
+
+    def __call__(self, start: int, part: torch.Tensor) -> None:
+        disp = part.numpy()
+        if self.scale is not None:
+            disp *= self.scale
+        with self.lock:
+            self.pending[start] = disp
+            while self.next in self.pending:
+                chunk = self.pending.pop(self.next)
+                self.next += len(chunk)
+                self.motion.push(chunk)
+
+    def _emit(self, start: int, disp: np.ndarray) -> None:
+        for a in range(0, len(disp), self.run):
+            self.sink.write(start + a, self.finish(disp[a:a + self.run]))
+
+    def close(self) -> None:
+        self.motion.close()
+
+
+class _ProxyCarry:
+    """The proxy's displacements (N, P, 3) in the network's space → (N, V, 3) positions in the caller's
+    space, frame by frame: each vertex plus the proxy's motion carried to it (the transfer matrix
+    scaled by strength and region weights). A similarity maps a displacement by its linear part
+    alone. Still vertices (outside the sub-mesh, far from the proxy) keep the caller's own
+    coordinates exactly."""
+
+    def __init__(self, px: Proxy, vertices: np.ndarray, moving: np.ndarray, transform: Similarity,
+                 strength: float, weights: np.ndarray | None) -> None:
+        scale = np.full(len(px.transfer.indptr) - 1, strength) if weights is None else strength * weights[moving]
+        transfer = (scipy.sparse.diags(scale) @ px.transfer).tocsr()
+        if not moving.all():  # rows of the sub-mesh → rows of the whole mesh; the others stay empty
+            embed = scipy.sparse.csr_matrix((np.ones(int(moving.sum())), (np.flatnonzero(moving),
+                                             np.arange(int(moving.sum())))), shape=(len(moving), int(moving.sum())))
+            transfer = (embed @ transfer).tocsr()
+        self.transfer = transfer.astype(np.float32)
+        self.rest = vertices.astype(np.float32)
+        self.transform = transform
+
+    def linear(self, disp: np.ndarray) -> np.ndarray:
+        """Displacements in the network's space → in the caller's (the identity: `disp` itself)."""
+        if self.transform.is_identity:
+            return disp
+        t = self.transform
+        return (t.from_network(disp) - t.from_network(np.zeros((1, 3)))).astype(np.float32)
+
+    def fill(self, disp: np.ndarray, frames: np.ndarray, lo: int, hi: int) -> None:
+        """frames[t] = rest + carried disp[t] for t in [lo, hi); `disp` from `linear`."""
+        for t in range(lo, hi):
+            np.add(self.rest, self.transfer @ disp[t], out=frames[t])
+
+    def __call__(self, disp: np.ndarray) -> np.ndarray:
+        disp = self.linear(disp)
+        frames = np.empty((disp.shape[0],) + self.rest.shape, dtype=np.float32)
+        self.fill(disp, frames, 0, len(disp))
+        return frames
 
 
 def _through_proxy(px: Proxy, disp: np.ndarray, vertices: np.ndarray, moving: np.ndarray, transform: Similarity,
                    strength: float, weights: np.ndarray | None, workers: int) -> np.ndarray:
-    """(T, V, 3) float32 positions in the caller's space: each vertex plus the proxy's motion carried to it.
-
-    disp (T, P, 3) float32 is the proxy's displacement in the network's space; a similarity maps a
-    displacement by its linear part alone. Still vertices (outside the sub-mesh, far from the proxy)
-    keep the caller's own coordinates exactly. Frames are filled in place, a chunk per thread, in
-    ordinary pages (proxy.small_pages: 1.28M vertices × 149 frames is 2.3 GB touched once).
+    """(T, V, 3) float32 positions in the caller's space from the proxy's displacements (T, P, 3)
+    (`_ProxyCarry`). Frames are filled in place, a chunk per thread, in ordinary pages
+    (proxy.small_pages: 1.28M vertices × 149 frames is 2.3 GB touched once).
     """
-    if not transform.is_identity:
-        disp = (transform.from_network(disp) - transform.from_network(np.zeros((1, 3)))).astype(np.float32)
-    scale = np.full(len(px.transfer.indptr) - 1, strength) if weights is None else strength * weights[moving]
-    transfer = (scipy.sparse.diags(scale) @ px.transfer).tocsr()
-    if not moving.all():  # rows of the sub-mesh → rows of the whole mesh; the others stay empty
-        embed = scipy.sparse.csr_matrix((np.ones(int(moving.sum())), (np.flatnonzero(moving),
-                                         np.arange(int(moving.sum())))), shape=(len(moving), int(moving.sum())))
-        transfer = (embed @ transfer).tocsr()
-    transfer = transfer.astype(np.float32)
-    rest = vertices.astype(np.float32)
-
-    def fill(lo: int, hi: int) -> None:
-        for t in range(lo, hi):
-            np.add(rest, transfer @ disp[t], out=frames[t])
-
+    carry = _ProxyCarry(px, vertices, moving, transform, strength, weights)
+    disp = carry.linear(disp)
     bounds = np.linspace(0, disp.shape[0], max(1, min(workers, disp.shape[0])) + 1).astype(int)
     with small_pages(), ThreadPoolExecutor(max_workers=len(bounds) - 1) as pool:
-        frames = np.empty((disp.shape[0],) + rest.shape, dtype=np.float32)  # the only (T, V, 3) array
-        for f in [pool.submit(fill, lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]:
+        frames = np.empty((disp.shape[0],) + carry.rest.shape, dtype=np.float32)  # the only (T, V, 3) array
+        for f in [pool.submit(carry.fill, disp, frames, lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]:
             f.result()
     return frames
