@@ -256,7 +256,9 @@ def six_minutes(speech, tmp_path_factory) -> Path:
 
 
 def test_cli_out_of_memory_is_one_error_line_exit_2_and_nothing_written(oracle_dir, six_minutes, tmp_path) -> None:
-    out = tmp_path / "out" / "anim.npy"
+    # The compact output needs the whole (T, V, 3) array, so the allocation fails for real here; a .npy
+    # or .pc2 is streamed and would not run out (its stops midway are in test_streaming.py).
+    out = tmp_path / "out" / "anim.npz"
     out.parent.mkdir()
     args = ["animate", "--mesh", str(oracle_dir / "FLAME_sample.ply"), "--audio", str(six_minutes),
             "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "-o", str(out), "--no-cache"]
