@@ -23,6 +23,7 @@ import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -168,25 +169,144 @@ def to_model_input(data: np.ndarray, rate: int) -> np.ndarray:
     Mono is the mean over channels; resampling uses the gcd-reduced ratio 16000/rate (skipped at
     16 kHz). Silence comes out as all zeros (the epsilon keeps the division finite).
     """
-    x = np.asarray(data, dtype=np.float64)
-    if x.ndim == 2:
-        x = x.mean(axis=1) if x.shape[1] > 1 else x[:, 0]
-    elif x.ndim != 1:
+    x = np.asarray(data)
+    if x.ndim == 1:
+        x = x[:, None]
+    elif x.ndim != 2:
         raise ValueError(f"expected samples of shape (N,) or (N, C), got {x.shape}")
     if x.shape[0] == 0:
         raise AudioError("the audio contains no samples; record or export the speech again")
     rate = int(rate)
     if rate <= 0:
         raise AudioError(f"invalid sample rate {rate} Hz; re-export the audio as a 16 kHz WAV")
-    if rate != MODEL_RATE:
-        g = math.gcd(MODEL_RATE, rate)
-        import scipy.signal  # ~0.9 s to import: only when the clip is not at 16 kHz already
+    return _model_input(lambda a, b: np.asarray(x[a:b], dtype=np.float64), x.shape[0], rate)
 
-        x = scipy.signal.resample_poly(x, MODEL_RATE // g, rate // g)
-    mean = x.mean()
-    var = x.var()  # population variance (ddof=0), as the reference
-    out = (x - mean) / np.sqrt(var + _NORM_EPS)
-    return out.astype(np.float32)
+
+#: Input frames mixed to mono and resampled at a time (≈ 22 s at 48 kHz): a long file never
+#: exists as float64 (N, C) samples, only its 16 kHz mono float64 copy (60 min: 460 MB).
+READ_BLOCK = 1 << 20
+
+
+def _model_input(block: Callable[[int, int], np.ndarray], n_in: int, rate: int, label: str = "the audio",
+                 step: int | None = None) -> np.ndarray:
+    """`to_model_input` a block at a time: `block(a, b)` gives input frames [a, b) as float64 (n, C).
+
+    The result is bit for bit the one-piece computation's (mean over channels, then
+    `scipy.signal.resample_poly`, then the normalisation): the mono mix is per frame, and each
+    16 kHz output sample is the same polyphase sum over the same input samples whichever block
+    computes it — `resample_poly`'s own filter and `upfirdn` on an input slice that starts at a
+    multiple of the decimation factor (so its phase is the whole clip's) and holds every sample the
+    block's outputs see. The mean and variance are taken over the whole 16 kHz clip, as before.
+    """
+    step = max(1, int(step or READ_BLOCK))
+
+    def mono(a: int, b: int) -> np.ndarray:
+        x = block(a, b)
+        if not np.isfinite(x).all():
+            raise AudioError(f"{label} contains NaN or infinite samples (a corrupt float WAV); "
+                             "re-export it, e.g. as 16-bit PCM")
+        return x.mean(axis=1) if x.shape[1] > 1 else x[:, 0]
+
+    if rate == MODEL_RATE:
+        y = np.empty(n_in)
+        for a in range(0, n_in, step):
+            y[a:a + step] = mono(a, min(n_in, a + step))
+    else:
+        y = _resample_blocks(mono, n_in, rate, step)
+    mean = y.mean()
+    var = y.var()  # population variance (ddof=0), as the reference
+    np.subtract(y, mean, out=y)  # in place: (x - mean) / sqrt(var + eps), without two more copies
+    np.divide(y, np.sqrt(var + _NORM_EPS), out=y)
+    return y.astype(np.float32)
+
+
+def _resample_blocks(mono: Callable[[int, int], np.ndarray], n_in: int, rate: int, step: int) -> np.ndarray:
+    """`scipy.signal.resample_poly(x, 16000 / g, rate / g)` of the mono signal, computed in blocks."""
+    import scipy.signal  # ~0.9 s to import: only when the clip is not at 16 kHz already
+
+    g = math.gcd(MODEL_RATE, rate)
+    up, down = MODEL_RATE // g, rate // g
+    n_out = n_in * up // down + bool(n_in * up % down)
+    # resample_poly's filter, built as it builds it (default window ('kaiser', 5.0), float64 input)
+    max_rate = max(up, down)
+    half_len = 10 * max_rate
+    h = np.asarray(scipy.signal.firwin(2 * half_len + 1, 1.0 / max_rate, window=("kaiser", 5.0)), dtype=np.float64)
+    h *= up
+    n_pre_pad = down - half_len % down
+    n_post_pad = 0
+    n_pre_remove = (half_len + n_pre_pad) // down
+    while _upfirdn_len(len(h) + n_pre_pad + n_post_pad, n_in, up, down) < n_out + n_pre_remove:
+        n_post_pad += 1
+    h = np.concatenate((np.zeros(n_pre_pad), h, np.zeros(n_post_pad)))
+    y = np.empty(n_out)
+    out_step = max(1, step * up // down)
+    for o0 in range(0, n_out, out_step):
+        o1 = min(n_out, o0 + out_step)
+        m0, m1 = o0 + n_pre_remove, o1 + n_pre_remove  # indices into upfirdn's full output
+        lo = -(-(m0 * down - (len(h) - 1)) // up)  # first input sample output m0 sees
+        a = max(0, lo // down * down)  # a multiple of `down`: the slice's phase is the clip's
+        b = min(n_in, (m1 - 1) * down // up + 1)  # one past the last input sample output m1 - 1 sees
+        part = scipy.signal.upfirdn(h, mono(a, b), up, down)
+        base = a * up // down
+        y[o0:o1] = part[m0 - base:m1 - base]
+    return y
+
+
+def _upfirdn_len(len_h: int, in_len: int, up: int, down: int) -> int:
+    """Length of upfirdn's output (scipy.signal's formula)."""
+    in_len_copy = in_len + (len_h + (-len_h % up)) // up - 1
+    nt = in_len_copy * up
+    return nt // down + bool(nt % down)
+
+
+@dataclass(frozen=True)
+class _WavBlocks:
+    """A WAV file's sample data read a block of frames at a time (float64, ints scaled as `read_wav`).
+
+    scipy parses the header (mmap=True: every chunk layout, WAVE_FORMAT_EXTENSIBLE, RIFX) and says
+    where the samples are; the blocks are then read with an ordinary file handle, so that neither the
+    file nor a float64 copy of it is ever in memory whole.
+    """
+
+    path: Path
+    rate: int
+    dtype: np.dtype
+    offset: int
+    frames: int
+    channels: int
+
+    @classmethod
+    def open(cls, p: Path) -> "_WavBlocks | None":
+        """None when the file is not a WAV that scipy can map (the caller reads it whole, with its errors)."""
+        head = _read_head(p)
+        if not is_wav_header(head):
+            return None
+        import scipy.io.wavfile
+
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", scipy.io.wavfile.WavFileWarning)
+                rate, mapped = scipy.io.wavfile.read(p, mmap=True)
+            layout = (int(rate), mapped.dtype, int(mapped.offset), mapped.shape)
+            mm = getattr(mapped, "_mmap", None)
+            del mapped
+            if mm is not None:
+                mm.close()
+        except Exception:  # noqa: BLE001 - read_wav reads it again and words the error
+            return None
+        rate, dtype, offset, shape = layout
+        frames, channels = (shape[0], 1) if len(shape) == 1 else shape
+        if rate <= 0 or frames == 0 or channels == 0 or dtype.kind not in "iuf":
+            return None  # read_wav's errors
+        return cls(p, rate, dtype, offset, int(frames), int(channels))
+
+    def block(self, a: int, b: int) -> np.ndarray:
+        with open(self.path, "rb") as fh:
+            fh.seek(self.offset + a * self.channels * self.dtype.itemsize)
+            raw = np.fromfile(fh, dtype=self.dtype, count=(b - a) * self.channels)
+        if raw.size != (b - a) * self.channels:
+            raise AudioError(f"cannot read audio file {self.path}: it ended early; re-export it")
+        return _to_float64(raw.reshape(b - a, self.channels))
 
 
 def _read_head(p: Path) -> bytes:
@@ -276,6 +396,9 @@ def load_audio(source: str | os.PathLike[str] | Waveform) -> np.ndarray:
     """
     if isinstance(source, Waveform):
         rate, data = _checked("the decoded audio", int(source.rate), source.samples)
-    else:
+        return to_model_input(data, rate)
+    wav = _WavBlocks.open(Path(source))
+    if wav is None:  # FLAC, OGG, MP3, or a WAV scipy cannot map (24-bit, a cut-short data chunk): read whole
         rate, data = read_audio(source)
-    return to_model_input(data, rate)
+        return to_model_input(data, rate)
+    return _model_input(wav.block, wav.frames, wav.rate, str(wav.path))

@@ -253,3 +253,78 @@ def test_cli_writes_npy_and_pc2_through_the_stream(flame_small, clip, oracle_dir
     assert npy.shape[1:] == (2533, 3) and len(npy) > 1
     np.testing.assert_array_equal(_bits(pc2), _bits(npy))
     assert sorted(p.name for p in Path(tmp_path).iterdir()) == ["a.npy", "a.pc2", "cache"]
+
+
+# ----------------------------------------------------------------------------- audio read in blocks
+
+
+def _reference_model_input(path) -> np.ndarray:
+    """The one-piece computation: whole file → float64 → mono mean → resample_poly → normalise."""
+    from scipy.io import wavfile
+    from scipy.signal import resample_poly
+
+    rate, data = wavfile.read(path)
+    x = data.astype(np.float64)
+    if data.dtype == np.uint8:
+        x = (x - 128.0) / 128.0
+    elif data.dtype.kind == "i":
+        x /= float(1 << (data.dtype.itemsize * 8 - 1))
+    x = x.mean(axis=1) if x.ndim == 2 else x
+    if rate != 16000:
+        g = np.gcd(16000, rate)
+        x = resample_poly(x, 16000 // g, rate // g)
+    return ((x - x.mean()) / np.sqrt(x.var() + 1e-7)).astype(np.float32)
+
+
+@pytest.mark.parametrize("rate, channels, dtype", [
+    (22050, 1, "int16"), (44100, 2, "int16"), (48000, 2, "float32"), (8000, 1, "uint8"), (16000, 3, "int32"),
+])
+def test_wav_read_and_resampled_in_blocks_equals_the_one_piece_computation(tmp_path, monkeypatch, oracle_dir,
+                                                                           rate, channels, dtype):
+    from scipy.io import wavfile
+
+    from scantalk_addon import audio
+
+    _, speech = wavfile.read(oracle_dir / "speech_a_16k.wav")
+    n = int(rate * 2.3) + 7
+    x = np.resize(speech, n * channels).reshape(n, channels) / 32768.0 * np.linspace(1.0, 0.6, channels)
+    data = {"int16": lambda: (x * 32767).astype(np.int16), "int32": lambda: (x * (2**31 - 1)).astype(np.int32),
+            "float32": lambda: x.astype(np.float32), "uint8": lambda: (x * 127 + 128).astype(np.uint8)}[dtype]()
+    path = tmp_path / "clip.wav"
+    wavfile.write(path, rate, data if channels > 1 else data[:, 0])
+    want = _reference_model_input(path)
+    blocks: list[int] = []
+    real = audio._WavBlocks.block
+    monkeypatch.setattr(audio._WavBlocks, "block", lambda self, a, b: blocks.append(b - a) or real(self, a, b))
+    for step in (1000, 1 << 20):
+        monkeypatch.setattr(audio, "READ_BLOCK", step)
+        blocks.clear()
+        got = audio.load_audio(path)
+        np.testing.assert_array_equal(_bits(got), _bits(want))
+        assert (len(blocks) > n // 1000) if step == 1000 else (len(blocks) == 1)
+
+
+def test_a_long_wav_is_never_in_memory_as_float64_samples(tmp_path, monkeypatch):
+    """40 s of 48 kHz stereo: the whole-file path held the (N, 2) float64 samples (30.7 MB) and more; the
+    blocks hold the 16 kHz mono float64 result (5.1 MB), one temporary of its size, and a block."""
+    import tracemalloc
+
+    from scipy.io import wavfile
+
+    from scantalk_addon import audio
+
+    n = 48000 * 40
+    t = np.arange(n) / 48000
+    stereo = np.stack([np.sin(2 * np.pi * 220 * t), np.sin(2 * np.pi * 330 * t)], axis=1) * 12000
+    wavfile.write(tmp_path / "long.wav", 48000, stereo.astype(np.int16))
+    del t, stereo
+    monkeypatch.setattr(audio, "READ_BLOCK", 1 << 16)
+    tracemalloc.start()
+    try:
+        wave = audio.load_audio(tmp_path / "long.wav")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    out64 = wave.shape[0] * 8
+    assert wave.shape == (16000 * 40,)
+    assert peak < 2.5 * out64 + 6 * (1 << 16) * 2 * 8, f"peak {peak / 2**20:.1f} MB"
