@@ -11,8 +11,8 @@ Each case runs in a fresh child process, timed from outside (wall clock) with it
   motion (RMS over vertices of x[t+1] - x[t]) is compared inside the windows' cross-fades and
   elsewhere — the "no visible seam" figure;
 - `--stage audio`: only the audio path (read the WAV, HuBERT, audio embedding, BiLSTM →
-  per-frame latents), the part whose memory the windows bound; the decoder's output array,
-  (frames, vertices, 3) float32, is the one thing that still grows with the clip.
+  per-frame latents), the part whose memory the windows bound. The CLI streams the decoder's
+  frames into the .npy (formats.FrameStream), so the full job holds no (frames, vertices, 3) array.
 The long WAVs are the two 22 kHz speech clips of ../shared/assets, back to back, repeated.
 """
 

@@ -6,7 +6,8 @@ Contract (scripts and the CI depend on it):
   `batch` exits 1 when some rows failed (batch_command.py).
 * nothing is written unless the whole run succeeds (formats.py writes atomically).
 * with ``--timings`` the last line on stderr is one JSON object
-  ``{"load", "audio", "operators", "network", "write"}`` in seconds.
+  ``{"load", "audio", "operators", "network", "write"}`` in seconds (.npy/.pc2 are written while the
+  network runs, formats.FrameStream: their "write" is the final sync and rename).
 Heavy modules (torch, the pipeline) are imported only when a command needs them, so ``--help``
 and ``--version`` are instant.
 """

@@ -17,6 +17,10 @@ the destination directory and moved into place with `os.replace`; a new frame di
 built under a temporary name and renamed. Into an *existing* directory the frames are first
 all written to a hidden temporary sub-directory and only then moved in (and stale
 ``frame_*.ply`` beyond the new frame count removed), so a failure leaves the directory as it was.
+
+Long clips: `FrameStream` writes a .npy or .pc2 frame by frame while the network runs (the CLI's
+way: a 60-minute clip on FLAME is 6.5 GB of frames), under the same temporary name and with the
+same bytes as `write_output`; leaving it without `commit()` removes the temporary file.
 """
 
 from __future__ import annotations
