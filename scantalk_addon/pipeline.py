@@ -240,6 +240,8 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
             model.displacements(torch.from_numpy(sub_vertices), latent, ops, on_chunk=on_chunk,
                                 pool=pool, workers=workers, sink=stream)
             stream.close()
+            if px is not None:  # carried run by run while the network ran: part of "network"'s wall time
+                timings["transfer"] = stream.finish_s
     # HuBERT overlapped the operators: "network" is the time the network added beyond them, so
     # operators + network is the wall time of the two stages together.
     timings["network"] = time.perf_counter() - t0 - timings["operators"]
@@ -305,6 +307,7 @@ class _Streamer:
         self.lock = threading.Lock()
         self.pending: dict[int, np.ndarray] = {}
         self.next = 0
+        self.finish_s = 0.0  # seconds spent in `finish`
 
     def __call__(self, start: int, part: torch.Tensor) -> None:
         disp = part.numpy()
@@ -319,7 +322,10 @@ class _Streamer:
 
     def _emit(self, start: int, disp: np.ndarray) -> None:
         for a in range(0, len(disp), self.run):
-            self.sink.write(start + a, self.finish(disp[a:a + self.run]))
+            t0 = time.perf_counter()
+            frames = self.finish(disp[a:a + self.run])
+            self.finish_s += time.perf_counter() - t0
+            self.sink.write(start + a, frames)
 
     def close(self) -> None:
         self.motion.close()
