@@ -1,7 +1,7 @@
 """Long clips: wall time and peak RSS of a 10-minute and a 60-minute clip, full HuBERT-base, FLAME.
 
 Run:  flock /tmp/scantalk-bench.lock .venv/bin/python bench/bench_long_audio.py [--cases 10min 60min]
-      [--stage full|audio]
+      [--stage full|audio|read] [--source 22k-mono|48k-stereo]
 
 Each case runs in a fresh child process, timed from outside (wall clock) with its own peak RSS
 (`os.wait4`'s rusage of that child):
@@ -12,7 +12,10 @@ Each case runs in a fresh child process, timed from outside (wall clock) with it
   elsewhere — the "no visible seam" figure;
 - `--stage audio`: only the audio path (read the WAV, HuBERT, audio embedding, BiLSTM →
   per-frame latents), the part whose memory the windows bound. The CLI streams the decoder's
-  frames into the .npy (formats.FrameStream), so the full job holds no (frames, vertices, 3) array.
+  frames into the .npy (formats.FrameStream), so the full job holds no (frames, vertices, 3) array;
+- `--stage read`: only `audio.load_audio` (WAV → 16 kHz mono normalised float32).
+`--source 48k-stereo` uses a 48 kHz stereo 16-bit WAV of the same speech (resampled; the second
+channel quieter and 10 ms late) instead of the 22 kHz mono one.
 The long WAVs are the two 22 kHz speech clips of ../shared/assets, back to back, repeated.
 """
 
@@ -33,6 +36,14 @@ from bench_engine import ORACLE, REPO, SHARED, WORK, full_size_checkpoint  # noq
 
 MINUTES = {"10min": 10, "60min": 60}
 
+_READ_ONLY = """
+import json, sys, time
+from scantalk_addon.audio import load_audio
+t0 = time.perf_counter()
+wave = load_audio(sys.argv[1])
+print(json.dumps({"audio": time.perf_counter() - t0, "samples": int(wave.shape[0])}))
+"""
+
 _AUDIO_ONLY = """
 import json, sys, time, torch
 from scantalk_addon.audio import load_audio
@@ -49,9 +60,10 @@ print(json.dumps({"audio": t1 - t0, "load": t2 - t1, "latent": t3 - t2, "frames"
 """
 
 
-def long_speech(minutes: int) -> Path:
-    """`minutes` of speech at 22,050 Hz, 16-bit mono: the asset clips back to back, repeated."""
-    path = WORK / f"speech_{minutes}min_22k.wav"
+def long_speech(minutes: int, source: str = "22k-mono") -> Path:
+    """`minutes` of speech, 16-bit: the asset clips back to back, repeated; 22,050 Hz mono, or
+    resampled to 48 kHz stereo (the second channel 0.6 × the first, 10 ms late)."""
+    path = WORK / (f"speech_{minutes}min_22k.wav" if source == "22k-mono" else f"speech_{minutes}min_48k_stereo.wav")
     if not path.exists():
         from scipy.io import wavfile
 
@@ -60,10 +72,17 @@ def long_speech(minutes: int) -> Path:
             rate, data = wavfile.read(SHARED / "assets" / name)
             parts.append(data if data.ndim == 1 else data.mean(axis=1).astype(data.dtype))
         one = np.concatenate(parts)
+        if source == "48k-stereo":
+            from scipy.signal import resample_poly
+
+            mono = resample_poly(one.astype(np.float64), 48000, rate)
+            rate = 48000
+            one = np.clip(np.stack([mono, 0.6 * np.roll(mono, 480)], axis=1), -32768, 32767).astype(np.int16)
         n = minutes * 60 * rate
         WORK.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")
-        wavfile.write(tmp, rate, np.tile(one, n // len(one) + 1)[:n])
+        reps = (n // len(one) + 1,) + (1,) * (one.ndim - 1)
+        wavfile.write(tmp, rate, np.tile(one, reps)[:n])
         os.replace(tmp, path)
     return path
 
@@ -112,15 +131,18 @@ def seam_figures(frames_path: Path, fps: int) -> dict[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cases", nargs="*", default=list(MINUTES), choices=list(MINUTES))
-    parser.add_argument("--stage", choices=("full", "audio"), default="full")
+    parser.add_argument("--stage", choices=("full", "audio", "read"), default="full")
+    parser.add_argument("--source", choices=("22k-mono", "48k-stereo"), default="22k-mono")
     parser.add_argument("--keep", action="store_true", help="keep the output .npy files")
     args = parser.parse_args()
     ckpt = full_size_checkpoint()
     mesh = ORACLE / "FLAME_sample.ply"
     print(f"load average at start: {os.getloadavg()[0]:.2f} (machine shared; {os.cpu_count()} CPUs)", flush=True)
     for name in args.cases:
-        audio = long_speech(MINUTES[name])
-        if args.stage == "audio":
+        audio = long_speech(MINUTES[name], args.source)
+        if args.stage == "read":
+            cmd = [sys.executable, "-c", _READ_ONLY, str(audio)]
+        elif args.stage == "audio":
             cmd = [sys.executable, "-c", _AUDIO_ONLY, str(audio), str(ckpt)]
         else:
             out_path = WORK / f"out_{name}.npy"
@@ -133,7 +155,7 @@ def main() -> None:
             continue
         line = (f"{name} ({args.stage}): wall {wall:.1f} s, CPU {cpu:.1f} s, peak RSS {rss:.0f} MB, "
                 f"load average at end {load:.2f}")
-        if args.stage == "audio":
+        if args.stage in ("audio", "read"):
             line += " | " + out.strip().splitlines()[-1]
         else:
             line += " | stages " + err.strip().splitlines()[-1]
