@@ -37,16 +37,7 @@ from pathlib import Path
 import bpy
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # blender_addon.py beside this script
-from blender_addon import ensure_addon  # noqa: E402
-
-
-def _argv() -> list[str]:
-    argv = sys.argv
-    if "--" in argv:
-        return argv[argv.index("--") + 1:]
-    if argv and argv[0].endswith(".py"):  # python tools/batch_animate.py ... (bpy module)
-        return argv[1:]
-    return []  # blender ... --python tools/batch_animate.py without "--": no options
+from blender_addon import ensure_addon, script_args  # noqa: E402
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
@@ -209,7 +200,7 @@ def run_manifest(args: argparse.Namespace) -> int:
 
 def main() -> int:
     try:
-        args = parse(_argv())
+        args = parse(script_args())
     except SystemExit as exc:
         return 2 if exc.code else 0
     if args.manifest:

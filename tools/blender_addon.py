@@ -1,15 +1,28 @@
-"""The installed ScanTalk extension, enabled for the headless tools (batch_animate.py, render_preview.py).
+"""What the headless tools (batch_animate.py, render_preview.py) share: their own arguments, and the
+installed ScanTalk extension, enabled.
 
-One copy of the repository search both tools need: they run as scripts (`blender --python …` or
+One copy of what both tools need: they run as scripts (`blender --python …` or
 the bpy module), so this sits beside them and each puts its own folder on sys.path.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 
 import bpy  # noqa: I001  (bpy first: it puts addon_utils on sys.path)
 import addon_utils
+
+
+def script_args() -> list[str]:
+    """The tool's own arguments: after "--" under `blender --python`, or after the script's path
+    under the bpy module (`python tools/X.py ...`); none for `blender --python X.py` without "--"."""
+    argv = sys.argv
+    if "--" in argv:
+        return argv[argv.index("--") + 1:]
+    if argv and argv[0].endswith(".py"):
+        return argv[1:]
+    return []
 
 
 def ensure_addon() -> str:
