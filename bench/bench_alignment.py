@@ -10,6 +10,7 @@ scan and on copies subdivided to 801k and 3.3M vertices.
 
     .venv/bin/python bench/bench_alignment.py [--copies 20] [--no-timing | --timing-only | --generalisation]
     .venv/bin/python bench/bench_alignment.py --candidates testdata/thanos.ply   # every refined pose of one head
+    .venv/bin/python bench/bench_alignment.py --real-scans   # the real scans against a template fit (no truth)
 
 --generalisation: the BIWI and Multiface references are measured on the very heads above (the one
 template of each dataset that ../shared holds), so their figures are in-sample. This prints what
@@ -85,7 +86,12 @@ def main() -> None:
     ap.add_argument("--timing-only", action="store_true")
     ap.add_argument("--generalisation", action="store_true")
     ap.add_argument("--candidates", metavar="HEAD", help="a head under ../shared: its refined poses, refused or not")
+    ap.add_argument("--real-scans", action="store_true",
+                    help="the real scans against a template fit (a stand-in for their missing truth)")
     args = ap.parse_args()
+    if args.real_scans:
+        real_scans()
+        return
     if args.candidates:
         candidates(args.candidates)
         return
@@ -227,7 +233,7 @@ def generalisation(copies: int) -> None:
     print("changed proportions (5 %, about the nose tip) + 0.5 mm normal noise, one random move each:")
     changes = [(1.05, 1, 1), (0.95, 1, 1), (1, 1.05, 1), (1, 0.95, 1), (1, 1, 1.05), (1, 1, 0.95)]
     for name in ["testdata/vocaset_FaceTalk_170725_00137_TA.ply", "testdata/biwi_F1.obj",
-                 "testdata/multiface_20180226.ply"]:
+                 "testdata/multiface_20180226.ply", "testdata/thanos.ply"]:
         mesh = load_mesh(SHARED / name)
         v, f = mesh.vertices, mesh.triangles
         nose = v[np.argmax(v[:, 2] - 10 * np.abs(v[:, 0]))]
@@ -242,6 +248,74 @@ def generalisation(copies: int) -> None:
             refs.append(r)
         print(f"  {name:46s} " + " ".join(f"{e:5.2f}" for e in errs) + f"  mm (mean {np.mean(errs):.2f}), "
               f"references {'/'.join(refs)}")
+
+
+#: human heads in FLAME's placement whose surfaces stand in for the real scans' missing truth
+TEMPLATES = ["oracle/FLAME_sample.ply", "testdata/vocaset_FaceTalk_170725_00137_TA.ply"]
+
+
+def _onto_template(p: np.ndarray, template) -> np.ndarray:
+    """4x4 rigid training -> training: point-to-plane ICP of the face points p onto a template head's surface
+    (nearest vertex and its normal; the 20 % farthest pairs left out each step), from where p stands."""
+    from scipy.spatial import cKDTree
+
+    tv, tn = np.asarray(template.vertices), np.asarray(template.vertex_normals)
+    tree = cKDTree(tv)
+    m = np.eye(4)
+    for _ in range(40):
+        q = apply(m, p)
+        d, j = tree.query(q)
+        keep = d <= np.quantile(d, 0.8)
+        q, n, g = q[keep], tn[j[keep]], tv[j[keep]]
+        a = np.concatenate([np.cross(q, n), n], axis=1)
+        x = np.linalg.lstsq(a, ((g - q) * n).sum(1), rcond=None)[0]
+        step = np.eye(4)
+        step[:3, :3] = Rotation.from_rotvec(x[:3]).as_matrix()
+        step[:3, 3] = x[3:]
+        m = step @ m
+        if np.linalg.norm(x) < 1e-7:
+            break
+    return m
+
+
+def real_scans() -> None:
+    """The real scans have no exact truth. As a stand-in, each one's placed face is fitted rigidly (its
+    unit kept) onto the surface of a human head in FLAME's placement, and the mean face distance between
+    the two placements is printed. First the stand-in's own error: a FLAME-kind head with a known
+    truth, placed by fit_head from a moved copy, then fitted onto the *other* template the same way
+    (what the template fit adds or removes against the truth)."""
+    import trimesh
+
+    templates = {name: trimesh.load(SHARED / name, process=False) for name in TEMPLATES}
+    rng = np.random.default_rng(11)
+    print("the stand-in on heads with truth (mm: fit_head vs truth, template fit vs truth, fit_head vs template fit):")
+    for name in ["oracle/FLAME_sample.ply", "oracle/flame_decimated.ply", "testdata/vocaset_FaceTalk_170725_00137_TA.ply"]:
+        mesh = load_mesh(SHARED / name)
+        v, f = mesh.vertices, mesh.triangles
+        _, m = random_transform(rng)
+        moved = apply(m, v)
+        placed = fit_head(moved, f).transform.to_network(moved)
+        face = face_region(v)
+        fit_err = np.linalg.norm(placed[face] - v[face], axis=1).mean() * 1000
+        for tname, template in templates.items():
+            if Path(tname).name[:5].lower() == Path(name).name[:5].lower():
+                continue  # never a head against itself (the decimated FLAME is the FLAME sample's)
+            t = apply(_onto_template(placed[face], template), placed)
+            print(f"  {name:46s} onto {Path(tname).name:38s} {fit_err:5.2f} "
+                  f"{np.linalg.norm(t[face] - v[face], axis=1).mean() * 1000:5.2f} "
+                  f"{np.linalg.norm(t[face] - placed[face], axis=1).mean() * 1000:5.2f}")
+    print("real scans (mm: fit_head vs the template fit of its placement):")
+    for name in ["testdata/igl_face.obj", "testdata/decimated-max.obj"]:
+        mesh = load_mesh(SHARED / name)
+        fit = fit_head(mesh.vertices, mesh.triangles)
+        placed = fit.transform.to_network(mesh.vertices)
+        face = face_region(placed)
+        errs = []
+        for tname, template in templates.items():
+            t = apply(_onto_template(placed[face], template), placed)
+            errs.append(np.linalg.norm(t[face] - placed[face], axis=1).mean() * 1000)
+        print(f"  {name:46s} " + "  ".join(f"{Path(t).name[:12]} {e:5.2f}" for t, e in zip(TEMPLATES, errs))
+              + f"   mean {np.mean(errs):5.2f}  ({face.sum()} face vertices, confidence {fit.confidence:.2f})")
 
 
 def _subdivide(v: np.ndarray, f: np.ndarray, times: int) -> tuple[np.ndarray, np.ndarray]:

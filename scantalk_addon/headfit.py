@@ -23,6 +23,9 @@ How (docs/alignment.md has the details, the measured accuracy and the failure ca
    front against the reference's depth map); the winner's residuals, the symmetry and the margin
    to a rival pose turned far from it (upside down) give the confidence.
 6. A fit in metres within IDENTITY_TOL_M of the identity is the identity (an aligned head stays put).
+7. Where no dataset's reference places the mesh confidently, steps 3-6 run again with CHARACTER (the
+   face of thanos, the sculpted character the ScanTalk examples place in the training space) in every
+   stage; a confident fit there is used, with a warning. Human heads never reach this step.
 
 Every step is equivariant under similarity transforms of the input (no absolute thresholds before
 the unit is known, search directions in the mesh's own principal frame, random samples drawn by
@@ -120,7 +123,7 @@ FACE_POINTS_M: np.ndarray = np.array([
 #: through its open mouth left out) and on the Multiface head (50: one ray passes through the open
 #: mouth). BIWI and Multiface place their heads differently from VOCASET/FLAME in the training space
 #: (BIWI ~5 degrees pitched, nose ~1 cm higher; Multiface ~2 cm higher and ~10 degrees tilted): a
-#: head is fitted to every dataset's reference and the best-scoring placement wins. Each is measured on
+#: head gets the reference of the dataset whose kind its surface area says (_dataset_reference). Each is measured on
 #: the one template of its dataset that ../shared holds (docs/alignment.md: what that does and does not show).
 BIWI_POINTS_M: np.ndarray = np.array([
     [+0.000, -0.090, +0.0496],
@@ -224,6 +227,63 @@ MULTIFACE_POINTS_M: np.ndarray = np.array([
     [+0.055, -0.040, +0.0380],
     [+0.055, +0.000, +0.0283],
     [+0.055, +0.040, +0.0168],
+], dtype=np.float64)
+
+#: The same grid measured on thanos, the sculpted character the official ScanTalk examples ship placed
+#: in the training space (51 points). Not a dataset's placement: used only when no dataset's reference
+#: places a mesh confidently (fit_head), the placement the ScanTalk authors gave a non-human head.
+CHARACTER_POINTS_M: np.ndarray = np.array([
+    [+0.000, -0.090, +0.0853],
+    [+0.000, -0.085, +0.0831],
+    [+0.000, -0.080, +0.0798],
+    [+0.000, -0.075, +0.0781],
+    [+0.000, -0.070, +0.0776],
+    [+0.000, -0.065, +0.0776],
+    [+0.000, -0.060, +0.0777],
+    [+0.000, -0.055, +0.0786],
+    [+0.000, -0.050, +0.0813],
+    [+0.000, -0.045, +0.0809],
+    [+0.000, -0.040, +0.0732],
+    [+0.000, -0.035, +0.0761],
+    [+0.000, -0.030, +0.0739],
+    [+0.000, -0.025, +0.0719],
+    [+0.000, -0.020, +0.0705],
+    [+0.000, -0.015, +0.0703],
+    [+0.000, -0.010, +0.0741],
+    [+0.000, -0.005, +0.0829],
+    [+0.000, +0.000, +0.0838],
+    [+0.000, +0.005, +0.0824],
+    [+0.000, +0.010, +0.0792],
+    [+0.000, +0.015, +0.0765],
+    [+0.000, +0.020, +0.0754],
+    [+0.000, +0.025, +0.0742],
+    [+0.000, +0.030, +0.0739],
+    [+0.000, +0.035, +0.0737],
+    [+0.000, +0.040, +0.0728],
+    [+0.000, +0.045, +0.0708],
+    [+0.000, +0.050, +0.0671],
+    [+0.000, +0.055, +0.0648],
+    [+0.000, +0.060, +0.0625],
+    [+0.000, +0.065, +0.0608],
+    [+0.000, +0.070, +0.0584],
+    [-0.030, -0.060, +0.0632],
+    [-0.030, -0.040, +0.0600],
+    [-0.030, -0.020, +0.0607],
+    [-0.030, +0.000, +0.0557],
+    [-0.030, +0.020, +0.0437],
+    [-0.030, +0.060, +0.0549],
+    [+0.030, -0.060, +0.0632],
+    [+0.030, -0.040, +0.0600],
+    [+0.030, -0.020, +0.0607],
+    [+0.030, +0.000, +0.0557],
+    [+0.030, +0.020, +0.0437],
+    [+0.030, +0.060, +0.0549],
+    [-0.055, -0.040, +0.0442],
+    [-0.055, +0.000, +0.0419],
+    [-0.055, +0.040, +0.0438],
+    [+0.055, -0.040, +0.0442],
+    [+0.055, +0.000, +0.0419],
+    [+0.055, +0.040, +0.0438],
 ], dtype=np.float64)
 
 #: the nose tip among FACE_POINTS_M (the profile's most forward point)
@@ -406,8 +466,8 @@ def _kabsch_batch(p: np.ndarray, q: np.ndarray, w: np.ndarray, with_scale: bool)
     return s, r, t
 
 
-def _hypotheses(x: np.ndarray, normal: np.ndarray, offset: float,
-                angles: int = _ANGLES) -> tuple[np.ndarray, np.ndarray]:
+def _hypotheses(x: np.ndarray, normal: np.ndarray, offset: float, angles: int = _ANGLES,
+                ref_nose: np.ndarray = FACE_POINTS_M[_NOSE]) -> tuple[np.ndarray, np.ndarray]:
     """Initial (R, t) (H, 3, 3), (H, 3) for every facing within the symmetry plane: nose on the reference nose.
 
     The in-plane start direction is the principal axis most in the plane (its sign does not matter:
@@ -428,7 +488,7 @@ def _hypotheses(x: np.ndarray, normal: np.ndarray, offset: float,
             r = np.stack([ex, up, fwd])  # rows: where the training x, y, z axes point in the input
             nose = profile[np.argmax(profile @ fwd)]
             rots.append(r)
-            trans.append(FACE_POINTS_M[_NOSE] - r @ nose)
+            trans.append(ref_nose - r @ nose)
     return np.array(rots), np.array(trans)
 
 
@@ -516,48 +576,97 @@ def _refine_point_to_plane(p: np.ndarray, nrm: np.ndarray, r: np.ndarray, t: np.
 
 def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | None = None) -> HeadFit:
     """Estimate mesh -> training space; AlignmentError (saying how to align by hand) when unsure."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(triangles, dtype=np.int64)
-    areas, normals = _face_geometry(v, f)
-    if weights is not None:
-        areas = areas * (np.asarray(weights, dtype=np.float64).reshape(-1) > 0)
-    idx = np.flatnonzero(areas > 0)
-    area = float(areas.sum())  # the surface (of the region) in the mesh's units: which dataset's kind it is
-    if len(idx) < 50:
-        raise AlignmentError(f"the mesh has too little surface ({len(idx)} vertices in faces) to fit a head; {_HAND_ALIGN}")
-    rng = np.random.default_rng(20240601)
-    if len(idx) > 200_000:  # sampling by index never looks at coordinates: equivariant
-        idx = np.sort(rng.choice(idx, 200_000, replace=False))
-    a = areas[idx]
-    c = (a[:, None] * v[idx]).sum(0) / a.sum()
-    rms = float(np.sqrt((a * ((v[idx] - c) ** 2).sum(1)).sum() / a.sum()))
-    if not rms > 0:
-        raise AlignmentError(f"the mesh has no extent to fit a head to; {_HAND_ALIGN}")
-    s0 = _HEAD_RMS_M / rms
-    unit_normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
-    if (a * np.einsum("ij,ij->i", v[idx] - c, unit_normals[idx])).sum() < 0:  # wound inwards: flip to outward
-        unit_normals = -unit_normals
+    head = _Surface.of(vertices, triangles, weights)
+    placed, warnings = _place(head)
+    if placed.confidence < CONFIDENCE_THRESHOLD:
+        # no dataset's face places it: a non-human head (thanos) may still fit the character reference,
+        # searched for from the start (the search with FLAME's reference may keep only its upside-down
+        # poses: thanos 5 % longer)
+        character, character_warnings = _place(head, CHARACTER)
+        if character.confidence >= CONFIDENCE_THRESHOLD:
+            placed = character
+            warnings = character_warnings + [
+                "no training dataset's face fits this head: it is placed the way the ScanTalk examples place "
+                "their sculpted character (thanos); check it with Show Alignment"]
+    if placed.confidence < CONFIDENCE_THRESHOLD:
+        # say when up and down could not be told apart: the artist then knows what to check
+        margin = placed.margin
+        ambiguous = (f"; it fits turned over about as well as it does this way up ({(margin - 1) * 100:.0f} % apart), "
+                     "so its up and down cannot be told from its shape") if margin < 1 + _AMBIGUOUS_MARGIN else ""
+        raise AlignmentError(
+            f"cannot place the mesh as a head: confidence {placed.confidence:.2f} is below {CONFIDENCE_THRESHOLD} "
+            f"(face fit residual {min(placed.residual * 1000, 999.0):.3g} mm){ambiguous}; {_HAND_ALIGN}"
+        )
+    return HeadFit(placed.transform, placed.confidence, tuple(warnings), placed.reference)
 
-    def sample(n: int) -> np.ndarray:
-        return idx[rng.choice(len(idx), min(n, len(idx)), replace=False, p=a / a.sum())]  # random order: any prefix is a fair sample
 
-    sym = (v[sample(_N_SYM)] - c) * s0
-    planes = _symmetry_planes(sym)
-    planes = [pl for pl in planes if pl[0] <= 1.5 * planes[0][0]]  # a clearly worse plane is no head's
-    fit_idx = sample(_N_FIT)
-    fit_pts, fit_nrm = (v[fit_idx] - c) * s0, unit_normals[fit_idx]
-    hyps = [_hypotheses(fit_pts, n, off) for _, n, off in planes]
+@dataclass(frozen=True)
+class _Surface:
+    """What every search of one mesh shares: vertices, outward unit normals, the vertices with surface
+    (idx), its area, centre c and coarse scale s0, the symmetry planes and the sampled fit points
+    (centred, times s0)."""
+
+    v: np.ndarray
+    normals: np.ndarray
+    idx: np.ndarray
+    area: float
+    c: np.ndarray
+    s0: float
+    planes: list
+    fit_pts: np.ndarray
+    fit_nrm: np.ndarray
+
+    @classmethod
+    def of(cls, vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | None) -> _Surface:
+        v = np.asarray(vertices, dtype=np.float64)
+        f = np.asarray(triangles, dtype=np.int64)
+        areas, normals = _face_geometry(v, f)
+        if weights is not None:
+            areas = areas * (np.asarray(weights, dtype=np.float64).reshape(-1) > 0)
+        idx = np.flatnonzero(areas > 0)
+        area = float(areas.sum())  # the surface (of the region) in the mesh's units: which dataset's kind it is
+        if len(idx) < 50:
+            raise AlignmentError(f"the mesh has too little surface ({len(idx)} vertices in faces) to fit a head; {_HAND_ALIGN}")
+        rng = np.random.default_rng(20240601)
+        if len(idx) > 200_000:  # sampling by index never looks at coordinates: equivariant
+            idx = np.sort(rng.choice(idx, 200_000, replace=False))
+        a = areas[idx]
+        c = (a[:, None] * v[idx]).sum(0) / a.sum()
+        rms = float(np.sqrt((a * ((v[idx] - c) ** 2).sum(1)).sum() / a.sum()))
+        if not rms > 0:
+            raise AlignmentError(f"the mesh has no extent to fit a head to; {_HAND_ALIGN}")
+        s0 = _HEAD_RMS_M / rms
+        unit_normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+        if (a * np.einsum("ij,ij->i", v[idx] - c, unit_normals[idx])).sum() < 0:  # wound inwards: flip to outward
+            unit_normals = -unit_normals
+
+        def sample(n: int) -> np.ndarray:
+            return idx[rng.choice(len(idx), min(n, len(idx)), replace=False, p=a / a.sum())]  # random order: any prefix is a fair sample
+
+        planes = _symmetry_planes((v[sample(_N_SYM)] - c) * s0)
+        planes = [pl for pl in planes if pl[0] <= 1.5 * planes[0][0]]  # a clearly worse plane is no head's
+        fit_idx = sample(_N_FIT)
+        return cls(v, unit_normals, idx, area, c, s0, planes, (v[fit_idx] - c) * s0, unit_normals[fit_idx])
+
+
+def _place(head: _Surface, fixed: Reference | None = None) -> tuple[_Placement, list[str]]:
+    """Steps 3-6: the pose search, the unit, the refinement and the choice. With `fixed` every stage fits
+    that reference; without, the search fits FLAME's and the unit and profile stages the reference of
+    the dataset whose kind the mesh's area says (_dataset_reference)."""
+    search_ref = fixed or REFERENCES[0]
+    fit_pts, fit_nrm, planes, s0, area = head.fit_pts, head.fit_nrm, head.planes, head.s0, head.area
+    nose = search_ref.nose
+    hyps = [_hypotheses(fit_pts, n, off, ref_nose=nose) for _, n, off in planes]
     plane_of = np.repeat(np.arange(len(planes)), [len(h[0]) for h in hyps])
     rots, trans = np.concatenate([h[0] for h in hyps]), np.concatenate([h[1] for h in hyps])
     # the coarse scale is off by up to ~1.5x (a face-only mask, a head with shoulders): start from three
     scales = np.repeat(_START_SCALES, len(rots))
     rots, trans = np.tile(rots, (len(_START_SCALES), 1, 1)), np.tile(trans, (len(_START_SCALES), 1))
-    nose = FACE_POINTS_M[_NOSE]
     trans = nose + (trans - nose) * scales[:, None]  # scale about the reference nose
     plane_of = np.tile(plane_of, len(_START_SCALES))
     # each plane also tilted four ways (fewer angles, the coarse scale only): a bust whose mirror plane
     # is found ~10-15 degrees off (decimated-max) has no start the ICP can turn to its upright pose
-    tilt = [(j, _hypotheses(fit_pts, nt, off, _TILT_ANGLES)) for j, (_, n, off) in enumerate(planes)
+    tilt = [(j, _hypotheses(fit_pts, nt, off, _TILT_ANGLES, nose)) for j, (_, n, off) in enumerate(planes)
             for nt in _tilts(fit_pts, n)]
     if tilt:
         rots = np.concatenate([rots] + [h[0] for _, h in tilt])
@@ -565,10 +674,10 @@ def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | 
         scales = np.concatenate([scales, np.ones(sum(len(h[0]) for _, h in tilt))])
         plane_of = np.concatenate([plane_of] + [np.full(len(h[0]), j) for j, h in tilt])
     # sparse points rank the starts only roughly (the true pose of FLAME came 9th of 288): keep many
-    scales, rots, trans, score = _icp_batch(fit_pts[:1000], fit_nrm[:1000], rots, trans, scales, 5, True)
+    scales, rots, trans, score = _icp_batch(fit_pts[:1000], fit_nrm[:1000], rots, trans, scales, 5, True, search_ref)
     top = np.argsort(score)[:16]
     sym_res = planes[int(plane_of[top[0]])][0]
-    scales, rots, trans, score = _icp_batch(fit_pts, fit_nrm, rots[top], trans[top], scales[top], 10, True)
+    scales, rots, trans, score = _icp_batch(fit_pts, fit_nrm, rots[top], trans[top], scales[top], 10, True, search_ref)
     keep = np.argsort(score)[:4]
     scales, rots, trans, score = scales[keep], rots[keep], trans[keep], score[keep]
     free_best = int(np.argmin(score))
@@ -580,11 +689,10 @@ def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | 
     if len(units):
         k = len(scales)
         rel = np.repeat(units / s0, k)
-        nose = FACE_POINTS_M[_NOSE]
         t_u = nose + (np.tile(trans, (len(units), 1)) - nose) * (rel / np.tile(scales, len(units)))[:, None]
         # each unit against the reference of the dataset whose kind the mesh's area at that unit is
         per_unit = [_icp_batch(fit_pts, fit_nrm, rots, t_u[j * k:(j + 1) * k], rel[j * k:(j + 1) * k], 15, False,
-                               _dataset_reference(area * u**2)) for j, u in enumerate(units)]
+                               fixed or _dataset_reference(area * u**2)) for j, u in enumerate(units)]
         u_rots, u_trans, u_score = (np.concatenate([p[n] for p in per_unit]) for n in (1, 2, 3))
         b = int(np.argmin(u_score))
     if len(units) and u_score[b] <= 1.5 * free_score:
@@ -601,32 +709,41 @@ def fit_head(vertices: np.ndarray, triangles: np.ndarray, weights: np.ndarray | 
             distinct.append(cand)
         if len(distinct) == 3:
             break
-    results = [_refine(v, unit_normals, idx, area, c, cand) for cand in distinct]
+    results = [_refine(head.v, head.normals, head.idx, area, head.c, cand, fixed) for cand in distinct]
+    return _judge(results, sym_res / s0), warnings
+
+
+@dataclass(frozen=True)
+class _Placement:
+    """The winner among the refined poses of one reference kind, with what the confidence is made of."""
+
+    transform: Similarity
+    confidence: float
+    margin: float  # the best rival turned > 60 degrees away, over the winner's score (inf: none)
+    residual: float  # median point residual, metres
+    reference: str
+
+
+def _judge(results: list[tuple], symmetry_residual_unit: float) -> _Placement:
+    """Pick the refined pose with the smallest residual; its confidence, the identity rule (step 6)."""
     scores = [float(np.median(res[3]) + np.median(res[4])) for res in results]
     best = int(np.argmin(scores))
     scale, r, t, dist, depth, ref = results[best]
     # a pose turned far from the winner that scores nearly as well: the fit cannot tell up from down
-    # (thanos: upside down 10.0 vs upright 11.0 mm; the heads placed right have no rival within 1.5x)
+    # (thanos against FLAME's reference: upside down 10.0 vs upright 11.0 mm; the heads placed right have
+    # no rival within 1.5x)
     rivals = [sc for res, sc in zip(results, scores) if np.trace(res[1] @ r.T) < 1 + 2 * np.cos(np.radians(60))]
     margin = min(rivals) / scores[best] if rivals else np.inf
     transform = Similarity.from_parts(scale, r, t)
     moved = np.linalg.norm(ref.points @ (scale * r).T + t - ref.points, axis=1).max()
     if scale == 1.0 and moved <= IDENTITY_TOL_M:
         transform = Similarity.identity()
-    confidence = _confidence(dist, depth, sym_res / s0 * scale) * min(1.0, (margin - 1.0) / _AMBIGUOUS_MARGIN)
-    if confidence < CONFIDENCE_THRESHOLD:
-        # say when up and down could not be told apart (thanos): the artist then knows what to check
-        ambiguous = (f"; it fits turned over about as well as it does this way up ({(margin - 1) * 100:.0f} % apart), "
-                     "so its up and down cannot be told from its shape") if margin < 1 + _AMBIGUOUS_MARGIN else ""
-        raise AlignmentError(
-            f"cannot place the mesh as a head: confidence {confidence:.2f} is below {CONFIDENCE_THRESHOLD} "
-            f"(face fit residual {min(float(np.median(dist)) * 1000, 999.0):.3g} mm){ambiguous}; {_HAND_ALIGN}"
-        )
-    return HeadFit(transform, confidence, tuple(warnings), ref.name)
+    confidence = _confidence(dist, depth, symmetry_residual_unit * scale) * min(1.0, (margin - 1.0) / _AMBIGUOUS_MARGIN)
+    return _Placement(transform, confidence, margin, float(np.median(dist)), ref.name)
 
 
 def _refine(v: np.ndarray, normals: np.ndarray, idx: np.ndarray, area: float, c: np.ndarray,
-            cand: tuple[float, np.ndarray, np.ndarray]) -> tuple:
+            cand: tuple[float, np.ndarray, np.ndarray], ref: Reference | None = None) -> tuple:
     """Refinement of one candidate on the face's vertices: (scale, R, t, residuals, depth). A rigid
     point-to-plane fit of the reference points, then the face's own mirror plane made x = 0 (yaw, roll
     and the sideways shift from the whole surface), then pitch and the shift in y and z alone refitted.
@@ -643,9 +760,9 @@ def _refine(v: np.ndarray, normals: np.ndarray, idx: np.ndarray, area: float, c:
         face = idx
     if len(face) > _N_DENSE:
         face = np.sort(np.random.default_rng(7).choice(face, _N_DENSE, replace=False))
-    r, t, dist = _refine_point_to_plane(scale * v[face], normals[face], r, t)
+    r, t, dist = _refine_point_to_plane(scale * v[face], normals[face], r, t, ref=ref)
     r, t = _onto_mirror_plane(scale * v[face] @ r.T + t, normals[face] @ r.T, r, t)
-    ref = _dataset_reference(area * scale**2)
+    ref = ref or _dataset_reference(area * scale**2)
     r, t, dist = _refine_point_to_plane(scale * v[face], normals[face], r, t, dof=_PROFILE_DOF, ref=ref)
     depth = _depth_residuals(scale * v[face] @ r.T + t, ref)
     return scale, r, t, dist, depth, ref
@@ -779,6 +896,11 @@ class Reference:
     weights: np.ndarray
     cell_depth: np.ndarray
 
+    @property
+    def nose(self) -> np.ndarray:
+        """The profile's most forward point."""
+        return self.points[int(np.argmax(self.points[:, 2]))]
+
     @classmethod
     def from_points(cls, name: str, g: np.ndarray) -> Reference:
         h = 0.002
@@ -803,6 +925,9 @@ REFERENCES: tuple[Reference, ...] = (
     Reference.from_points("biwi", BIWI_POINTS_M),
     Reference.from_points("multiface", MULTIFACE_POINTS_M),
 )
+
+#: tried only when no dataset's reference places a mesh (see CHARACTER_POINTS_M)
+CHARACTER = Reference.from_points("character", CHARACTER_POINTS_M)
 
 
 def _confidence(dist: np.ndarray, depth: np.ndarray, symmetry_residual: float) -> float:

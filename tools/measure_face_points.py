@@ -9,7 +9,7 @@ a ray misses one of its heads (the edge of a face-only mask) or passes through t
 then lands > 15 mm behind the points above and below it on the column); its mirror twin goes too.
 These are measured positions, not a mesh: no geometry ships beyond these averages.
 
-    .venv/bin/python tools/measure_face_points.py [--dataset flame|biwi|multiface] [--heads a.ply ...]
+    .venv/bin/python tools/measure_face_points.py [--dataset flame|biwi|multiface|character] [--heads a.ply ...]
     .venv/bin/python tools/measure_face_points.py --ears      # where each head's ears sit (docs: thanos)
     .venv/bin/python tools/measure_face_points.py --features  # nose, mouth, lips, eyes, ears: could they place thanos?
 
@@ -39,6 +39,9 @@ DATASETS = {
     "flame": {"oracle/FLAME_sample.ply": 1.0, "testdata/vocaset_FaceTalk_170725_00137_TA.ply": 1.0},
     "biwi": {"testdata/biwi_F1.obj": 1.0},
     "multiface": {"testdata/multiface_20180226.ply": 1.0},
+    # not a dataset: the sculpted character the ScanTalk examples place in the training space (the
+    # fallback for heads no dataset's reference places; headfit.CHARACTER_POINTS_M)
+    "character": {"testdata/thanos.ply": 1.0},
 }
 
 GRID = ([(0.0, y) for y in np.arange(-0.09, 0.0701, 0.005)]

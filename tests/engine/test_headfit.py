@@ -167,21 +167,14 @@ def test_fit_is_equivariant_under_similarity_transforms(shared_dir):
         assert np.abs(placed - placed_ref).max() < 1e-6  # metres
 
 
-# Measured with bench/bench_alignment.py (the same for every move: the fit is equivariant). thanos
-# differs in shape from every reference face: strict, so a fix that meets the target turns this into a
-# failure and the list cannot go stale.
-_KNOWN_OFF = {
-    "testdata/thanos.ply": "refused (confidence 0.10): upside down it fits about as well as upright, and upright "
-                           "it lands 17.9 mm off (confidence 0.28 even then); no feature set (nose, mouth, lips, "
-                           "eyes, ears: tools/measure_face_points.py --features) places it within 7 mm",
-}
 _HEADS = ["oracle/FLAME_sample.ply", "oracle/flame_decimated.ply", "testdata/vocaset_FaceTalk_170725_00137_TA.ply",
-          "testdata/biwi_F1.obj", "testdata/multiface_20180226.ply"] + [
-    pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=why)) for name, why in _KNOWN_OFF.items()]
+          "testdata/biwi_F1.obj", "testdata/multiface_20180226.ply", "testdata/thanos.ply"]
 
 
-#: whose placement each training head gets (chosen from its surface area: face mask, full head, shoulders)
-_DATASET = {"testdata/biwi_F1.obj": "biwi", "testdata/multiface_20180226.ply": "multiface"}
+#: whose placement each training head gets (chosen from its surface area: face mask, full head, shoulders;
+#: the character's only where no dataset's reference places the head)
+_DATASET = {"testdata/biwi_F1.obj": "biwi", "testdata/multiface_20180226.ply": "multiface",
+            "testdata/thanos.ply": "character"}
 
 
 @pytest.mark.parametrize("name", _HEADS)
@@ -198,12 +191,14 @@ def test_training_heads_moved_anywhere_come_back_within_3_mm(shared_dir, name):
         assert CONFIDENCE_THRESHOLD <= fit.confidence <= 1.0
 
 
-@pytest.mark.parametrize("name, wider", [("testdata/biwi_F1.obj", 1.05), ("testdata/multiface_20180226.ply", 0.95)])
+@pytest.mark.parametrize("name, wider", [("testdata/biwi_F1.obj", 1.05), ("testdata/multiface_20180226.ply", 0.95),
+                                         ("testdata/thanos.ply", 1.05)])
 def test_a_changed_identity_of_biwi_or_multiface_still_gets_its_dataset_placement(shared_dir, name, wider):
-    """The BIWI and Multiface references are measured on these very heads (in-sample). Another identity,
-    proportions changed by 5 % about the nose tip and the surface roughened by 0.5 mm, still gets its
-    dataset's reference and comes back within the 3 mm target (bench_alignment.py --generalisation
-    prints all six changes: BIWI 1.1-1.9 mm, Multiface 2.5-4.2 mm, its longer and shorter faces over 3)."""
+    """The BIWI, Multiface and character references are measured on these very heads (in-sample). Another
+    identity, proportions changed by 5 % about the nose tip and the surface roughened by 0.5 mm, still gets
+    its reference and comes back within the 3 mm target (bench_alignment.py --generalisation prints all six
+    changes: BIWI 1.1-1.9 mm, Multiface 2.5-4.2 mm, its longer and shorter faces over 3; thanos 0.7-4.2 mm,
+    its deeper and shallower faces refused)."""
     from scantalk_addon.headfit import _face_geometry
 
     mesh = head(shared_dir, name)
@@ -284,7 +279,7 @@ def test_other_training_heads_are_placed_the_right_way_up_with_the_right_unit(sh
 
 
 @pytest.mark.parametrize("name", ["oracle/FLAME_sample.ply", "testdata/vocaset_FaceTalk_170725_00137_TA.ply",
-                                  "testdata/biwi_F1.obj", "testdata/multiface_20180226.ply"])
+                                  "testdata/biwi_F1.obj", "testdata/multiface_20180226.ply", "testdata/thanos.ply"])
 def test_an_already_aligned_head_gets_exactly_the_identity(shared_dir, name):
     mesh = head(shared_dir, name)
     fit = fit_head(mesh.vertices, mesh.triangles)
@@ -395,12 +390,34 @@ def test_non_heads_at_head_size_are_refused_with_how_to_align_by_hand(name):
     assert "EMPTY" in str(info.value) and "--align blender" in str(info.value) and "T.json" in str(info.value)
 
 
-def test_thanos_is_refused_saying_its_up_and_down_cannot_be_told_apart(shared_dir):
-    """thanos (a head: refused, not placed 18 mm off) gets the reason a user can act on: its shape fits
-    turned over about as well as upright (docs/alignment.md)."""
+def test_the_character_placement_is_used_only_where_no_dataset_places_the_head_and_says_so(shared_dir):
+    """thanos fits no dataset's face (the search with the datasets' references alone is not confident:
+    upright it lands 17.9 mm off, upside down it scores about as well), so it gets the character's
+    placement, with a warning that tells the artist to check it; the human heads never do (the test
+    above asserts each one's reference)."""
+    from scantalk_addon import headfit
+
     mesh = head(shared_dir, "testdata/thanos.ply")
+    moved = apply(mesh_from_training(*GRID[1]), mesh.vertices)
+    by_datasets, _ = headfit._place(headfit._Surface.of(moved, mesh.triangles, None))
+    assert by_datasets.confidence < CONFIDENCE_THRESHOLD
+    fit = fit_head(moved, mesh.triangles)
+    assert fit.reference == "character"
+    assert any("sculpted character" in w and "Show Alignment" in w for w in fit.warnings)
+
+
+def test_a_head_that_fits_turned_over_as_well_as_upright_is_refused_saying_so(shared_dir, monkeypatch):
+    """Where no reference places a head and it fits upside down about as well as upright, the refusal says
+    that its up and down cannot be told apart. Here: thanos with the character search answered by the
+    datasets' search (the case before the character reference existed: upside down 8 % from upright)."""
+    from scantalk_addon import headfit
+
+    mesh = head(shared_dir, "testdata/thanos.ply")
+    moved = apply(mesh_from_training(*GRID[1]), mesh.vertices)
+    datasets_only = headfit._place
+    monkeypatch.setattr(headfit, "_place", lambda surface, fixed=None: datasets_only(surface))
     with pytest.raises(AlignmentError, match="cannot place the mesh as a head") as info:
-        fit_head(apply(mesh_from_training(*GRID[1]), mesh.vertices), mesh.triangles)
+        fit_head(moved, mesh.triangles)
     assert "up and down cannot be told" in str(info.value) and "EMPTY" in str(info.value)
 
 
