@@ -311,7 +311,7 @@ def real_scans() -> None:
         placed = fit.transform.to_network(mesh.vertices)
         face = face_region(placed)
         errs = []
-        for tname, template in templates.items():
+        for template in templates.values():
             t = apply(_onto_template(placed[face], template), placed)
             errs.append(np.linalg.norm(t[face] - placed[face], axis=1).mean() * 1000)
         print(f"  {name:46s} " + "  ".join(f"{Path(t).name[:12]} {e:5.2f}" for t, e in zip(TEMPLATES, errs))
