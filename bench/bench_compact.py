@@ -7,7 +7,9 @@ minutes, so its displacements are kept in --disp (reused when the file exists). 
 the 0.2 mm target, wall and CPU seconds, the load average.
 
     flock /tmp/scantalk-bench.lock .venv/bin/python bench/bench_compact.py [--disp long_disp.npy]
-        [--max-k 64 128] [--repeat 3]
+        [--max-k 64 128] [--repeat 3] [--checkpoint official.pth.tar]
+
+--disp is reused when it exists: give a new path with another --checkpoint.
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ from scantalk_addon.compact import compact  # noqa: E402
 from scantalk_addon.meshio import load_mesh  # noqa: E402
 
 
-def long_displacements(path: Path, seconds: float = 120.0) -> np.ndarray:
+def long_displacements(path: Path, seconds: float = 120.0,
+                       checkpoint: Path = ORACLE / "scantalk_random.pth.tar") -> np.ndarray:
     if path.is_file():
         return np.load(path, allow_pickle=False)
     from scantalk_addon.pipeline import animate
@@ -52,7 +55,7 @@ def long_displacements(path: Path, seconds: float = 120.0) -> np.ndarray:
             f.setframerate(16000)
             f.writeframes((np.clip(samples, -1, 1) * 32767).astype("<i2").tobytes())
         t0 = time.perf_counter()
-        anim = animate(mesh.vertices, mesh.triangles, wav, ORACLE / "scantalk_random.pth.tar")
+        anim = animate(mesh.vertices, mesh.triangles, wav, checkpoint)
     print(f"engine: {anim.frames.shape} in {time.perf_counter() - t0:.1f} s, timings {anim.timings}")
     disp = (anim.frames - mesh.vertices.astype(np.float32)[None]).astype(np.float32)
     np.save(path, disp)
@@ -64,8 +67,11 @@ def main() -> None:
     ap.add_argument("--disp", type=Path, default=Path("long_disp.npy"))
     ap.add_argument("--max-k", type=int, nargs="+", default=[64])
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--checkpoint", type=Path, default=ORACLE / "scantalk_random.pth.tar",
+                    help="the network that makes the clip (default: the oracle's random weights; the "
+                         "0.2 mm target is meant for the official trained checkpoint)")
     args = ap.parse_args()
-    disp = long_displacements(args.disp)
+    disp = long_displacements(args.disp, checkpoint=args.checkpoint)
     print(f"clip: {disp.shape[0]} frames x {disp.shape[1]} vertices")
     for max_k in args.max_k:
         for _ in range(args.repeat):
