@@ -319,7 +319,7 @@ class HeadFit:
     transform: Similarity
     confidence: float
     warnings: tuple[str, ...] = ()
-    #: whose placement won: "flame" (VOCASET/FLAME), "biwi" or "multiface" (see REFERENCES); not in the JSON
+    #: whose placement won: "flame" (VOCASET/FLAME), "biwi", "multiface" (see REFERENCES) or "character" (CHARACTER); not in the JSON
     reference: str = "flame"
 
     def to_json(self) -> dict:
