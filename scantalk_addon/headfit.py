@@ -286,9 +286,6 @@ CHARACTER_POINTS_M: np.ndarray = np.array([
     [+0.055, +0.040, +0.0438],
 ], dtype=np.float64)
 
-#: the nose tip among FACE_POINTS_M (the profile's most forward point)
-_NOSE = int(np.argmax(FACE_POINTS_M[:, 2]))
-
 #: weight of a normal mismatch in the nearest-point search, metres per unit of normal difference: a
 #: point on the back of the head (normal opposite to the face's) is 4 cm "further" than its position says
 _NORMAL_W = 0.02
@@ -466,8 +463,8 @@ def _kabsch_batch(p: np.ndarray, q: np.ndarray, w: np.ndarray, with_scale: bool)
     return s, r, t
 
 
-def _hypotheses(x: np.ndarray, normal: np.ndarray, offset: float, angles: int = _ANGLES,
-                ref_nose: np.ndarray = FACE_POINTS_M[_NOSE]) -> tuple[np.ndarray, np.ndarray]:
+def _hypotheses(x: np.ndarray, normal: np.ndarray, offset: float, ref_nose: np.ndarray,
+                angles: int = _ANGLES) -> tuple[np.ndarray, np.ndarray]:
     """Initial (R, t) (H, 3, 3), (H, 3) for every facing within the symmetry plane: nose on the reference nose.
 
     The in-plane start direction is the principal axis most in the plane (its sign does not matter:
@@ -656,7 +653,7 @@ def _place(head: _Surface, fixed: Reference | None = None) -> tuple[_Placement, 
     search_ref = fixed or REFERENCES[0]
     fit_pts, fit_nrm, planes, s0, area = head.fit_pts, head.fit_nrm, head.planes, head.s0, head.area
     nose = search_ref.nose
-    hyps = [_hypotheses(fit_pts, n, off, ref_nose=nose) for _, n, off in planes]
+    hyps = [_hypotheses(fit_pts, n, off, nose) for _, n, off in planes]
     plane_of = np.repeat(np.arange(len(planes)), [len(h[0]) for h in hyps])
     rots, trans = np.concatenate([h[0] for h in hyps]), np.concatenate([h[1] for h in hyps])
     # the coarse scale is off by up to ~1.5x (a face-only mask, a head with shoulders): start from three
@@ -666,7 +663,7 @@ def _place(head: _Surface, fixed: Reference | None = None) -> tuple[_Placement, 
     plane_of = np.tile(plane_of, len(_START_SCALES))
     # each plane also tilted four ways (fewer angles, the coarse scale only): a bust whose mirror plane
     # is found ~10-15 degrees off (decimated-max) has no start the ICP can turn to its upright pose
-    tilt = [(j, _hypotheses(fit_pts, nt, off, _TILT_ANGLES, nose)) for j, (_, n, off) in enumerate(planes)
+    tilt = [(j, _hypotheses(fit_pts, nt, off, nose, _TILT_ANGLES)) for j, (_, n, off) in enumerate(planes)
             for nt in _tilts(fit_pts, n)]
     if tilt:
         rots = np.concatenate([rots] + [h[0] for _, h in tilt])
@@ -709,7 +706,7 @@ def _place(head: _Surface, fixed: Reference | None = None) -> tuple[_Placement, 
             distinct.append(cand)
         if len(distinct) == 3:
             break
-    results = [_refine(head.v, head.normals, head.idx, area, head.c, cand, fixed) for cand in distinct]
+    results = [_refine(head, cand, fixed) for cand in distinct]
     return _judge(results, sym_res / s0), warnings
 
 
@@ -742,14 +739,15 @@ def _judge(results: list[tuple], symmetry_residual_unit: float) -> _Placement:
     return _Placement(transform, confidence, margin, float(np.median(dist)), ref.name)
 
 
-def _refine(v: np.ndarray, normals: np.ndarray, idx: np.ndarray, area: float, c: np.ndarray,
-            cand: tuple[float, np.ndarray, np.ndarray], ref: Reference | None = None) -> tuple:
-    """Refinement of one candidate on the face's vertices: (scale, R, t, residuals, depth). A rigid
-    point-to-plane fit of the reference points, then the face's own mirror plane made x = 0 (yaw, roll
-    and the sideways shift from the whole surface), then pitch and the shift in y and z alone refitted.
+def _refine(head: _Surface, cand: tuple[float, np.ndarray, np.ndarray], ref: Reference | None = None) -> tuple:
+    """Refinement of one candidate on the face's vertices: (scale, R, t, residuals, depth, reference). A
+    rigid point-to-plane fit of the reference points (`ref`, else FLAME's), then the face's own mirror
+    plane made x = 0 (yaw, roll and the sideways shift from the whole surface), then pitch and the shift
+    in y and z alone refitted (to `ref`, else the dataset's reference by the mesh's area).
 
     (Points sampled uniformly on the triangles instead were tried: 1.3 mm worse on FLAME, whose
     vertices are densest on the face, and no help on the coarse decimated-max bust.)"""
+    v, normals, idx, c = head.v, head.normals, head.idx, head.c
     scale, r, t0 = cand
     # input v -> training: (scale / s0) R ((v - c) s0) + t0  =  scale R v + (t0 - scale R c)
     t = t0 - scale * (r @ c)
@@ -762,7 +760,7 @@ def _refine(v: np.ndarray, normals: np.ndarray, idx: np.ndarray, area: float, c:
         face = np.sort(np.random.default_rng(7).choice(face, _N_DENSE, replace=False))
     r, t, dist = _refine_point_to_plane(scale * v[face], normals[face], r, t, ref=ref)
     r, t = _onto_mirror_plane(scale * v[face] @ r.T + t, normals[face] @ r.T, r, t)
-    ref = ref or _dataset_reference(area * scale**2)
+    ref = ref or _dataset_reference(head.area * scale**2)
     r, t, dist = _refine_point_to_plane(scale * v[face], normals[face], r, t, dof=_PROFILE_DOF, ref=ref)
     depth = _depth_residuals(scale * v[face] @ r.T + t, ref)
     return scale, r, t, dist, depth, ref
