@@ -5,16 +5,16 @@ Registration only: no I/O, no subprocess, no torch here. The network runs in a c
 process (`scantalk_addon.worker`) started by the operators.
 """
 
-from . import operators, ui
+from . import operators, settings, ui
 
 
 def register() -> None:
-    ui.register_properties()
+    settings.register()
     operators.register()
-    ui.register_panels()
+    ui.register()
 
 
 def unregister() -> None:
-    ui.unregister_panels()
+    ui.unregister()
     operators.unregister()
-    ui.unregister_properties()
+    settings.unregister()

@@ -25,7 +25,7 @@ from ..scantalk_addon.compact import key_layout
 from ..scantalk_addon.errors import CancelledError, OutputError, ScanTalkError
 from ..scantalk_addon.formats import read_pc2
 from ..scantalk_addon.motion import BLEND_MAX, OFFSET_MAX, SMOOTHING_MAX
-from ..ui.properties import (ALIGN_DEFAULT, ALIGN_ITEMS, BLEND_DESCRIPTION, OFFSET_DESCRIPTION, OUTPUT_DEFAULT,
+from ..settings import (ALIGN_DEFAULT, ALIGN_ITEMS, BLEND_DESCRIPTION, OFFSET_DESCRIPTION, OUTPUT_DEFAULT,
                              OUTPUT_ITEMS, OUTPUT_LABELS, PROXY_DEFAULT, PROXY_DESCRIPTION, SMOOTHING_DESCRIPTION,
                              STRENGTH_MAX, STRENGTH_MIN, STYLE_ITEMS)
 from . import request, results, warm

@@ -32,7 +32,7 @@ from bpy.props import EnumProperty, IntVectorProperty, StringProperty
 from .. import compat
 from ..scantalk_addon import preview
 from ..scantalk_addon.errors import CancelledError, OutputError, ScanTalkError
-from ..ui.properties import PREVIEW_CAMERA_NAME, PREVIEW_ENGINE_ITEMS
+from ..settings import PREVIEW_CAMERA_NAME, PREVIEW_ENGINE_ITEMS
 from . import audio_source, request, results
 
 Report = Callable[[set, str], None]

@@ -23,7 +23,7 @@ from .. import compat
 from ..scantalk_addon import enginepy
 from ..scantalk_addon.paths import find_checkpoint
 from ..scantalk_addon.region import check_strength, region_weights
-from ..ui.properties import ADDON_ID, MOTION_PROPERTIES, OUTPUT_DEFAULT, OUTPUT_LABELS, keep_loaded_seconds, preferences
+from ..settings import ADDON_ID, MOTION_PROPERTIES, OUTPUT_DEFAULT, OUTPUT_LABELS, keep_loaded_seconds, preferences
 from . import audio_source
 
 #: Operator properties that form the public scripting contract.

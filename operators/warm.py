@@ -15,7 +15,7 @@ import bpy
 
 from ..scantalk_addon import jobs
 from ..scantalk_addon.errors import ScanTalkError
-from ..ui.properties import keep_loaded_seconds, preferences
+from ..settings import keep_loaded_seconds, preferences
 from . import request
 
 #: Seconds between two looks at the warm worker's idle time.

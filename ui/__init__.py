@@ -1,20 +1,12 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""UI: preferences, per-object settings, job state (properties.py) and the sidebar (panels.py)."""
+"""UI: the sidebar (panels.py). The settings it shows are defined in ../settings.py."""
 
-from . import properties, panels
-
-
-def register_properties() -> None:
-    properties.register()
+from . import panels
 
 
-def unregister_properties() -> None:
-    properties.unregister()
-
-
-def register_panels() -> None:
+def register() -> None:
     panels.register()
 
 
-def unregister_panels() -> None:
+def unregister() -> None:
     panels.unregister()

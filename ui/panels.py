@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import bpy
 
+from ..operators import audio_source, mouth, request, results, warm
 from ..scantalk_addon.jobs import STAGE_LABELS
 from ..scantalk_addon.styles import style_fps
-from .properties import OUTPUT_DEFAULT, OUTPUT_LABELS, SHAPE_KEYS_FRAME_LIMIT, preferences
+from ..settings import OUTPUT_DEFAULT, OUTPUT_LABELS, SHAPE_KEYS_FRAME_LIMIT, preferences
 
 
 class SCANTALK_PT_animate(bpy.types.Panel):
@@ -18,8 +19,6 @@ class SCANTALK_PT_animate(bpy.types.Panel):
     bl_category = "ScanTalk"
 
     def draw(self, context: bpy.types.Context) -> None:
-        from ..operators import audio_source, mouth, request, results, warm  # operators import ui.properties; keep the cycle lazy
-
         layout = self.layout
         ob = context.active_object
         job = context.window_manager.scantalk_job
@@ -131,8 +130,6 @@ class SCANTALK_PT_animate(bpy.types.Panel):
 
 def _shape_keys_advice(context: bpy.types.Context, s) -> str | None:
     """The recommendation shown before a long Shape Keys run (one key per frame plays slowly)."""
-    from ..operators import audio_source
-
     output = s.output
     if output == "DEFAULT":
         prefs = preferences(context)

@@ -150,7 +150,7 @@ def s_audio_sources(p: dict) -> dict:
     assert src.default_strip(sc).name == "Reply"
     sc.frame_current = 250
     assert src.default_strip(sc).name == "Dialog"
-    props_mod = addon_module("ui.properties")
+    props_mod = addon_module("settings")
     assert props_mod.sound_strip_names(None, bpy.context, "") == ["Dialog", "Reply"]
     assert props_mod.sound_strip_names(None, bpy.context, "rep") == ["Reply"]
 

@@ -54,7 +54,7 @@ def s_compact_keys(p: dict) -> dict:
     info: dict = {}
     props = bpy.ops.scantalk.animate_from_audio.get_rna_type().properties
     assert props["output"].default == "COMPACT_KEYS", props["output"].default
-    prefs = bpy.context.preferences.addons[addon_module("ui.properties").ADDON_ID].preferences
+    prefs = bpy.context.preferences.addons[addon_module("settings").ADDON_ID].preferences
     assert prefs.default_output == "COMPACT_KEYS" and prefs.compact_max_k == 64
     ob, artist_action = _artist_setup(p)
     initial = snapshot(ob)

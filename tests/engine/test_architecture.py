@@ -3,6 +3,8 @@
 1. `scantalk_addon/` never imports bpy (or any Blender-only module), not even inside a function.
 2. What `operators/` and `ui/` import from the engine does not pull in torch, scipy or trimesh,
    so enabling the add-on stays instant and the network only ever runs in the worker process.
+3. Data flows one way in the add-on: settings.py -> operators/ -> ui/. Nothing imports against it,
+   so no import has to be made lazy to dodge a cycle.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ def imported_modules(path: Path) -> set[str]:
 def engine_modules_used_by_the_addon() -> set[str]:
     """`scantalk_addon.X` modules that operators/, ui/ and the root __init__ import."""
     used: set[str] = set()
-    files = [REPO / "__init__.py", *(REPO / "operators").rglob("*.py"), *(REPO / "ui").rglob("*.py")]
+    files = [REPO / "__init__.py", REPO / "settings.py", *(REPO / "operators").rglob("*.py"), *(REPO / "ui").rglob("*.py")]
     for path in files:
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom) and node.module and "scantalk_addon" in node.module:
@@ -74,3 +76,21 @@ def test_fitting_a_head_in_blenders_process_loads_no_torch() -> None:
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "False"
+
+
+def _addon_imports(path: Path) -> set[str]:
+    """The add-on's own top-level parts (settings, operators, ui, ...) a file imports, wherever it sits."""
+    depth = len(path.relative_to(REPO).parts) - 1  # 0 for a file at the extension root
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.ImportFrom) and node.level == depth + 1:
+            names |= {node.module.split(".")[0]} if node.module else {alias.name for alias in node.names}
+    return names
+
+
+def test_add_on_data_flows_one_way_settings_then_operators_then_ui() -> None:
+    offenders = {str(p.relative_to(REPO)): sorted(_addon_imports(p) & {"ui"}) for p in (REPO / "operators").rglob("*.py")}
+    offenders[str(Path("settings.py"))] = sorted(_addon_imports(REPO / "settings.py") & {"operators", "ui"})
+    assert {k: v for k, v in offenders.items() if v} == {}
+    # and ui/ reads the settings and the operators at the top of the module, not lazily inside a function
+    assert {"settings", "operators"} <= _addon_imports(REPO / "ui" / "panels.py")

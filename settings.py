@@ -1,6 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Settings: add-on preferences (user-wide), per-object settings, transient job state.
 
+The one module of setting and property definitions that both operators/ and ui/ read (it imports
+neither), so data flows one way: settings -> operators -> ui.
+
 * `ScanTalkPreferences` (AddonPreferences): checkpoint, CPU threads, default output, Engine Python,
   how long the engine stays loaded between runs.
 * `Object.scantalk` (ScanTalkObjectSettings): the artist's choices for that character, plus the
@@ -14,14 +17,14 @@ import bpy
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, IntVectorProperty, PointerProperty,
                        StringProperty)
 
-from .. import compat
-from ..scantalk_addon import enginepy, jobs
-from ..scantalk_addon.compact import DEFAULT_MAX_K, MAX_K_LIMIT
-from ..scantalk_addon.motion import BLEND_MAX, OFFSET_MAX, SMOOTHING_MAX
-from ..scantalk_addon.paths import OFFICIAL_CHECKPOINT_NAMES, WEIGHTS_URL
+from . import compat
+from .scantalk_addon import enginepy, jobs
+from .scantalk_addon.compact import DEFAULT_MAX_K, MAX_K_LIMIT
+from .scantalk_addon.motion import BLEND_MAX, OFFSET_MAX, SMOOTHING_MAX
+from .scantalk_addon.paths import OFFICIAL_CHECKPOINT_NAMES, WEIGHTS_URL
 
 #: The extension's module name, e.g. "bl_ext.user_default.scantalk".
-ADDON_ID = __package__.rpartition(".")[0]
+ADDON_ID = __package__
 
 STYLE_ITEMS = [
     ("VOCASET", "VOCASET", "Speaking style learnt on VOCASET (30 fps)"),
