@@ -61,3 +61,7 @@ def is_out_of_memory(exc: BaseException) -> bool:
 
 class MotionError(ScanTalkError):
     """A motion control (smoothing, offset, blend frames) or a compact-output setting is unusable."""
+
+
+class DataError(ScanTalkError):
+    """Training or evaluation data is missing, malformed or inconsistent (the file is named)."""
