@@ -98,29 +98,33 @@ class _SparseMatrix:
 
 
 class SparseGrad(torch.autograd.Function):
-    """y = G x for a constant sparse G; the backward is Gᵀ g (G needs no gradient)."""
+    """(gX, gY) = (Gx x, Gy x) for constant sparse Gx, Gy; backward Gxᵀ g_x + Gyᵀ g_y (two outputs,
+    so that no (2V, ·) result is sliced and no slice's gradient is zero-filled)."""
 
     @staticmethod
-    def forward(ctx, x: Tensor, matrix: _SparseMatrix) -> Tensor:  # type: ignore[override]
-        ctx.matrix = matrix
-        return matrix.mul(x)
+    def forward(ctx, x: Tensor, gx: _SparseMatrix, gy: _SparseMatrix) -> tuple[Tensor, Tensor]:  # type: ignore[override]
+        ctx.gx, ctx.gy = gx, gy
+        return gx.mul(x), gy.mul(x)
 
     @staticmethod
-    def backward(ctx, grad: Tensor) -> tuple[Tensor, None]:  # type: ignore[override]
-        return ctx.matrix.mul_t(grad), None
+    def backward(ctx, g_x: Tensor, g_y: Tensor) -> tuple[Tensor, None, None]:  # type: ignore[override]
+        out = ctx.gx.mul_t(g_x)
+        return out.add_(ctx.gy.mul_t(g_y)), None, None
 
 
 @dataclass(frozen=True)
 class TrainOperators:
     """One mesh's operators as float32 tensors on the training device (built once per template).
 
-    phi (V, K) eigenbasis, mass (V,), evals (K,), grad: [gradX; gradY] as one (2V, V) sparse matrix.
+    phi (V, K) eigenbasis; phi_t_mass (K, V) = (mass ⊙ phi)ᵀ, the projection onto the basis (as the
+    inference engine precomputes it); evals (K,); grad_x, grad_y (V, V) sparse.
     """
 
     phi: Tensor
-    mass: Tensor
+    phi_t_mass: Tensor
     evals: Tensor
-    grad: _SparseMatrix
+    grad_x: _SparseMatrix
+    grad_y: _SparseMatrix
 
     @property
     def n_vertices(self) -> int:
@@ -133,10 +137,24 @@ class TrainOperators:
         device = torch.device(device)
 
         def t(a: np.ndarray) -> Tensor:
-            return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)).to(device)
+            return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
 
-        return cls(phi=t(evecs), mass=t(mass), evals=t(evals),
-                   grad=_SparseMatrix(scipy.sparse.vstack([grad_x, grad_y]), device))
+        phi, mass32 = t(evecs), t(mass)
+        return cls(phi=phi.to(device), phi_t_mass=(phi * mass32[:, None]).t().contiguous().to(device),
+                   evals=t(evals).to(device), grad_x=_SparseMatrix(grad_x, device),
+                   grad_y=_SparseMatrix(grad_y, device))
+
+    def diffuse(self, x: Tensor, coef: Tensor) -> Tensor:
+        """(V, N, C) → (V, N, C): Φ (exp(−λt) ⊙ Φᵀ(mass ⊙ x)), `coef` = exp(−λt) (K, C)."""
+        v, n, c = x.shape
+        spec = torch.mm(self.phi_t_mass, x.reshape(v, n * c)).view(-1, n, c)
+        return torch.mm(self.phi, (spec * coef[:, None, :]).reshape(-1, n * c)).view(v, n, c)
+
+    def gradients(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """(V, N, C) → gradX·x, gradY·x, each (V, N, C)."""
+        v, n, c = x.shape
+        gx, gy = SparseGrad.apply(x.reshape(v, n * c), self.grad_x, self.grad_y)
+        return gx.view(v, n, c), gy.view(v, n, c)
 
 
 # ---------------------------------------------------------------------------------- DiffusionNet
@@ -181,18 +199,31 @@ class DiffusionBlock(nn.Module):
             if bool((t < MIN_DIFFUSION_TIME).any()):
                 t.clamp_(min=MIN_DIFFUSION_TIME)
 
-    def forward(self, x: Tensor, ops: TrainOperators) -> Tensor:
-        v, n, c = x.shape
-        coef = torch.exp(-ops.evals[:, None] * self.diffusion.diffusion_time[None, :])  # (K, C)
-        spec = torch.mm(ops.phi.t(), (x * ops.mass[:, None, None]).reshape(v, n * c)).view(-1, n, c)
-        x_diff = torch.mm(ops.phi, (spec * coef[:, None, :]).reshape(-1, n * c)).view(v, n, c)
-        grads = SparseGrad.apply(x_diff.reshape(v, n * c), ops.grad).view(2, v, n, c)
-        gx, gy = grads[0], grads[1]
-        g = self.gradient_features
-        b_re = g.A_re(gx) - g.A_im(gy)
-        b_im = g.A_re(gy) + g.A_im(gx)
+    def coefficients(self, ops: TrainOperators) -> Tensor:
+        """(K, C) exp(−λ t)."""
+        return torch.exp(-ops.evals[:, None] * self.diffusion.diffusion_time[None, :])
+
+    def tail(self, x: Tensor, x_diff: Tensor, gx: Tensor, gy: Tensor, first: Tensor | None = None) -> Tensor:
+        """x + MLP(cat[x, x_diff, tanh(gX ⊙ b_re + gY ⊙ b_im)]), without materialising the cat:
+        [b_re | b_im] = gX·[A_reᵀ | A_imᵀ] + gY·[−A_imᵀ | A_reᵀ] and the first layer as three products
+        (`first`: its x-term, when the caller has it cheaper)."""
+        c = x.shape[-1]
+        a_re, a_im = self.gradient_features.A_re.weight.t(), self.gradient_features.A_im.weight.t()
+        rotated = torch.matmul(gx, torch.cat([a_re, a_im], 1)) + torch.matmul(gy, torch.cat([-a_im, a_re], 1))
+        b_re, b_im = rotated.split(c, dim=-1)  # split, not slices: its backward is one cat, no zero-fill
         features = torch.tanh(gx * b_re + gy * b_im)
-        return x + self.mlp(torch.cat([x, x_diff, features], dim=-1))
+        lin1, lin2, lin3 = (getattr(self.mlp, f"miniMLP_mlp_layer_{i:03d}") for i in range(3))
+        w1 = lin1.weight
+        if first is None:
+            first = F.linear(x, w1[:, :c], lin1.bias)
+        hidden = first + torch.matmul(x_diff, w1[:, c:2 * c].t()) + torch.matmul(features, w1[:, 2 * c:].t())
+        hidden = F.relu(lin2(F.relu(hidden)))
+        return x + lin3(hidden)
+
+    def forward(self, x: Tensor, ops: TrainOperators) -> Tensor:
+        x_diff = ops.diffuse(x, self.coefficients(ops))
+        gx, gy = ops.gradients(x_diff)
+        return self.tail(x, x_diff, gx, gy)
 
 
 class TrainDiffusionNet(nn.Module):
@@ -492,14 +523,29 @@ class TrainScanTalk(nn.Module):
     def decode(self, features: Tensor, latent: Tensor, ops: TrainOperators) -> Tensor:
         """(V, h) mesh features, (N, h) frame latents → (N, V, 3) displacements.
 
-        first_lin(cat[f_v, a_t]) is computed as f_v·W_fᵀ + b + a_t·W_aᵀ: no (V, N, 2h) concatenation.
+        As the inference engine's FrameDecoder: the decoder's input layer is a per-vertex term plus a
+        per-frame one, x0 = p_v + q_t (first_lin(cat[f_v, a_t]) = f_v·W_fᵀ + b + a_t·W_aᵀ), and
+        diffusion and gradients are linear, so block 0's diffused features are diff(p)_v +
+        diff(1)_v ⊙ q_t and its gradients likewise: block 0's spectral and sparse products run once
+        per chunk on (V, C) instead of on (V, N, C). The same function, so the same gradients.
         """
         h = features.shape[1]
         lin = self.decoder.first_lin
-        per_vertex = F.linear(features, lin.weight[:, :h], lin.bias)  # (V, C)
-        per_frame = F.linear(latent, lin.weight[:, h:])  # (N, C)
-        x = per_vertex[:, None, :] + per_frame[None, :, :]
-        return self.decoder.body(x, ops).permute(1, 0, 2)
+        p = F.linear(features, lin.weight[:, :h], lin.bias)[:, None, :]  # (V, 1, C)
+        q = F.linear(latent, lin.weight[:, h:])[None, :, :]  # (1, N, C)
+        block0, *rest = self.decoder.blocks()
+        coef = block0.coefficients(ops)
+        ones = torch.ones_like(p)
+        diff = ops.diffuse(torch.cat([p, ones], 1), coef)  # (V, 2, C): diff(p), diff(1)
+        gx, gy = ops.gradients(diff)
+        x0 = p + q
+        w1 = block0.mlp.miniMLP_mlp_layer_000.weight[:, :p.shape[-1]]
+        first = F.linear(p, w1, block0.mlp.miniMLP_mlp_layer_000.bias) + F.linear(q, w1)
+        x = block0.tail(x0, diff[:, :1] + diff[:, 1:] * q, gx[:, :1] + gx[:, 1:] * q, gy[:, :1] + gy[:, 1:] * q,
+                        first=first)
+        for block in rest:
+            x = block(x, ops)
+        return self.decoder.last_lin(x).permute(1, 0, 2)
 
     def forward(self, wave: Tensor, template: Tensor, ops: TrainOperators, n_frames: int,
                 rng: np.random.Generator | None = None) -> Tensor:
