@@ -273,6 +273,7 @@ def train(opts: Options) -> Position:
     if device.type == "cuda" and int(os.environ.get("WORLD_SIZE", "1")) > 1:
         device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}")
         torch.cuda.set_device(device)
+    threads = torch.get_num_threads()
     if opts.threads:
         torch.set_num_threads(int(opts.threads))
     world = dist_.from_environment(device)
@@ -280,6 +281,7 @@ def train(opts: Options) -> Position:
         return _train(opts, device, world)
     finally:
         dist_.leave(world)
+        torch.set_num_threads(threads)
 
 
 def _train(opts: Options, device: torch.device, world: dist_.World) -> Position:
@@ -352,16 +354,21 @@ def _train(opts: Options, device: torch.device, world: dist_.World) -> Position:
             order = epoch_order(train_set, pos.epoch, opts.seed, opts.shuffle)
             while pos.position < len(order) and pos.step < total:
                 chunk = order[pos.position:pos.position + batch]
-                optim.zero_grad()
                 parts_sum: dict[str, float] = {}
+                grads: list[torch.Tensor | None] = [None] * len(params)
+                model.clamp_times()  # every rank, even one without a sample this step: the weights stay equal
                 for i in range(world.rank, len(chunk), world.size):
                     item = load_sample(data, chunk[i], ops)
                     rng = _sample_rng(opts.seed, pos.step, pos.position + i)
                     crit = Chunked(spec, item.target.shape[0], item.ops.n_vertices, item.lips)
+                    optim.zero_grad()
                     terms = step_gradients(model, item.wave, item.template, item.target, item.ops, crit, rng,
                                            opts.chunk, scale=1.0 / len(chunk))
+                    _add_sample(grads, params)
                     for k, v in terms.items():
                         parts_sum[k] = parts_sum.get(k, 0.0) + v
+                for p, g in zip(params, grads):
+                    p.grad = g
                 dist_.sum_gradients(params, world)
                 if not opts.as_released:
                     torch.nn.utils.clip_grad_norm_(params, CLIP_NORM)
@@ -403,6 +410,16 @@ def _train(opts: Options, device: torch.device, world: dist_.World) -> Position:
             log.close()
         if events is not None:
             events.close()
+
+
+def _add_sample(grads: list[torch.Tensor | None], params: list[torch.nn.Parameter]) -> None:
+    """grads += this sample's .grad, parameter by parameter. Each sample's gradient is computed from
+    zero and the samples are then added in order, so a step's gradient is the same sum whether one
+    process runs its samples or each of several ranks runs one and the all-reduce adds them."""
+    for j, p in enumerate(params):
+        if p.grad is not None:
+            grads[j] = p.grad if grads[j] is None else grads[j].add_(p.grad)
+            p.grad = None
 
 
 def _main_thread() -> bool:
