@@ -2,7 +2,7 @@
 """ScanTalk for Blender: animate any 3D face mesh from speech.
 
 Registration only: no I/O, no subprocess, no torch here. The network runs in a child
-process (`scantalk_addon.worker`) started by the operators.
+process (`scantalk_addon.worker.child`) started by the operators.
 """
 
 from . import operators, settings, ui

@@ -18,9 +18,9 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, I
                        StringProperty)
 
 from . import compat
-from .scantalk_addon import enginepy, jobs
-from .scantalk_addon.compact import DEFAULT_MAX_K, MAX_K_LIMIT
-from .scantalk_addon.motion import BLEND_MAX, OFFSET_MAX, SMOOTHING_MAX
+from .scantalk_addon.worker import enginepy, jobs
+from .scantalk_addon.motion.compact import DEFAULT_MAX_K, MAX_K_LIMIT
+from .scantalk_addon.motion.controls import BLEND_MAX, OFFSET_MAX, SMOOTHING_MAX
 from .scantalk_addon.paths import OFFICIAL_CHECKPOINT_NAMES, WEIGHTS_URL
 
 #: The extension's module name, e.g. "bl_ext.user_default.scantalk".
@@ -52,13 +52,13 @@ ALIGN_ITEMS = [
      "Y up, +Z forward (place it by hand, or start from Show Alignment)"),
 ]
 ALIGN_DEFAULT = "AUTO"
-#: Range of the strength setting (scantalk_addon.region.STRENGTH_RANGE).
+#: Range of the strength setting (scantalk_addon.mesh.region.STRENGTH_RANGE).
 STRENGTH_MIN, STRENGTH_MAX = 0.0, 2.0
-#: Default of the proxy setting (scantalk_addon.proxy.AUTO_THRESHOLD, the CLI's `--proxy auto`).
+#: Default of the proxy setting (scantalk_addon.mesh.proxy.AUTO_THRESHOLD, the CLI's `--proxy auto`).
 PROXY_DEFAULT = 30_000
 PROXY_DESCRIPTION = ("High-resolution meshes: above this many animated vertices the network runs on a proxy of at "
                      "most 10,000 vertices and its motion is carried to every vertex (0 = off: always the whole mesh)")
-#: Motion controls (scantalk_addon.motion): the defaults reproduce the network output exactly.
+#: Motion controls (scantalk_addon.motion.controls): the defaults reproduce the network output exactly.
 MOTION_PROPERTIES = ("smoothing", "offset", "blend_frames")
 SMOOTHING_DESCRIPTION = "Temporal smoothing: width (FWHM) of a zero-phase Gaussian filter in output frames; 0 = off"
 OFFSET_DESCRIPTION = ("Shift the animation against the sound, in output frames; negative = the mouth moves earlier "

@@ -36,8 +36,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from scantalk_addon.errors import AlignmentError  # noqa: E402
-from scantalk_addon.headfit import fit_head  # noqa: E402
-from scantalk_addon.meshio import load_mesh  # noqa: E402
+from scantalk_addon.align.headfit import fit_head  # noqa: E402
+from scantalk_addon.mesh.meshio import load_mesh  # noqa: E402
 
 SHARED = Path(os.environ.get("SCANTALK_SHARED_DIR", REPO.parent / "shared"))
 TRAINING_HEADS = ["oracle/FLAME_sample.ply", "oracle/flame_decimated.ply",
@@ -181,7 +181,7 @@ def candidates(name: str) -> None:
     """The distinct poses fit_head refines for one head as it stands (truth: the identity), whether the fit
     places or refuses it: error, where the training up (+Y) ends, score (median point + depth residual),
     confidence before the up/down-ambiguity factor, and whether the mouth box holds an opening (docs: thanos)."""
-    from scantalk_addon import headfit, mouth
+    from scantalk_addon.align import headfit, mouth
 
     mesh = load_mesh(SHARED / name)
     v, f = mesh.vertices, mesh.triangles
@@ -212,7 +212,7 @@ def candidates(name: str) -> None:
 
 
 def generalisation(copies: int) -> None:
-    from scantalk_addon import headfit
+    from scantalk_addon.align import headfit, surface
     from tools.measure_face_points import DATASETS, measure
 
     rng = np.random.default_rng(66)
@@ -237,7 +237,7 @@ def generalisation(copies: int) -> None:
         mesh = load_mesh(SHARED / name)
         v, f = mesh.vertices, mesh.triangles
         nose = v[np.argmax(v[:, 2] - 10 * np.abs(v[:, 0]))]
-        _, normals = headfit._face_geometry(v, f)
+        _, normals = surface._face_geometry(v, f)
         normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
         errs, refs = [], []
         for k, sc in enumerate(changes):

@@ -34,7 +34,7 @@ sys.path.insert(0, str(REPO))
 
 
 def read_pc2(path: Path) -> np.ndarray:
-    from scantalk_addon.formats import read_pc2 as read
+    from scantalk_addon.formats.frames import read_pc2 as read
 
     return read(path)[0]
 

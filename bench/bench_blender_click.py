@@ -69,7 +69,7 @@ def _inner(params: dict) -> dict:
         scenarios.flame({"flame_ply": str(ORACLE / "FLAME_sample.ply")}, name="FaceA")
         bpy.ops.wm.save_as_mainfile(filepath=params["save_blend"])
         return {"saved": params["save_blend"]}
-    jobs = importlib_module(f"{ADDON}.scantalk_addon.jobs")
+    jobs = importlib_module(f"{ADDON}.scantalk_addon.worker.jobs")
     scenarios.fresh_scene(30)
     ob = scenarios.flame({"flame_ply": str(ORACLE / "FLAME_sample.ply")})
     clicks = []

@@ -49,8 +49,8 @@ def main() -> int:
     import importlib
 
     results = importlib.import_module(f"{ADDON}.operators.results")
-    timing = importlib.import_module(f"{ADDON}.scantalk_addon.timing")
-    compact = importlib.import_module(f"{ADDON}.scantalk_addon.compact")
+    timing = importlib.import_module(f"{ADDON}.scantalk_addon.motion.timing")
+    compact = importlib.import_module(f"{ADDON}.scantalk_addon.motion.compact")
     out: dict = {"load": os.getloadavg()}
 
     disp = np.load(args.disp, mmap_mode="r")

@@ -29,9 +29,9 @@ REPO = Path(__file__).resolve().parents[1]
 ORACLE = REPO.parent / "shared" / "oracle"
 sys.path.insert(0, str(REPO))
 
-from scantalk_addon.audio import load_audio  # noqa: E402
-from scantalk_addon.compact import compact  # noqa: E402
-from scantalk_addon.meshio import load_mesh  # noqa: E402
+from scantalk_addon.audio.waveform import load_audio  # noqa: E402
+from scantalk_addon.motion.compact import compact  # noqa: E402
+from scantalk_addon.mesh.meshio import load_mesh  # noqa: E402
 
 
 def long_displacements(path: Path, seconds: float = 120.0,

@@ -132,7 +132,7 @@ def run_child(name: str) -> dict:
     """One measurement, in this process: stage seconds and peak RSS."""
     import numpy as np
 
-    from scantalk_addon.meshio import load_mesh
+    from scantalk_addon.mesh.meshio import load_mesh
     from scantalk_addon.pipeline import animate
 
     inputs = case_inputs(name)
@@ -146,7 +146,7 @@ def run_child(name: str) -> dict:
         animate(mesh.vertices, mesh.triangles, inputs["audio"], inputs["checkpoint"], style=inputs["style"],
                 cache_dir=cache)
         hit = time.perf_counter() - t0
-        from scantalk_addon.opcache import load_or_compute
+        from scantalk_addon.mesh.opcache import load_or_compute
 
         t0 = time.perf_counter()
         load_or_compute(np.asarray(mesh.vertices, np.float32), mesh.triangles, k=128, cache_dir=cache)

@@ -38,7 +38,7 @@ MINUTES = {"10min": 10, "60min": 60}
 
 _READ_ONLY = """
 import json, sys, time
-from scantalk_addon.audio import load_audio
+from scantalk_addon.audio.waveform import load_audio
 t0 = time.perf_counter()
 wave = load_audio(sys.argv[1])
 print(json.dumps({"audio": time.perf_counter() - t0, "samples": int(wave.shape[0])}))
@@ -46,7 +46,7 @@ print(json.dumps({"audio": time.perf_counter() - t0, "samples": int(wave.shape[0
 
 _AUDIO_ONLY = """
 import json, sys, time, torch
-from scantalk_addon.audio import load_audio
+from scantalk_addon.audio.waveform import load_audio
 from scantalk_addon.pipeline import _single_threaded_torch, load_model
 t0 = time.perf_counter()
 wave = load_audio(sys.argv[1])
@@ -103,7 +103,7 @@ def run_timed(cmd: list[str]) -> tuple[int, float, float, float, str, str]:
 
 def seam_figures(frames_path: Path, fps: int) -> dict[str, float]:
     """Frame-to-frame motion inside the cross-fades (and the step into and out of each) vs elsewhere."""
-    from scantalk_addon.hubert import window_frames, window_starts
+    from scantalk_addon.net.hubert import window_frames, window_starts
 
     frames = np.load(frames_path, mmap_mode="r")
     t = frames.shape[0]

@@ -64,7 +64,7 @@ def load(name: str):
     if name == "flame_1m":
         with np.load(flame_1m()) as z:
             return z["vertices"], z["triangles"]
-    from scantalk_addon.meshio import load_mesh
+    from scantalk_addon.mesh.meshio import load_mesh
 
     mesh = load_mesh(subdivided("face_100k"))
     return mesh.vertices, mesh.triangles
@@ -104,7 +104,7 @@ def run_fidelity() -> dict:
     import trimesh
     from scipy.sparse import csgraph
 
-    from scantalk_addon import proxy
+    from scantalk_addon.mesh import proxy
     from scantalk_addon.pipeline import animate
 
     v, f = load("flame_1m")
@@ -176,7 +176,7 @@ def run_first_touch(small: bool) -> dict:
 
     import numpy as np
 
-    from scantalk_addon.proxy import small_pages
+    from scantalk_addon.mesh.proxy import small_pages
 
     t0 = time.perf_counter()
     with small_pages() if small else contextlib.nullcontext():
@@ -189,8 +189,8 @@ def run_first_touch(small: bool) -> dict:
 def run_align() -> dict:
     import numpy as np
 
-    from scantalk_addon import proxy
-    from scantalk_addon.headfit import fit_head
+    from scantalk_addon.mesh import proxy
+    from scantalk_addon.align.headfit import fit_head
 
     v, f = load("flame_1m")
     t0 = time.perf_counter()

@@ -54,7 +54,7 @@ def case_inputs(name: str) -> dict[str, str]:
 
 def run_child(name: str) -> dict:
     """Our engine on one case, in this process: operators and network seconds, cold cache."""
-    from scantalk_addon.meshio import load_mesh
+    from scantalk_addon.mesh.meshio import load_mesh
     from scantalk_addon.pipeline import animate
 
     inputs = case_inputs(name)

@@ -3,7 +3,7 @@
 
 import bpy
 
-from ..scantalk_addon import jobs
+from ..scantalk_addon.worker import jobs
 from . import alignment, animate, checkpoint, mouth, preview, request, results, warm
 
 CLASSES = animate.CLASSES + alignment.CLASSES + mouth.CLASSES + checkpoint.CLASSES + preview.CLASSES

@@ -11,8 +11,8 @@ from __future__ import annotations
 import bpy
 from mathutils import Matrix
 
-from ..scantalk_addon import placement
-from ..scantalk_addon.alignment import fit_head
+from ..scantalk_addon.align import placement
+from ..scantalk_addon.align.alignment import fit_head
 from ..scantalk_addon.errors import ScanTalkError
 from . import request
 

@@ -2,7 +2,7 @@
 """Operators: Animate from Audio, Cancel, Clear, Check.
 
 `scantalk.animate_from_audio` gathers the inputs (request.py), runs the worker process
-(scantalk_addon.jobs) and, only when it succeeded, writes the result (results.py). In the UI,
+(scantalk_addon.worker.jobs) and, only when it succeeded, writes the result (results.py). In the UI,
 invoke() starts the worker and a 0.1 s modal timer polls it; under --background and from
 scripts, execute() runs the same `Run` and blocks. `Run.finish()` is the one place that cleans
 up, whatever happened.
@@ -20,11 +20,12 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, St
 
 import numpy as np
 
-from ..scantalk_addon import jobs, timing
-from ..scantalk_addon.compact import key_layout
+from ..scantalk_addon.worker import jobs
+from ..scantalk_addon.motion import timing
+from ..scantalk_addon.motion.compact import key_layout
 from ..scantalk_addon.errors import CancelledError, OutputError, ScanTalkError
-from ..scantalk_addon.formats import read_pc2
-from ..scantalk_addon.motion import BLEND_MAX, OFFSET_MAX, SMOOTHING_MAX
+from ..scantalk_addon.formats.frames import read_pc2
+from ..scantalk_addon.motion.controls import BLEND_MAX, OFFSET_MAX, SMOOTHING_MAX
 from ..settings import (ALIGN_DEFAULT, ALIGN_ITEMS, BLEND_DESCRIPTION, OFFSET_DESCRIPTION, OUTPUT_DEFAULT,
                              OUTPUT_ITEMS, OUTPUT_LABELS, PROXY_DEFAULT, PROXY_DESCRIPTION, SMOOTHING_DESCRIPTION,
                              STRENGTH_MAX, STRENGTH_MIN, STYLE_ITEMS)
@@ -270,7 +271,7 @@ def network_matrix(req: request.Request, done: jobs.Done) -> list:
         return [list(map(float, row)) for row in req.align["matrix"]]
     if done.alignment is not None and "matrix" in done.alignment:
         return [list(map(float, row)) for row in done.alignment["matrix"]]
-    from ..scantalk_addon.alignment import fixed_alignment
+    from ..scantalk_addon.align.alignment import fixed_alignment
 
     return fixed_alignment(str(req.align)).matrix.tolist()
 

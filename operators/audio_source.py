@@ -23,8 +23,8 @@ import bpy
 import numpy as np
 
 from .. import compat
-from ..scantalk_addon import timing
-from ..scantalk_addon.audio import sniff_format
+from ..scantalk_addon.motion import timing
+from ..scantalk_addon.audio.waveform import sniff_format
 from ..scantalk_addon.errors import AudioError
 
 try:
@@ -256,7 +256,7 @@ def _file_seconds(path: str) -> float | None:
                 sound = aud.Sound(path)
                 seconds = sound.length / float(sound.specs[0])
             else:  # WAV only (4.2's bpy module): read it once
-                from ..scantalk_addon.audio import read_wav
+                from ..scantalk_addon.audio.waveform import read_wav
 
                 rate, samples = read_wav(path)
                 seconds = samples.shape[0] / float(rate)

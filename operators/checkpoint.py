@@ -12,7 +12,7 @@ import sys
 
 import bpy
 
-from ..scantalk_addon.checkpoint_probe import inspect_in_subprocess
+from ..scantalk_addon.worker.probe import inspect_in_subprocess
 from ..scantalk_addon.errors import ScanTalkError
 from . import request
 

@@ -9,7 +9,7 @@ over the clip (the speech: ScanTalk's strip, or the artist's). The movie is writ
 name and renamed, so a cancelled or failed render leaves no partial file.
 
 The camera is the object named "ScanTalk Preview Camera", created (framed on the head, see
-scantalk_addon.preview) when absent and reused as the artist left it afterwards. The artist's
+scantalk_addon.align.preview) when absent and reused as the artist left it afterwards. The artist's
 cameras are never changed; `scene.camera`, the frame and every render setting touched are saved
 first and restored in `PreviewRender.finish()`, the one place that cleans up, whatever happened.
 In the UI the operator is modal (one frame per timer tick, Esc or the panel's Cancel stop it);
@@ -30,7 +30,7 @@ import numpy as np
 from bpy.props import EnumProperty, IntVectorProperty, StringProperty
 
 from .. import compat
-from ..scantalk_addon import preview
+from ..scantalk_addon.align import preview
 from ..scantalk_addon.errors import CancelledError, OutputError, ScanTalkError
 from ..settings import PREVIEW_CAMERA_NAME, PREVIEW_ENGINE_ITEMS
 from . import audio_source, request, results

@@ -15,14 +15,14 @@ from typing import Any, Mapping
 import bpy
 import numpy as np
 
-from ..scantalk_addon import placement
-from ..scantalk_addon.compact import DEFAULT_MAX_K
+from ..scantalk_addon.align import placement
+from ..scantalk_addon.motion.compact import DEFAULT_MAX_K
 from ..scantalk_addon.errors import AlignmentError, CheckpointError, MeshError, RegionError, ScanTalkError
-from ..scantalk_addon.motion import MotionControls
+from ..scantalk_addon.motion.controls import MotionControls
 from .. import compat
-from ..scantalk_addon import enginepy
+from ..scantalk_addon.worker import enginepy
 from ..scantalk_addon.paths import find_checkpoint
-from ..scantalk_addon.region import check_strength, region_weights
+from ..scantalk_addon.mesh.region import check_strength, region_weights
 from ..settings import ADDON_ID, MOTION_PROPERTIES, OUTPUT_DEFAULT, OUTPUT_LABELS, keep_loaded_seconds, preferences
 from . import audio_source
 

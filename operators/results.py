@@ -9,7 +9,7 @@ What ScanTalk owns on an object, and nothing else is ever changed or removed:
   one (added alongside the artist's curves), else in an action ScanTalk creates and owns;
 * the modifier named `ScanTalk` (MESH_CACHE) and its PC2 file `//scantalk/<object>.pc2`;
 * one sound strip per object (its name is recorded in `Object.scantalk.result_strip`).
-Frame timing comes from `scantalk_addon.timing`.
+Frame timing comes from `scantalk_addon.motion.timing`.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import tempfile
 import bpy
 import numpy as np
 
-from ..scantalk_addon import timing
+from ..scantalk_addon.motion import timing
 from ..scantalk_addon.errors import MeshError, OutputError
 from .. import compat
 
@@ -286,7 +286,7 @@ def write_shape_keys(ob: bpy.types.Object, frames: np.ndarray, kt: timing.Keyfra
 
 
 def write_compact_keys(ob: bpy.types.Object, names: list[str], shapes: np.ndarray, kt: timing.KeyframeTable) -> None:
-    """Relative keys `names` (`ScanTalk_B00`..., `ScanTalk_Offset`: scantalk_addon.compact.key_layout),
+    """Relative keys `names` (`ScanTalk_B00`..., `ScanTalk_Offset`: scantalk_addon.motion.compact.key_layout),
     reference key + shapes[i], whose values are keyed with the weights (LINEAR). The weights lie in
     [0, 1], so the keys keep Blender's default 0..1 sliders (an animated value is clamped to them)."""
     ob.scantalk.result_created_basis = _add_keys(ob, shapes, names, absolute=False)

@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Blender's side of the warm worker (scantalk_addon.jobs.WarmWorker): its idle timer, and
+"""Blender's side of the warm worker (scantalk_addon.worker.jobs.WarmWorker): its idle timer, and
 starting it when the ScanTalk tab is shown, so that the first click is a warm one as well.
 
 The worker ends by itself after the Keep Engine Loaded time (it is told with every job) and when
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import bpy
 
-from ..scantalk_addon import jobs
+from ..scantalk_addon.worker import jobs
 from ..scantalk_addon.errors import ScanTalkError
 from ..settings import keep_loaded_seconds, preferences
 from . import request

@@ -23,10 +23,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
 from .errors import ScanTalkError
-from .styles import canonical_style
+from .net.styles import canonical_style
 
 if TYPE_CHECKING:
-    from .headfit import HeadFit
+    from .align.headfit import HeadFit
 
 #: CLI spelling (lower case) → the pipeline's canonical style name.
 
@@ -68,7 +68,7 @@ def _style(value: str) -> str:
 
 
 def _strength(value: str) -> float:
-    from .region import STRENGTH_RANGE
+    from .mesh.region import STRENGTH_RANGE
 
     lo, hi = STRENGTH_RANGE
     try:
@@ -82,7 +82,7 @@ def _strength(value: str) -> float:
 
 def _proxy(value: str) -> int:
     from .errors import MeshError
-    from .proxy import parse_setting
+    from .mesh.proxy import parse_setting
 
     try:
         return parse_setting(value)
@@ -92,7 +92,7 @@ def _proxy(value: str) -> int:
 
 def _align(value: str) -> str:
     """An --align value: a mode name (case-insensitive) or the path of a .json alignment."""
-    from .alignment import ALIGN_MODES
+    from .align.alignment import ALIGN_MODES
 
     if value.lower() in ALIGN_MODES:
         return value.lower()
@@ -233,11 +233,12 @@ class _Progress:
 
 
 def _animate(args: argparse.Namespace) -> int:
-    from .alignment import FIXED_MODES, space_warnings
-    from .compact import check_settings, write_compact
-    from .formats import COMPACT_SUFFIXES, check_output_path, is_directory_output, stream_output, write_output
-    from .meshio import load_mesh
-    from .motion import MotionControls
+    from .align.alignment import FIXED_MODES, space_warnings
+    from .formats.compact_files import write_compact
+    from .motion.compact import check_settings
+    from .formats.frames import COMPACT_SUFFIXES, check_output_path, is_directory_output, stream_output, write_output
+    from .mesh.meshio import load_mesh
+    from .motion.controls import MotionControls
     from .paths import find_checkpoint
 
     motion = MotionControls(strength=args.strength, smoothing=args.smoothing, offset=args.offset,
@@ -248,7 +249,7 @@ def _animate(args: argparse.Namespace) -> int:
     mesh = load_mesh(args.mesh)
     region = None
     if args.region is not None:
-        from .region import load_region
+        from .mesh.region import load_region
 
         region = load_region(args.region, len(mesh.vertices))
     t_mesh = time.perf_counter() - t0
@@ -336,14 +337,14 @@ def _fit_summary(fit: HeadFit) -> str:
 
 
 def _align_command(args: argparse.Namespace) -> int:
-    from .alignment import fit_head, write_alignment
+    from .align.alignment import fit_head, write_alignment
     from .errors import OutputError
-    from .meshio import load_mesh
+    from .mesh.meshio import load_mesh
 
     mesh = load_mesh(args.mesh)
     region = None
     if args.region is not None:
-        from .region import load_region
+        from .mesh.region import load_region
 
         region = load_region(args.region, len(mesh.vertices))
     out = Path(args.output)
@@ -363,7 +364,7 @@ def _align_command(args: argparse.Namespace) -> int:
 
 
 def _install_weights(args: argparse.Namespace) -> int:
-    from .paths import install_weights
+    from .net.install import install_weights
 
     dest = install_weights(args.file)
     _say(f"installed {args.file} as {dest}; `animate` now finds it without --checkpoint")
@@ -371,7 +372,7 @@ def _install_weights(args: argparse.Namespace) -> int:
 
 
 def _inspect_checkpoint(args: argparse.Namespace) -> int:
-    from .checkpoint_report import inspect_checkpoint  # lazy: imports torch
+    from .net.checkpoint_report import inspect_checkpoint  # lazy: imports torch
 
     report = inspect_checkpoint(args.file)
     try:  # a non-ASCII path must not crash a cp1252 console
@@ -405,7 +406,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "inspect-checkpoint":
             return _inspect_checkpoint(args)
         if args.command == "batch":
-            from .batch_command import batch
+            from .batch.command import batch
 
             return batch(args, version())
         return _install_weights(args)

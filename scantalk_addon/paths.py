@@ -9,9 +9,7 @@ order is documented in `find_checkpoint` and never falls back to random weights.
 from __future__ import annotations
 
 import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 from .errors import CheckpointError, WeightsNotFoundError
@@ -66,7 +64,7 @@ def weights_help() -> str:
     )
 
 
-def _existing_file(path: Path, origin: str) -> Path:
+def existing_file(path: Path, origin: str) -> Path:
     if not path.exists():
         raise CheckpointError(
             f"checkpoint not found: {path} ({origin}); check the path, or " + weights_help()
@@ -87,10 +85,10 @@ def find_checkpoint(explicit: str | os.PathLike[str] | None = None) -> Path:
     Otherwise `WeightsNotFoundError` explaining where to get the weights. Never random weights.
     """
     if explicit is not None and str(explicit) != "":
-        return _existing_file(Path(explicit).expanduser(), "given explicitly")
+        return existing_file(Path(explicit).expanduser(), "given explicitly")
     env = os.environ.get("SCANTALK_CHECKPOINT")
     if env:
-        return _existing_file(Path(env).expanduser(), "from $SCANTALK_CHECKPOINT")
+        return existing_file(Path(env).expanduser(), "from $SCANTALK_CHECKPOINT")
     wdir = weights_dir()
     for name in OFFICIAL_CHECKPOINT_NAMES:
         candidate = wdir / name
@@ -101,39 +99,3 @@ def find_checkpoint(explicit: str | os.PathLike[str] | None = None) -> Path:
         if others:
             return others[0]
     raise WeightsNotFoundError("no ScanTalk checkpoint found: " + weights_help())
-
-
-def install_weights(src: str | os.PathLike[str]) -> Path:
-    """Validate a checkpoint and copy it into `weights_dir()`; return the installed path.
-
-    Validation happens *before* copying so a wrong or unsafe file never lands in the cache
-    (where `find_checkpoint` would pick it up). The copy goes to a temp name in the same
-    directory and is renamed with `os.replace`, so an interrupted copy leaves no half file.
-    """
-    from .checkpoint import load_checkpoint  # lazy: torch is heavy, paths.py must stay light
-
-    src_path = _existing_file(Path(src).expanduser(), "to install")
-    load_checkpoint(src_path)  # raises CheckpointError for anything that is not a ScanTalk checkpoint
-    dest_dir = weights_dir()
-    dest = dest_dir / src_path.name
-    try:
-        dest_dir.mkdir(parents=True, exist_ok=True)
-        if dest.exists() and os.path.samefile(src_path, dest):
-            return dest
-        fd, tmp_name = tempfile.mkstemp(prefix=".installing-", suffix=".tmp", dir=dest_dir)
-        try:
-            with os.fdopen(fd, "wb") as out, open(src_path, "rb") as inp:
-                shutil.copyfileobj(inp, out, length=1 << 20)
-            os.replace(tmp_name, dest)
-        except BaseException:
-            try:
-                os.unlink(tmp_name)
-            except OSError:
-                pass
-            raise
-    except OSError as exc:
-        raise CheckpointError(
-            f"cannot install the checkpoint into {dest_dir}: {exc.strerror or exc}; "
-            "free some disk space or set SCANTALK_CACHE_DIR to a writable directory"
-        ) from exc
-    return dest

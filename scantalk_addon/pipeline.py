@@ -21,18 +21,18 @@ import numpy as np
 import scipy.sparse
 import torch
 
-from .alignment import HeadFit, Similarity, closed_mouth_lip_line, resolve_alignment
-from .audio import MODEL_RATE, Waveform, load_audio
-from .diffusion_net import SpectralOperators
+from .align.alignment import HeadFit, Similarity, closed_mouth_lip_line, resolve_alignment
+from .audio.waveform import MODEL_RATE, Waveform, load_audio
+from .net.diffusion_net import SpectralOperators
 from .errors import AudioError, CancelledError
-from .meshio import validate_mesh
-from .model import ScanTalk
-from .motion import MotionControls, MotionStream, apply_motion
-from .opcache import load_or_compute
-from .proxy import Proxy, proxy_size, small_pages
-from .proxy import load_or_build as load_or_build_proxy
-from .region import check_strength, region_weights, submesh
-from .styles import canonical_style, style_fps
+from .mesh.meshio import validate_mesh
+from .net.model import ScanTalk
+from .motion.controls import MotionControls, MotionStream, apply_motion
+from .mesh.opcache import load_or_compute
+from .mesh.proxy import Proxy, proxy_size, small_pages
+from .mesh.proxy import load_or_build as load_or_build_proxy
+from .mesh.region import check_strength, region_weights, submesh
+from .net.styles import canonical_style, style_fps
 
 ProgressFn = Callable[[str, float], None]
 CancelFn = Callable[[], bool]

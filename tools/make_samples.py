@@ -29,7 +29,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from scantalk_addon.alignment import to_network  # noqa: E402
+from scantalk_addon.align.alignment import to_network  # noqa: E402
 
 SENTENCE = "Hello! I am a talking head, made with Blender."
 

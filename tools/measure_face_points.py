@@ -1,4 +1,4 @@
-"""Measure the face reference points that scantalk_addon/headfit.py ships (run from the repo root).
+"""Measure the face reference points that scantalk_addon/align/reference.py ships (run from the repo root).
 
 The training space is the union of three datasets' placements (VOCASET/FLAME, BIWI, Multiface),
 which differ by 1-2 cm and 5-10 degrees of pitch, so one reference per dataset ships. For each head
@@ -29,7 +29,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from scantalk_addon.meshio import load_mesh  # noqa: E402
+from scantalk_addon.mesh.meshio import load_mesh  # noqa: E402
 
 SHARED = Path(os.environ.get("SCANTALK_SHARED_DIR", REPO.parent / "shared"))
 #: the heads each shipped reference is measured on (weights of the mean). One template each for BIWI
@@ -40,7 +40,7 @@ DATASETS = {
     "biwi": {"testdata/biwi_F1.obj": 1.0},
     "multiface": {"testdata/multiface_20180226.ply": 1.0},
     # not a dataset: the sculpted character the ScanTalk examples place in the training space (the
-    # fallback for heads no dataset's reference places; headfit.CHARACTER_POINTS_M)
+    # fallback for heads no dataset's reference places; reference.CHARACTER_POINTS_M)
     "character": {"testdata/thanos.ply": 1.0},
 }
 
@@ -137,7 +137,7 @@ def features(v: np.ndarray, f: np.ndarray) -> dict[str, np.ndarray]:
     corners (its outermost boundary vertices), the lip-line centre (the middle of the opening on the
     midline), the upper and lower lips' front-most points within 15 mm of it; the eye sockets (deepest
     front point at x = +-33 mm, y -5..40 mm) and the ears (as print_ears)."""
-    from scantalk_addon import mouth
+    from scantalk_addon.align import mouth
 
     d = {}
     sel = np.flatnonzero((np.abs(v[:, 0]) < 0.005) & (np.abs(v[:, 1]) < 0.03))

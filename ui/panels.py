@@ -6,8 +6,8 @@ from __future__ import annotations
 import bpy
 
 from ..operators import audio_source, mouth, request, results, warm
-from ..scantalk_addon.jobs import STAGE_LABELS
-from ..scantalk_addon.styles import style_fps
+from ..scantalk_addon.worker.jobs import STAGE_LABELS
+from ..scantalk_addon.net.styles import style_fps
 from ..settings import OUTPUT_DEFAULT, OUTPUT_LABELS, SHAPE_KEYS_FRAME_LIMIT, preferences
 
 

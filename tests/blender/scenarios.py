@@ -205,7 +205,7 @@ def expect_refusal(fn, fragment: str) -> str:
 
 
 def no_job_left() -> None:
-    jobs = addon_module("scantalk_addon.jobs")
+    jobs = addon_module("scantalk_addon.worker.jobs")
     assert jobs.active_jobs() == [], jobs.active_jobs()
     assert addon_module("operators.request").busy_object() is None
 
@@ -350,7 +350,7 @@ def s_registered(p: dict) -> dict:
     assert {("prop", "vertex_group"), ("prop", "strength"), ("prop", "proxy_vertices"), ("prop", "smoothing"),
             ("prop", "offset"), ("prop", "blend_frames")} <= set(drawn["idle"])
     assert (props["proxy_vertices"].default, props["proxy_vertices"].hard_min) == (30000, 0)
-    assert ob.scantalk.proxy_vertices == 30000  # scantalk_addon.proxy.AUTO_THRESHOLD, the CLI's --proxy auto
+    assert ob.scantalk.proxy_vertices == 30000  # scantalk_addon.mesh.proxy.AUTO_THRESHOLD, the CLI's --proxy auto
     assert ("prop", "align_empty") not in drawn["idle"]
     ob.scantalk.align = "EMPTY"
     assert ("prop", "align_empty") in draw_panel()
@@ -583,7 +583,7 @@ def s_bad_inputs(p: dict) -> dict:
 def s_killed_and_cancelled(p: dict) -> dict:
     """Worker killed mid-run (blocking operator) and Cancel mid-run (the UI's cancel path)."""
     fresh_scene(30)
-    jobs = addon_module("scantalk_addon.jobs")
+    jobs = addon_module("scantalk_addon.worker.jobs")
     ob = flame(p)
     before = snapshot(ob)
     seen = {}
@@ -823,7 +823,7 @@ def s_character(p: dict) -> dict:
     assert ob.scantalk.last_alignment == "", "only Auto records a fit"
 
     # AUTO on the group only, as the fit the engine computes for the group (numpy, in Blender's process).
-    alignment = addon_module("scantalk_addon.alignment")
+    alignment = addon_module("scantalk_addon.align.alignment")
     verts, tris = addon_module("operators.request").mesh_arrays(ob)
     fit = alignment.fit_head(verts, tris, weights.astype(np.float32))
     animate(p, audio_path=p["short_audio"], align="AUTO", vertex_group="Head", output="MESH_CACHE")
@@ -839,7 +839,7 @@ def s_character(p: dict) -> dict:
     assert bpy.ops.scantalk.show_alignment() == {"FINISHED"}
     shown = bpy.data.objects[ob.scantalk.alignment_empty]
     assert shown.type == "EMPTY" and len(bpy.data.objects) == n_objects + 1
-    placement = addon_module("scantalk_addon.placement")
+    placement = addon_module("scantalk_addon.align.placement")
     back = placement.from_empty(np.array(shown.matrix_world), np.array(ob.matrix_world))
     np.testing.assert_allclose(back.matrix, fit.transform.matrix, rtol=0, atol=1e-4 * fit.transform.scale)
     old = np.array(shown.matrix_world.translation)
@@ -929,7 +929,7 @@ def s_check_checkpoint(p: dict) -> dict:
 def s_warm_worker(p: dict) -> dict:
     """Two clicks on one mesh run on one warm worker; disabling the add-on stops it."""
     fresh_scene(30)
-    jobs = addon_module("scantalk_addon.jobs")
+    jobs = addon_module("scantalk_addon.worker.jobs")
     warm = addon_module("operators.warm")
     prefs = bpy.context.preferences.addons[ADDON].preferences
     assert prefs.keep_engine_loaded == 10.0, prefs.keep_engine_loaded  # the default: 10 minutes
@@ -959,7 +959,7 @@ def s_warm_worker(p: dict) -> dict:
     # worker is left running when this process ends with os._exit (no atexit): the test checks
     # that it notices its stdin closing.
     enable_addon()
-    jobs = addon_module("scantalk_addon.jobs")
+    jobs = addon_module("scantalk_addon.worker.jobs")
     warm = addon_module("operators.warm")
     fresh_scene(30)
     ob = flame(p)

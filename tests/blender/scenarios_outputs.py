@@ -136,7 +136,7 @@ def s_compact_keys(p: dict) -> dict:
     run.job.cleanup()
     # The operator's own range is the engine's (a script cannot pass a value the engine refuses).
     op = bpy.ops.scantalk.animate_from_audio.get_rna_type().properties
-    motion = addon_module("scantalk_addon.motion")
+    motion = addon_module("scantalk_addon.motion.controls")
     assert (op["smoothing"].hard_max, op["offset"].hard_min, op["blend_frames"].hard_max) == (
         motion.SMOOTHING_MAX, -motion.OFFSET_MAX, motion.BLEND_MAX)
     assert "torch" not in sys.modules

@@ -36,7 +36,7 @@ def _preferences_labels() -> list[str]:
 
 def _record_popen():
     """Wrap the jobs module's Popen to record (argv, PYTHONPATH) of every worker started."""
-    jobs = addon_module("scantalk_addon.jobs")
+    jobs = addon_module("scantalk_addon.worker.jobs")
     real = jobs.subprocess.Popen
     calls: list = []
 
@@ -149,7 +149,7 @@ def s_engine_python_runs(p: dict) -> dict:
     finally:
         restore()
     (argv, pythonpath, has_home), = [c for c in calls if "scantalk_addon.worker" in c[0]]
-    ext_root = os.path.dirname(os.path.dirname(addon_module("scantalk_addon.jobs").__file__))
+    ext_root = os.path.dirname(os.path.dirname(os.path.dirname(addon_module("scantalk_addon.worker.jobs").__file__)))
     rest = np.empty(len(ob.data.vertices) * 3, np.float32)
     ob.data.vertices.foreach_get("co", rest)
     from scenarios import evaluated

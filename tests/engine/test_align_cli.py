@@ -14,7 +14,7 @@ import scipy.io.wavfile
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from scantalk_addon.meshio import load_mesh
+from scantalk_addon.mesh.meshio import load_mesh
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 

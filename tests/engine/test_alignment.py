@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from scantalk_addon.alignment import FIXED_MODES, from_network, to_network
+from scantalk_addon.align.alignment import FIXED_MODES, from_network, to_network
 from scantalk_addon.errors import ScanTalkError
 
 
@@ -66,8 +66,8 @@ def test_wrong_shape_is_refused():
 
 
 def test_space_warnings_flag_centimetres_and_far_away_meshes(testdata_dir, oracle_dir):
-    from scantalk_addon.alignment import space_warnings
-    from scantalk_addon.meshio import load_mesh
+    from scantalk_addon.align.alignment import space_warnings
+    from scantalk_addon.mesh.meshio import load_mesh
 
     assert space_warnings(load_mesh(oracle_dir / "FLAME_sample.ply").vertices) == []
     cm = load_mesh(testdata_dir / "igl_face.obj").vertices  # centimetres, standing height

@@ -21,7 +21,7 @@ CHILD = """
 import resource, sys
 import numpy as np
 if sys.argv[1] == "keep":
-    from scantalk_addon.allocator import keep_freed_memory
+    from scantalk_addon.batch.allocator import keep_freed_memory
     assert keep_freed_memory()
 for _ in range(2):  # warm up
     np.ones(2 << 20, dtype=np.float32)

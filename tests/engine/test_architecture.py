@@ -5,6 +5,9 @@
    so enabling the add-on stays instant and the network only ever runs in the worker process.
 3. Data flows one way in the add-on: settings.py -> operators/ -> ui/. Nothing imports against it,
    so no import has to be made lazy to dodge a cycle.
+4. The engine is a house of rooms (sub-packages, docs/architecture.md): each room imports only the rooms
+   listed for it in ROOMS_MAY_IMPORT, so imports run one way, and no module imports itself round a circle
+   (lazy imports inside functions count too).
 """
 
 from __future__ import annotations
@@ -31,16 +34,35 @@ def imported_modules(path: Path) -> set[str]:
     return names
 
 
+def _dotted(tail: str, names: list[str]) -> set[str]:
+    """Engine modules (dotted, under scantalk_addon) that `from scantalk_addon.<tail> import <names>` loads."""
+    package = ENGINE.joinpath(*tail.split(".")) if tail else ENGINE
+    if package.is_dir():  # `from scantalk_addon.room import module, ...`
+        return {f"{tail}.{n}".strip(".") for n in names if (package / f"{n}.py").exists()} | ({tail} if tail else set())
+    return {tail}
+
+
 def engine_modules_used_by_the_addon() -> set[str]:
-    """`scantalk_addon.X` modules that operators/, ui/ and the root __init__ import."""
+    """`scantalk_addon.X.Y` modules that operators/, ui/, settings.py and the root __init__ import."""
     used: set[str] = set()
     files = [REPO / "__init__.py", REPO / "settings.py", *(REPO / "operators").rglob("*.py"), *(REPO / "ui").rglob("*.py")]
     for path in files:
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom) and node.module and "scantalk_addon" in node.module:
                 tail = node.module.split("scantalk_addon", 1)[1].strip(".")
-                used |= {tail} if tail else {alias.name for alias in node.names}
+                used |= _dotted(tail, [alias.name for alias in node.names])
     return used
+
+
+def engine_module_names() -> list[str]:
+    """Every engine module, dotted under scantalk_addon (`net.model`, `cli`, `worker`, ...)."""
+    names = []
+    for path in sorted(ENGINE.rglob("*.py")):
+        parts = path.relative_to(ENGINE).with_suffix("").parts
+        if parts[-1] == "__main__":
+            continue
+        names.append(".".join(parts[:-1] if parts[-1] == "__init__" else parts))
+    return [n for n in names if n]
 
 
 def test_no_engine_module_imports_a_blender_module_anywhere() -> None:
@@ -49,7 +71,7 @@ def test_no_engine_module_imports_a_blender_module_anywhere() -> None:
 
 
 def test_every_engine_module_imports_in_a_fresh_interpreter_where_bpy_cannot_be_imported() -> None:
-    modules = sorted(f"scantalk_addon.{p.stem}" for p in ENGINE.glob("*.py") if p.stem != "__main__")
+    modules = sorted(f"scantalk_addon.{m}" for m in engine_module_names())
     code = ("import sys; sys.modules.update({m: None for m in %r}); import importlib; "
             "[importlib.import_module(m) for m in %r]; print('ok')" % (sorted(BLENDER_ONLY), modules))
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
@@ -59,7 +81,7 @@ def test_every_engine_module_imports_in_a_fresh_interpreter_where_bpy_cannot_be_
 def test_engine_modules_the_addon_imports_do_not_load_torch_scipy_or_trimesh() -> None:
     used = engine_modules_used_by_the_addon()
     # the add-on really goes through these (alignment: Show Alignment runs fit_head in Blender's process)
-    assert {"jobs", "errors", "alignment", "placement", "region"} <= used
+    assert {"worker.jobs", "errors", "align.alignment", "align.placement", "mesh.region"} <= used
     code = ("import sys, importlib; [importlib.import_module('scantalk_addon.' + m) for m in %r]; "
             "print([m for m in %r if m in sys.modules])" % (sorted(used), HEAVY))
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
@@ -69,7 +91,7 @@ def test_engine_modules_the_addon_imports_do_not_load_torch_scipy_or_trimesh() -
 
 def test_fitting_a_head_in_blenders_process_loads_no_torch() -> None:
     """Show Alignment calls alignment.fit_head inside Blender: the call itself must not pull torch in."""
-    code = ("import sys; from scantalk_addon.alignment import fit_head; from scantalk_addon.meshio import _read_trimesh; "
+    code = ("import sys; from scantalk_addon.align.alignment import fit_head; from scantalk_addon.mesh.meshio import _read_trimesh; "
             "import numpy as np; from pathlib import Path; "
             "fit_head(*_read_trimesh(Path(%r))); print('torch' in sys.modules)"
             % str(REPO.parent / "shared" / "oracle" / "FLAME_sample.ply"))
@@ -94,3 +116,94 @@ def test_add_on_data_flows_one_way_settings_then_operators_then_ui() -> None:
     assert {k: v for k, v in offenders.items() if v} == {}
     # and ui/ reads the settings and the operators at the top of the module, not lazily inside a function
     assert {"settings", "operators"} <= _addon_imports(REPO / "ui" / "panels.py")
+
+
+#: The rooms of the engine and what each may import (docs/architecture.md says why). A room always may
+#: import itself; `errors` and `paths` sit below every room. Top-level modules are rooms of their own.
+ROOMS_MAY_IMPORT: dict[str, set[str]] = {
+    "errors": set(),
+    "paths": {"errors"},
+    "audio": {"errors"},
+    "net": {"errors", "paths"},
+    "mesh": {"errors", "paths"},
+    "align": {"errors", "mesh"},
+    "motion": {"errors", "mesh"},
+    "formats": {"errors", "motion"},
+    "pipeline": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats"},
+    "batch": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline"},
+    "worker": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline"},
+    "cli": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline", "batch", "worker"},
+}
+
+
+def engine_imports(module: str) -> set[str]:
+    """Engine modules (dotted) that `module` imports anywhere in its file, relative or absolute."""
+    parts = module.split(".")
+    path = ENGINE.joinpath(*parts).with_suffix(".py")
+    if not path.exists():
+        path = ENGINE.joinpath(*parts, "__init__.py")
+    package = parts if path.name == "__init__.py" else parts[:-1]
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[: len(package) - (node.level - 1)]
+                tail = ".".join(base + (node.module.split(".") if node.module else []))
+            elif node.module and node.module.split(".")[0] == "scantalk_addon":
+                tail = node.module.partition(".")[2]
+            else:
+                continue
+            found |= _dotted(tail, [alias.name for alias in node.names])
+        elif isinstance(node, ast.Import):
+            found |= {a.name.partition(".")[2] for a in node.names if a.name.startswith("scantalk_addon.")}
+    return found - {module, ""}
+
+
+def room_of(module: str) -> str:
+    return module.split(".")[0]
+
+
+def test_every_module_of_the_engine_lives_in_a_known_room() -> None:
+    """A new sub-package is added to ROOMS_MAY_IMPORT (and docs/architecture.md) before it is used."""
+    assert {room_of(m) for m in engine_module_names()} <= set(ROOMS_MAY_IMPORT)
+
+
+def test_the_top_level_holds_only_the_entry_points_and_the_shared_leaves() -> None:
+    top = sorted(p.stem for p in ENGINE.glob("*.py"))
+    assert top == ["__init__", "__main__", "cli", "errors", "paths", "pipeline"]
+
+
+def test_rooms_import_only_the_rooms_below_them() -> None:
+    offenders = {}
+    for module in engine_module_names():
+        room = room_of(module)
+        wrong = sorted(m for m in engine_imports(module) if room_of(m) not in ROOMS_MAY_IMPORT[room] | {room})
+        if wrong:
+            offenders[module] = wrong
+    assert offenders == {}
+
+
+def test_no_engine_module_imports_itself_round_a_circle() -> None:
+    graph = {m: engine_imports(m) & set(engine_module_names()) for m in engine_module_names()}
+    cycles = []
+
+    def visit(node: str, stack: list[str], state: dict[str, int]) -> None:
+        state[node] = 1
+        for nxt in sorted(graph[node]):
+            if state.get(nxt) == 1:
+                cycles.append(stack[stack.index(nxt):] + [nxt] if nxt in stack else [node, nxt])
+            elif nxt not in state:
+                visit(nxt, stack + [nxt], state)
+        state[node] = 2
+
+    state: dict[str, int] = {}
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m], state)
+    assert cycles == []
+
+
+def test_the_room_rules_see_a_wrong_way_import(tmp_path) -> None:
+    """The checker itself: an import from a lower room into a higher one is reported."""
+    assert "pipeline" in engine_imports("worker.child")
+    assert "pipeline" not in ROOMS_MAY_IMPORT["net"]  # so a net module importing pipeline would be an offender

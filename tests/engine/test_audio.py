@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import scipy.io.wavfile
 
-from scantalk_addon.audio import MODEL_RATE, load_audio, read_wav, to_model_input
+from scantalk_addon.audio.waveform import MODEL_RATE, load_audio, read_wav, to_model_input
 from scantalk_addon.errors import AudioError
 
 # CI lays shared/ beside the clone (SCANTALK_SHARED_DIR overrides, as in tests/conftest.py).

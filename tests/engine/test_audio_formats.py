@@ -17,11 +17,12 @@ import pytest
 import scipy.io.wavfile
 import soundfile
 
-from scantalk_addon import jobs, timing
-from scantalk_addon.audio import Waveform, load_audio, read_audio
+from scantalk_addon.worker import jobs
+from scantalk_addon.motion import timing
+from scantalk_addon.audio.waveform import Waveform, load_audio, read_audio
 from scantalk_addon.errors import AudioError
-from scantalk_addon.formats import read_pc2
-from scantalk_addon.meshio import load_mesh
+from scantalk_addon.formats.frames import read_pc2
+from scantalk_addon.mesh.meshio import load_mesh
 
 REPO = Path(__file__).resolve().parents[2]
 ORACLE = Path(os.environ.get("SCANTALK_SHARED_DIR", REPO.parent / "shared")) / "oracle"

@@ -30,9 +30,9 @@ import scipy.io.wavfile
 import torch
 import trimesh
 
-from scantalk_addon.batch_manifest import ManifestError, read_manifest
+from scantalk_addon.batch.manifest import ManifestError, read_manifest
 from scantalk_addon.cli import main as cli_main
-from scantalk_addon.formats import read_pc2
+from scantalk_addon.formats.frames import read_pc2
 
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent

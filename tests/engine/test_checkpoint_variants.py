@@ -25,9 +25,9 @@ import numpy as np
 import pytest
 import torch
 
-from scantalk_addon.checkpoint import (_benign_globals, _ndarray_reconstruct, _plain_dtype, _plain_scalar, _Refused,
+from scantalk_addon.net.checkpoint import (_benign_globals, _ndarray_reconstruct, _plain_dtype, _plain_scalar, _Refused,
                                        load_checkpoint, read_checkpoint)
-from scantalk_addon.checkpoint_report import inspect_checkpoint
+from scantalk_addon.net.checkpoint_report import inspect_checkpoint
 from scantalk_addon.errors import CheckpointError
 
 REPO = Path(__file__).resolve().parents[2]

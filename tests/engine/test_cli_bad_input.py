@@ -288,7 +288,7 @@ def _run_ok(inputs, cache, out: Path, *args, **kw) -> tuple[np.ndarray, subproce
 
 
 def test_degenerate_faces_and_unreferenced_vertices_work(inputs, cache_dir, tmp_path):
-    from scantalk_addon.meshio import load_mesh
+    from scantalk_addon.mesh.meshio import load_mesh
 
     mesh = load_mesh(inputs["degenerate"])
     frames, _ = _run_ok(inputs, cache_dir, tmp_path / "a.npy", "degenerate")
@@ -311,7 +311,7 @@ def test_unusual_but_valid_wavs_work(inputs, cache_dir, tmp_path, audio_key):
 def test_timings_json_is_the_last_stderr_line_and_pc2_output(inputs, cache_dir, tmp_path):
     import json
 
-    from scantalk_addon.formats import read_pc2
+    from scantalk_addon.formats.frames import read_pc2
 
     out = tmp_path / "a.pc2"
     proc = run_cli(animate_args(inputs, out, "mesh", "audio", "oracle_ckpt", "--timings", "--style", "biwi",
@@ -326,8 +326,8 @@ def test_timings_json_is_the_last_stderr_line_and_pc2_output(inputs, cache_dir, 
 
 
 def test_blender_alignment_maps_back_to_the_callers_space(inputs, cache_dir, tmp_path):
-    from scantalk_addon.alignment import from_network
-    from scantalk_addon.meshio import load_mesh
+    from scantalk_addon.align.alignment import from_network
+    from scantalk_addon.mesh.meshio import load_mesh
 
     net, _ = _run_ok(inputs, cache_dir, tmp_path / "net.npy")
     mesh = load_mesh(inputs["mesh"])

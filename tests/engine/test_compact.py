@@ -6,9 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scantalk_addon.compact import OFFSET_NAME, Compact, _rebase, compact, compact_animation, save_npz
+from scantalk_addon.formats.compact_files import save_npz
+from scantalk_addon.motion.compact import OFFSET_NAME, Compact, _rebase, compact, compact_animation
 from scantalk_addon.errors import MotionError
-from scantalk_addon.meshio import load_mesh
+from scantalk_addon.mesh.meshio import load_mesh
 
 ORACLE = Path(__file__).resolve().parents[2].parent / "shared" / "oracle"
 

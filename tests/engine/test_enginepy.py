@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from scantalk_addon import enginepy, jobs
-from scantalk_addon.enginepy import EnginePythonError
+from scantalk_addon.worker import enginepy, jobs
+from scantalk_addon.worker.enginepy import EnginePythonError
 
 
 def test_nothing_configured_means_blenders_own_python_with_its_path():

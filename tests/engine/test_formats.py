@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from scantalk_addon import formats
+from scantalk_addon.formats import frames as formats
 from scantalk_addon.errors import OutputError
-from scantalk_addon.formats import read_pc2, write_output, write_pc2
+from scantalk_addon.formats.frames import read_pc2, write_output, write_pc2
 
 
 def _frames(t: int = 4, v: int = 7) -> np.ndarray:
@@ -81,7 +81,7 @@ def test_unknown_suffix_names_supported_formats(tmp_path):
 
 
 def test_missing_parent_folders_are_created_on_write_but_not_by_the_preflight_check(tmp_path):
-    from scantalk_addon.formats import check_output_path
+    from scantalk_addon.formats.frames import check_output_path
 
     check_output_path(tmp_path / "no" / "such" / "a.npy")
     assert _listing(tmp_path) == []

@@ -10,9 +10,9 @@ import scipy.sparse
 import scipy.sparse.linalg
 import trimesh
 
-from scantalk_addon import geometry
+from scantalk_addon.mesh import geometry
 from scantalk_addon.errors import MeshError
-from scantalk_addon.geometry import Operators, compute_operators
+from scantalk_addon.mesh.geometry import Operators, compute_operators
 
 
 def _load(path: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from scantalk_addon import cli
-from scantalk_addon.meshio import load_mesh
+from scantalk_addon.mesh.meshio import load_mesh
 
 REPO = Path(__file__).resolve().parents[2]
 ORACLE = REPO.parent / "shared" / "oracle"
@@ -36,7 +36,7 @@ def glb(tmp_path_factory):
 
 
 def read_glb(path: Path) -> tuple[dict, bytes]:
-    """The JSON and BIN chunks, read from the spec's container layout (not with scantalk_addon.gltf)."""
+    """The JSON and BIN chunks, read from the spec's container layout (not with scantalk_addon.formats.gltf)."""
     data = path.read_bytes()
     magic, version, length = struct.unpack_from("<4sII", data, 0)
     assert (magic, version, length) == (b"glTF", 2, len(data))

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from scantalk_addon.alignment import (
+from scantalk_addon.align.alignment import (
     CONFIDENCE_THRESHOLD,
     Similarity,
     closed_mouth_lip_line,
@@ -23,9 +23,10 @@ from scantalk_addon.alignment import (
     write_alignment,
 )
 from scantalk_addon.errors import AlignmentError
-from scantalk_addon.headfit import FACE_POINTS_M, snap_scale
-from scantalk_addon.meshio import load_mesh
-from scantalk_addon.mouth import _boundary_edges, _in_mouth_box
+from scantalk_addon.align.headfit import snap_scale
+from scantalk_addon.align.reference import FACE_POINTS_M
+from scantalk_addon.mesh.meshio import load_mesh
+from scantalk_addon.align.mouth import _boundary_edges, _in_mouth_box
 
 TARGET_MM = 3.0  # issue 6: mean face-region error on moved training heads
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
@@ -199,7 +200,7 @@ def test_a_changed_identity_of_biwi_or_multiface_still_gets_its_dataset_placemen
     its reference and comes back within the 3 mm target (bench_alignment.py --generalisation prints all six
     changes: BIWI 1.1-1.9 mm, Multiface 2.5-4.2 mm, its longer and shorter faces over 3; thanos 0.7-4.2 mm,
     its deeper and shallower faces refused)."""
-    from scantalk_addon.headfit import _face_geometry
+    from scantalk_addon.align.surface import _face_geometry
 
     mesh = head(shared_dir, name)
     v, f = mesh.vertices, mesh.triangles
@@ -224,7 +225,7 @@ def test_an_unseen_flame_identity_keeps_flame_placement_leave_one_out(shared_dir
     import sys
     from pathlib import Path
 
-    from scantalk_addon import headfit
+    from scantalk_addon.align import headfit
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
     from tools.measure_face_points import measure
@@ -245,7 +246,7 @@ def test_the_mirror_stage_puts_the_face_own_mirror_plane_on_x_0(shared_dir, name
     """A face turned 4 degrees (yaw), rolled 3 and shifted 6 mm sideways in the training space comes back to
     within 1.5 degrees and 1 mm in those three: the mirror plane, not the reference points, fixes them (the
     heads' own mirror planes lie 0.1-1.2 degrees off x = 0: BIWI comes back 0.5 / 1.1 degrees off)."""
-    from scantalk_addon.headfit import _face_geometry, _onto_mirror_plane
+    from scantalk_addon.align.surface import _face_geometry, _onto_mirror_plane
 
     mesh = head(shared_dir, name)
     v = mesh.vertices
@@ -395,7 +396,7 @@ def test_the_character_placement_is_used_only_where_no_dataset_places_the_head_a
     upright it lands 17.9 mm off, upside down it scores about as well), so it gets the character's
     placement, with a warning that tells the artist to check it; the human heads never do (the test
     above asserts each one's reference)."""
-    from scantalk_addon import headfit
+    from scantalk_addon.align import headfit
 
     mesh = head(shared_dir, "testdata/thanos.ply")
     moved = apply(mesh_from_training(*GRID[1]), mesh.vertices)
@@ -410,7 +411,7 @@ def test_a_head_that_fits_turned_over_as_well_as_upright_is_refused_saying_so(sh
     """Where no reference places a head and it fits upside down about as well as upright, the refusal says
     that its up and down cannot be told apart. Here: thanos with the character search answered by the
     datasets' search (the case before the character reference existed: upside down 8 % from upright)."""
-    from scantalk_addon import headfit
+    from scantalk_addon.align import headfit
 
     mesh = head(shared_dir, "testdata/thanos.ply")
     moved = apply(mesh_from_training(*GRID[1]), mesh.vertices)

@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 
 from scantalk_addon.errors import AudioError, CheckpointError
-from scantalk_addon.hubert import Hubert, frame_count, resample_features
+from scantalk_addon.net.hubert import Hubert, frame_count, resample_features
 
 import transformers  # test-only oracle (in the dev venv, never imported by the engine)
 

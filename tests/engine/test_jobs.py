@@ -1,4 +1,4 @@
-"""The worker process wrapper (scantalk_addon.jobs), driven with small fake workers (no torch)."""
+"""The worker process wrapper (scantalk_addon.worker.jobs), driven with small fake workers (no torch)."""
 
 import os
 import signal
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from scantalk_addon import jobs
+from scantalk_addon.worker import jobs
 from scantalk_addon.errors import AudioError, CancelledError
 
 REPO = Path(__file__).resolve().parents[2]
@@ -164,7 +164,7 @@ def test_worker_environment_puts_the_package_first_and_drops_user_site(tmp_path)
 
 def test_importing_jobs_and_timing_pulls_no_heavy_module():
     code = (
-        "import sys; import scantalk_addon.jobs, scantalk_addon.errors, scantalk_addon.timing; "
+        "import sys; import scantalk_addon.worker.jobs, scantalk_addon.errors, scantalk_addon.motion.timing; "
         "bad = [m for m in ('torch', 'bpy', 'scipy', 'trimesh') if m in sys.modules]; "
         "print(bad); sys.exit(1 if bad else 0)"
     )

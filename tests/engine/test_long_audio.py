@@ -17,9 +17,9 @@ import torch
 import torch.nn.functional as F
 from scipy.io import wavfile
 
-from scantalk_addon import hubert as hubert_mod
+from scantalk_addon.net import hubert as hubert_mod
 from scantalk_addon.errors import is_out_of_memory
-from scantalk_addon.hubert import (EXACT_SECONDS, Hubert, attention, frame_count, window_frames,
+from scantalk_addon.net.hubert import (EXACT_SECONDS, Hubert, attention, frame_count, window_frames,
                                    window_starts, window_weights)
 
 import transformers  # test-only oracle
@@ -190,10 +190,10 @@ def test_windowed_clip_has_no_seam_at_the_joins(oracle_dir, speech, monkeypatch,
     away from the clip's ends) shows what a join does on its own: cross-faded, its steps are a tiny
     fraction of speech motion and several times smaller than where windows are butted (no fade).
     """
-    from scantalk_addon.diffusion_net import FrameDecoder, SpectralOperators, decode_frames
-    from scantalk_addon.meshio import load_mesh
-    from scantalk_addon.model import ScanTalk
-    from scantalk_addon.opcache import load_or_compute
+    from scantalk_addon.net.diffusion_net import FrameDecoder, SpectralOperators, decode_frames
+    from scantalk_addon.mesh.meshio import load_mesh
+    from scantalk_addon.net.model import ScanTalk
+    from scantalk_addon.mesh.opcache import load_or_compute
 
     model = ScanTalk.from_checkpoint(oracle_dir / "scantalk_random.pth.tar")
     mesh = load_mesh(oracle_dir / "flame_decimated.ply")
@@ -234,7 +234,7 @@ def test_failed_torch_allocation_counts_as_out_of_memory() -> None:
 
 _LIMITED = textwrap.dedent("""
     import importlib, resource, sys
-    import scantalk_addon.pipeline, scantalk_addon.geometry, scipy.sparse.linalg  # imports before the limit
+    import scantalk_addon.pipeline, scantalk_addon.mesh.geometry, scipy.sparse.linalg  # imports before the limit
     main = importlib.import_module(sys.argv[1]).main
     vm = [int(line.split()[1]) * 1024 for line in open("/proc/self/status") if line.startswith("VmSize")][0]
     limit = vm + int(sys.argv[2]) * 2**20
@@ -273,8 +273,8 @@ def test_cli_out_of_memory_is_one_error_line_exit_2_and_nothing_written(oracle_d
 
 
 def test_worker_out_of_memory_is_a_clean_error_event(oracle_dir, six_minutes, tmp_path) -> None:
-    from scantalk_addon import jobs
-    from scantalk_addon.meshio import load_mesh
+    from scantalk_addon.worker import jobs
+    from scantalk_addon.mesh.meshio import load_mesh
 
     mesh = load_mesh(oracle_dir / "FLAME_sample.ply")
     out = tmp_path / "out" / "anim.pc2"
@@ -282,7 +282,7 @@ def test_worker_out_of_memory_is_a_clean_error_event(oracle_dir, six_minutes, tm
     spec = {"audio": str(six_minutes), "checkpoint": str(oracle_dir / "scantalk_random.pth.tar"),
             "style": "vocaset", "align": "none", "use_cache": False, "threads": 2, "output": str(out)}
     job = jobs.WorkerJob(spec, workdir=tmp_path / "job",
-                         argv=[sys.executable, "-c", _LIMITED, "scantalk_addon.worker", SPARE_MB])
+                         argv=[sys.executable, "-c", _LIMITED, "scantalk_addon.worker.child", SPARE_MB])
     job.stage_arrays(mesh.vertices, mesh.triangles)
     job.start()
     try:

@@ -9,7 +9,7 @@ import pytest
 import trimesh
 
 from scantalk_addon.errors import MeshError
-from scantalk_addon.meshio import MeshData, load_mesh, validate_mesh
+from scantalk_addon.mesh.meshio import MeshData, load_mesh, validate_mesh
 
 
 def _obj_v_lines(path: Path) -> np.ndarray:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from scantalk_addon.errors import MotionError, RegionError
-from scantalk_addon.meshio import load_mesh
-from scantalk_addon.motion import MotionControls, apply_motion, blend_envelope
+from scantalk_addon.mesh.meshio import load_mesh
+from scantalk_addon.motion.controls import MotionControls, apply_motion, blend_envelope
 
 ORACLE = Path(__file__).resolve().parents[2].parent / "shared" / "oracle"
 

@@ -13,9 +13,9 @@ import pytest
 import torch
 import trimesh
 
-from scantalk_addon.checkpoint import load_checkpoint
-from scantalk_addon.diffusion_net import DiffusionNet, FrameDecoder, SpectralOperators, decode_frames
-from scantalk_addon.geometry import compute_operators
+from scantalk_addon.net.checkpoint import load_checkpoint
+from scantalk_addon.net.diffusion_net import DiffusionNet, FrameDecoder, SpectralOperators, decode_frames
+from scantalk_addon.mesh.geometry import compute_operators
 
 
 def plain_diffusion_net(w: dict[str, torch.Tensor], n_blocks: int, x: torch.Tensor, mass, evals, evecs,
@@ -92,7 +92,7 @@ def test_frame_decoder_equals_the_plain_spec_network_on_every_frame(setup, chunk
 
 
 def test_row_tiles_cover_every_vertex_exactly_once() -> None:
-    from scantalk_addon.diffusion_net import _tiles
+    from scantalk_addon.net.diffusion_net import _tiles
 
     for n_vertices, n_frames in [(1, 1), (5023, 26), (100_000, 1), (7, 10_000)]:
         covered = np.zeros(n_vertices, dtype=int)
@@ -138,7 +138,7 @@ def test_an_exception_from_the_progress_callback_stops_the_remaining_chunks(setu
 
 
 def test_chunks_respect_the_memory_budget_and_balance_the_workers() -> None:
-    from scantalk_addon.diffusion_net import frames_per_chunk
+    from scantalk_addon.net.diffusion_net import frames_per_chunk
 
     assert frames_per_chunk(100_000, 32, 150, workers=2) == 1  # 100k vertices: one frame at a time
     step = frames_per_chunk(5023, 32, 115, workers=2)
@@ -152,7 +152,7 @@ def test_diffusion_factors_are_never_subnormal_and_dropping_them_changes_nothing
     """A small head (the decimated FLAME at 0.3 scale: λ ×11) makes exp(−λt) fall below float32's
     normal range in every block; those factors are dropped (products with subnormal operands run
     ~10× slower), and the decoded frames equal those decoded with every factor kept."""
-    import scantalk_addon.diffusion_net as dn
+    import scantalk_addon.net.diffusion_net as dn
 
     vertices, _, weights = setup
     faces = np.asarray(trimesh.load(oracle_dir / "flame_decimated.ply", process=False).faces)

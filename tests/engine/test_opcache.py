@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from scantalk_addon import opcache
-from scantalk_addon.geometry import Operators
+from scantalk_addon.mesh import opcache
+from scantalk_addon.mesh.geometry import Operators
 
 
 @pytest.fixture(autouse=True)

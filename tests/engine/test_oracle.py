@@ -101,7 +101,7 @@ def test_shuffled_vertex_order_permutes_the_output_the_same_way(oracle_dir: Path
 
 
 def test_pc2_output_holds_the_same_frames_as_npy(oracle_dir: Path, tmp_path: Path) -> None:
-    from scantalk_addon.formats import read_pc2
+    from scantalk_addon.formats.frames import read_pc2
 
     common = ["animate", "--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", str(oracle_dir / "speech_a_16k.wav"),
               "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--style", "BIWI"]

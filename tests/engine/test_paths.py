@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from scantalk_addon import paths
+from scantalk_addon.net import install
 from scantalk_addon.errors import CheckpointError, WeightsNotFoundError
 
 
@@ -120,7 +121,7 @@ def test_paths_module_does_not_import_torch():
 
 def test_install_weights_validates_and_copies_atomically(cache, oracle_dir):
     src = oracle_dir / "scantalk_random.pth.tar"
-    dest = paths.install_weights(src)
+    dest = install.install_weights(src)
     assert dest == cache / "weights" / "scantalk_random.pth.tar"
     assert dest.read_bytes() == src.read_bytes()
     assert sorted(os.listdir(cache / "weights")) == ["scantalk_random.pth.tar"]  # no temp left
@@ -131,7 +132,7 @@ def test_install_weights_refuses_a_non_checkpoint_and_installs_nothing(cache, tm
     bad = tmp_path / "scantalk_mse.pth.tar"
     bad.write_bytes(b"this is not a checkpoint")
     with pytest.raises(CheckpointError):
-        paths.install_weights(bad)
+        install.install_weights(bad)
     assert not (cache / "weights" / "scantalk_mse.pth.tar").exists()
     with pytest.raises(WeightsNotFoundError):
         paths.find_checkpoint(None)
@@ -139,4 +140,4 @@ def test_install_weights_refuses_a_non_checkpoint_and_installs_nothing(cache, tm
 
 def test_install_weights_missing_source(cache, tmp_path):
     with pytest.raises(CheckpointError, match="not found"):
-        paths.install_weights(tmp_path / "nothing.pth.tar")
+        install.install_weights(tmp_path / "nothing.pth.tar")

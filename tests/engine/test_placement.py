@@ -7,8 +7,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from scantalk_addon.errors import AlignmentError
-from scantalk_addon.placement import empty_for_fit, from_empty
-from scantalk_addon.similarity import Similarity
+from scantalk_addon.align.placement import empty_for_fit, from_empty
+from scantalk_addon.align.similarity import Similarity
 
 
 def _rot(axis: str, deg: float) -> np.ndarray:

@@ -13,8 +13,8 @@ import trimesh
 from scipy.io import wavfile
 from scipy.spatial import cKDTree
 
-from scantalk_addon import proxy
-from scantalk_addon.audio import Waveform
+from scantalk_addon.mesh import proxy
+from scantalk_addon.audio.waveform import Waveform
 from scantalk_addon.errors import MeshError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -138,7 +138,7 @@ def test_cache_hit_and_corrupt_file(flame, tmp_path: Path) -> None:
 
 def test_pipeline_through_a_proxy(flame, speech, oracle_dir: Path, tmp_path: Path) -> None:
     from scantalk_addon.pipeline import animate
-    from scantalk_addon.region import submesh
+    from scantalk_addon.mesh.region import submesh
 
     v, f = flame
     loose = np.array([[0.3, 0.3, 0.3]])  # in no face

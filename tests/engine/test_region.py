@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from scantalk_addon.errors import RegionError
-from scantalk_addon.meshio import load_mesh
-from scantalk_addon.region import load_region, region_weights, submesh
+from scantalk_addon.mesh.meshio import load_mesh
+from scantalk_addon.mesh.region import load_region, region_weights, submesh
 
 REPO = Path(__file__).resolve().parents[2]
 

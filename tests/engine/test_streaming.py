@@ -14,11 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scantalk_addon import cli, diffusion_net, formats, pipeline
+from scantalk_addon import cli, pipeline
+from scantalk_addon.net import diffusion_net
+from scantalk_addon.formats import frames as formats
 from scantalk_addon.errors import CancelledError, OutputError
-from scantalk_addon.formats import FrameStream, stream_output, write_output
-from scantalk_addon.meshio import load_mesh
-from scantalk_addon.motion import MotionControls, MotionStream, apply_motion
+from scantalk_addon.formats.frames import FrameStream, stream_output, write_output
+from scantalk_addon.mesh.meshio import load_mesh
+from scantalk_addon.motion.controls import MotionControls, MotionStream, apply_motion
 
 
 def _bits(a: np.ndarray) -> np.ndarray:
@@ -283,7 +285,7 @@ def test_wav_read_and_resampled_in_blocks_equals_the_one_piece_computation(tmp_p
                                                                            rate, channels, dtype):
     from scipy.io import wavfile
 
-    from scantalk_addon import audio
+    from scantalk_addon.audio import waveform as audio
 
     _, speech = wavfile.read(oracle_dir / "speech_a_16k.wav")
     n = int(rate * 2.3) + 7
@@ -311,7 +313,7 @@ def test_a_long_wav_is_never_in_memory_as_float64_samples(tmp_path, monkeypatch)
 
     from scipy.io import wavfile
 
-    from scantalk_addon import audio
+    from scantalk_addon.audio import waveform as audio
 
     n = 48000 * 40
     t = np.arange(n) / 48000

@@ -1,9 +1,9 @@
-"""Frame mapping maths (scantalk_addon.timing): model fps -> scene fps, Mesh Cache and shape-key keys."""
+"""Frame mapping maths (scantalk_addon.motion.timing): model fps -> scene fps, Mesh Cache and shape-key keys."""
 
 import numpy as np
 import pytest
 
-from scantalk_addon import timing
+from scantalk_addon.motion import timing
 
 
 @pytest.mark.parametrize(

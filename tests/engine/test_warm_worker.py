@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scantalk_addon import jobs
+from scantalk_addon.worker import jobs
 from scantalk_addon.errors import CancelledError
-from scantalk_addon.formats import read_pc2
-from scantalk_addon.meshio import load_mesh
+from scantalk_addon.formats.frames import read_pc2
+from scantalk_addon.mesh.meshio import load_mesh
 
 REPO = Path(__file__).resolve().parents[2]
 ORACLE = REPO.parent / "shared" / "oracle"

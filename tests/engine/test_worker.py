@@ -1,4 +1,4 @@
-"""The real worker (`python -m scantalk_addon.worker JOB.json`) through scantalk_addon.jobs."""
+"""The real worker (`python -m scantalk_addon.worker JOB.json`) through scantalk_addon.worker.jobs."""
 
 import json
 import subprocess
@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scantalk_addon import jobs
+from scantalk_addon.worker import jobs
 from scantalk_addon.errors import AudioError, CancelledError, CheckpointError
-from scantalk_addon.formats import read_pc2
-from scantalk_addon.meshio import load_mesh
+from scantalk_addon.formats.frames import read_pc2
+from scantalk_addon.mesh.meshio import load_mesh
 
 REPO = Path(__file__).resolve().parents[2]
 ORACLE = REPO.parent / "shared" / "oracle"
@@ -96,7 +96,7 @@ def test_malformed_job_file_is_exit_2_with_a_json_error(tmp_path):
 def test_protocol_stdout_carries_only_json(tmp_path):
     # A library printing to stdout must not break the protocol: the worker moves fd 1 to stderr.
     code = (
-        "import sys; from scantalk_addon import worker; "
+        "import sys; from scantalk_addon.worker import child as worker; "
         "e = worker.Emitter(worker._protocol_stream()); print('noise'); "
         "import os; os.write(1, b'raw noise\\n'); e.send(type='done')"
     )
@@ -112,7 +112,7 @@ def short_wav(cut_wav):
 
 def test_matrix_alignment_region_and_strength_equal_the_engine_run(tmp_path, flame, short_wav):
     """The job's {"matrix"} align, region .npy and strength reach pipeline.animate unchanged."""
-    from scantalk_addon.alignment import Similarity
+    from scantalk_addon.align.alignment import Similarity
     from scantalk_addon.pipeline import animate
 
     v, t = flame

@@ -5,10 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scantalk_addon import jobs
+from scantalk_addon.worker import jobs
 from scantalk_addon.errors import MotionError
-from scantalk_addon.meshio import load_mesh
-from scantalk_addon.motion import MotionControls, apply_motion
+from scantalk_addon.mesh.meshio import load_mesh
+from scantalk_addon.motion.controls import MotionControls, apply_motion
 
 ORACLE = Path(__file__).resolve().parents[2].parent / "shared" / "oracle"
 
@@ -51,7 +51,7 @@ def test_bad_job_keys_fail_before_the_network_runs(tmp_path):
     import io
 
     from scantalk_addon.errors import ScanTalkError
-    from scantalk_addon.worker import Emitter, run_job
+    from scantalk_addon.worker.child import Emitter, run_job
 
     mesh = load_mesh(ORACLE / "flame_decimated.ply")
     np.save(tmp_path / "v.npy", mesh.vertices.astype(np.float32))

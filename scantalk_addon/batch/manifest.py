@@ -1,0 +1,205 @@
+"""Batch manifests: one animation per row, read from CSV or JSON lines, checked before any compute.
+
+A manifest names its inputs relative to its own folder, so a folder of meshes, clips and one
+manifest can move between machines (or be mounted on a cluster) as a whole:
+
+    mesh,audio,style,align,output,strength,id
+    faces/anna.ply,lines/0001.wav,vocaset,auto,anna_0001.pc2,1.0,anna_0001
+
+`.jsonl` / `.ndjson` files hold one JSON object per line with the same keys; any other suffix is
+read as CSV (header row first; `#` lines are comments). The Blender batch (tools/batch_animate.py)
+reads the same files with `blend, object` instead of `mesh`.
+
+Two kinds of problems, two answers:
+* the manifest as a whole is unusable (unreadable, no `audio` column, unknown columns, two rows
+  with one id or one output) → `ManifestError`: nothing runs, the message names line and fix;
+* one row is wrong (empty path, unknown style, strength out of range, bad output name) → that
+  row carries its `error` and is reported as failed; the other rows run.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath, PureWindowsPath
+
+from ..errors import ScanTalkError
+from ..net.styles import canonical_style
+
+#: The columns of a mesh manifest; `mesh` is replaced by `blend, object` in a Blender one.
+COMMON_COLUMNS = ("audio", "style", "align", "output", "strength", "id")
+SOURCES = {"mesh": ("mesh",), "blend": ("blend", "object")}
+#: Names under the output folder the batch itself writes (a row may not take them).
+RESERVED_OUTPUTS = ("report.json", "report.csv", ".batch")
+
+
+class ManifestError(ScanTalkError):
+    """The manifest cannot be used at all (as opposed to one bad row)."""
+
+
+@dataclass(frozen=True)
+class Row:
+    """One animation to make. Paths are absolute; `error` is set when the row itself is invalid."""
+
+    line: int  # line of the manifest (1-based), for messages
+    id: str
+    audio: Path | None
+    mesh: Path | None = None  # mesh manifests
+    blend: Path | None = None  # Blender manifests
+    object: str = ""
+    style: str = "vocaset"  # canonical name (styles.canonical_style)
+    align: str = ""  # as written: a mode name, or a .json path made absolute; "" = the caller's default
+    output: str = ""  # as written (relative to the output folder); "" = the caller's default
+    strength: float | None = None  # None = the caller's default
+    error: str | None = None
+
+    @property
+    def label(self) -> str:
+        return f"row {self.id!r} (line {self.line})"
+
+
+def _records(path: Path) -> list[tuple[int, dict[str, str]]]:
+    """(line number, {column: text}) per data row of a CSV or JSON-lines file."""
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise ManifestError(f"manifest not found: {path}; check the path") from None
+    except IsADirectoryError:
+        raise ManifestError(f"the manifest {path} is a folder; give a .csv or .jsonl file") from None
+    except UnicodeDecodeError:
+        raise ManifestError(f"the manifest {path} is not UTF-8 text; save it as UTF-8 CSV or JSON lines") from None
+    except OSError as exc:
+        raise ManifestError(f"cannot read the manifest {path}: {exc.strerror or exc}") from None
+    out: list[tuple[int, dict[str, str]]] = []
+    if path.suffix.lower() in (".jsonl", ".ndjson"):
+        for n, line in enumerate(text.splitlines(), 1):
+            if not line.strip() or line.lstrip().startswith("#"):
+                continue
+            try:
+                obj = json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise ManifestError(f"{path} line {n} is not JSON ({exc.msg}); write one JSON object per line") from None
+            if not isinstance(obj, dict):
+                raise ManifestError(f"{path} line {n} is not a JSON object; write one {{\"audio\": ...}} per line")
+            out.append((n, {str(k).strip().lower(): "" if v is None else str(v).strip() for k, v in obj.items()}))
+        return out
+    lines = [(n, ln) for n, ln in enumerate(text.splitlines(), 1) if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        return out
+    reader = csv.reader([ln for _, ln in lines])
+    header = [h.strip().lower() for h in next(reader)]
+    for (n, _), cells in zip(lines[1:], reader):
+        if len(cells) > len(header):
+            raise ManifestError(f"{path} line {n} has {len(cells)} cells but the header has {len(header)} columns; "
+                                "quote cells that contain commas")
+        out.append((n, {h: c.strip() for h, c in zip(header, cells)}))
+    return out
+
+
+def _path(base: Path, text: str) -> Path:
+    p = Path(os.path.expanduser(text))
+    return p if p.is_absolute() else (base / p).resolve()
+
+
+def _output_error(text: str) -> str | None:
+    """Why `text` cannot be an output name under the output folder, or None."""
+    for flavour in (PurePosixPath, PureWindowsPath):
+        p = flavour(text)
+        if p.is_absolute() or p.anchor or ".." in p.parts:
+            return f"output {text!r} must be a file name inside the output folder (no absolute path, no '..')"
+    first = PurePosixPath(text.replace("\\", "/")).parts[0] if text.strip("/\\") else ""
+    if first.lower() in RESERVED_OUTPUTS:
+        return f"output {text!r} is a name the batch writes itself ({', '.join(RESERVED_OUTPUTS)}); choose another"
+    return None
+
+
+def _strength(text: str) -> float:
+    from ..mesh.region import STRENGTH_RANGE
+
+    lo, hi = STRENGTH_RANGE
+    try:
+        x = float(text)
+    except ValueError:
+        raise ValueError(f"strength {text!r} is not a number") from None
+    if not lo <= x <= hi:
+        raise ValueError(f"strength {text} is outside {lo:g}..{hi:g} (1 = the network's own motion)")
+    return x
+
+
+def _row(n: int, rec: dict[str, str], base: Path, source: str) -> Row:
+    problems: list[str] = []
+    rid = rec.get("id", "")
+    audio_text = rec.get("audio", "")
+    if not audio_text:
+        problems.append("the audio cell is empty; give the path of a speech clip")
+    fields: dict[str, object] = {}
+    for col in SOURCES[source]:
+        text = rec.get(col, "")
+        if not text:
+            problems.append(f"the {col} cell is empty; give " +
+                            ("the name of an object in the .blend" if col == "object" else f"the path of a {col} file"))
+        elif col == "object":
+            fields["object"] = text
+        else:
+            fields[col] = _path(base, text)
+    if not rid:  # the output name without its suffix, else <mesh or object>_<audio stem>
+        stem = Path(rec.get(SOURCES[source][-1], "") or "row").stem
+        out_path = PurePosixPath(rec.get("output", "").replace("\\", "/").rstrip("/"))
+        rid = (str(out_path.with_suffix("")) if out_path.name else
+               f"{stem}_{Path(audio_text).stem}" if audio_text else f"line{n}")
+    style = rec.get("style", "") or "vocaset"
+    try:
+        style = canonical_style(style)
+    except ValueError as exc:
+        problems.append(str(exc))
+    align = rec.get("align", "")
+    if align.lower().endswith(".json"):
+        align = str(_path(base, align))
+    strength = None
+    if rec.get("strength", ""):
+        try:
+            strength = _strength(rec["strength"])
+        except ValueError as exc:
+            problems.append(str(exc))
+    output = rec.get("output", "")
+    if output and source == "mesh":
+        problem = _output_error(output)
+        if problem:
+            problems.append(problem)
+    return Row(line=n, id=rid, audio=_path(base, audio_text) if audio_text else None, style=style, align=align,
+               output=output, strength=strength, error="; ".join(problems) or None, **fields)  # type: ignore[arg-type]
+
+
+def read_manifest(path: str | os.PathLike[str], source: str = "mesh") -> list[Row]:
+    """The rows of the manifest at `path`; `source` is "mesh" (the CLI) or "blend" (Blender files).
+
+    Raises ManifestError when the file as a whole is unusable; a row's own problem is its `error`.
+    """
+    p = Path(path).expanduser().resolve()
+    records = _records(p)
+    if not records:
+        raise ManifestError(f"the manifest {p} has no rows; write a header line "
+                            f"({', '.join(SOURCES[source] + ('audio',))}, ...) and one line per animation")
+    known = set(SOURCES[source]) | set(COMMON_COLUMNS)
+    columns = {c for _, rec in records for c in rec}
+    unknown = sorted(columns - known)
+    if unknown:
+        other = "mesh" if source == "blend" else "blend"
+        hint = (f"; this batch takes `{', '.join(SOURCES[source])}`, not `{', '.join(SOURCES[other])}`"
+                if set(unknown) & set(SOURCES[other]) else "")
+        raise ManifestError(f"the manifest {p} has unknown column(s) {', '.join(unknown)}{hint}; "
+                            f"valid columns: {', '.join(SOURCES[source] + COMMON_COLUMNS)}")
+    missing = [c for c in SOURCES[source] + ("audio",) if c not in columns]
+    if missing:
+        raise ManifestError(f"the manifest {p} has no {', '.join(missing)} column; "
+                            f"required columns: {', '.join(SOURCES[source] + ('audio',))}")
+    rows = [_row(n, rec, p.parent, source) for n, rec in records]
+    seen: dict[str, Row] = {}
+    for row in rows:
+        if row.id in seen:
+            raise ManifestError(f"{p}: lines {seen[row.id].line} and {row.line} have the same id {row.id!r}; "
+                                "give each row its own id (the id column) so results and outputs stay apart")
+        seen[row.id] = row
+    return rows

@@ -1,0 +1,154 @@
+"""Binary glTF 2.0 (.glb): the mesh, K morph targets and their weights animation.
+
+What the file holds (one scene, one node, one mesh, one primitive):
+
+* the rest mesh with **exactly the input's vertices in their order** (no splitting, no welding):
+  ``POSITION`` (float32 VEC3, with the min/max the spec requires), optional ``NORMAL`` (area-weighted
+  vertex normals of the rest mesh; a vertex in no face gets +Z) and triangle ``indices`` (uint32);
+* K morph targets, each a ``POSITION`` delta (compact.py's basis shapes), named
+  ``ScanTalk_B00`` … in ``mesh.extras.targetNames`` (Blender's importer names shape keys from it),
+  then, when compact.py's offset shape is not zero, one more, ``ScanTalk_Offset``;
+* one animation whose LINEAR sampler keys all the weights at time ``i / fps`` for output frame i
+  (every weight in [0, 1]; the offset's is 1 at every frame), so a glTF player shows frame i as
+  ``rest + Σ_k w[i, k] · target_k`` — the engine's output to within compact.py's error. The mesh's
+  default ``weights`` are all 0: without the animation it shows the rest mesh.
+
+The coordinates are the input's own (glTF calls its units metres with +Y up; a mesh stored otherwise
+shows as it is stored). The audio is not embedded (glTF has no audio in its core spec): play the
+speech file from time 0. Written with the standard library (struct, json) and numpy — no new
+dependency — and atomically (formats.atomic.atomic_write). The container: a 12-byte header
+``b"glTF", 2, total length``, a JSON chunk padded with spaces, a BIN chunk padded with zeros, each
+chunk 4-byte aligned.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from ..motion.compact import Compact
+from .atomic import atomic_write
+
+GLB_MAGIC = 0x46546C67  # "glTF"
+CHUNK_JSON = 0x4E4F534A  # "JSON"
+CHUNK_BIN = 0x004E4942  # "BIN\0"
+FLOAT, UINT32 = 5126, 5125
+ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
+TRIANGLES = 4
+
+
+def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(V, 3) float32 unit normals, area-weighted; +Z for a vertex in no (non-degenerate) face."""
+    v = np.asarray(vertices, dtype=np.float64)
+    t = np.asarray(triangles, dtype=np.int64)
+    face_n = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])  # length = 2 × area
+    n = np.zeros_like(v)
+    for c in range(3):
+        np.add.at(n, t[:, c], face_n)
+    length = np.linalg.norm(n, axis=1)
+    ok = length > 1e-30
+    n[ok] /= length[ok, None]
+    n[~ok] = (0.0, 0.0, 1.0)
+    return n.astype(np.float32)
+
+
+class _Builder:
+    """Collects binary blobs as bufferViews + accessors (one view each, 4-byte aligned)."""
+
+    def __init__(self) -> None:
+        self.blobs: list[bytes] = []
+        self.offset = 0
+        self.views: list[dict] = []
+        self.accessors: list[dict] = []
+
+    def add(self, data: np.ndarray, component: int, kind: str, target: int | None = None,
+            min_max: bool = False) -> int:
+        raw = np.ascontiguousarray(data).tobytes()
+        view: dict = {"buffer": 0, "byteOffset": self.offset, "byteLength": len(raw)}
+        if target is not None:
+            view["target"] = target
+        self.views.append(view)
+        pad = (-len(raw)) % 4
+        self.blobs.append(raw + b"\0" * pad)
+        self.offset += len(raw) + pad
+        count = data.shape[0]  # vectors: rows; scalars: 1-D arrays
+        acc: dict = {"bufferView": len(self.views) - 1, "componentType": component, "count": int(count), "type": kind}
+        if min_max:
+            flat = data.reshape(int(count), -1)
+            acc["min"] = [float(x) for x in flat.min(axis=0)]
+            acc["max"] = [float(x) for x in flat.max(axis=0)]
+        self.accessors.append(acc)
+        return len(self.accessors) - 1
+
+
+def glb_bytes(vertices: np.ndarray, triangles: np.ndarray, result: Compact, fps: float,
+              normals: bool = True, name: str = "ScanTalk") -> bytes:
+    """The .glb file as bytes; see the module docstring. vertices (V, 3), triangles (F, 3) int."""
+    verts = np.ascontiguousarray(vertices, dtype="<f4")
+    tris = np.asarray(triangles)
+    if verts.ndim != 2 or verts.shape[1] != 3 or len(verts) < 1:
+        raise ValueError(f"vertices must be a (V, 3) array, got shape {verts.shape}")
+    if tris.ndim != 2 or tris.shape[1] != 3 or len(tris) < 1:
+        raise ValueError(f"triangles must be a non-empty (F, 3) array, got shape {tris.shape}")
+    if tris.min() < 0 or tris.max() >= len(verts):
+        raise ValueError(f"triangles index outside 0..{len(verts) - 1}")
+    if result.basis.shape[1:] != verts.shape:
+        raise ValueError(f"the basis is for {result.basis.shape[1]} vertices, the mesh has {len(verts)}")
+    if not fps > 0:
+        raise ValueError(f"fps must be positive, got {fps!r}")
+    names, shapes, weights = result.keys()
+    k, n_frames = len(names), weights.shape[0]
+
+    b = _Builder()
+    attributes = {"POSITION": b.add(verts, FLOAT, "VEC3", ARRAY_BUFFER, min_max=True)}
+    if normals:
+        attributes["NORMAL"] = b.add(vertex_normals(verts, tris), FLOAT, "VEC3", ARRAY_BUFFER)
+    primitive: dict = {"attributes": attributes, "mode": TRIANGLES,
+                       "indices": b.add(tris.astype("<u4").reshape(-1), UINT32, "SCALAR", ELEMENT_ARRAY_BUFFER)}
+    mesh: dict = {"name": name, "primitives": [primitive]}
+    doc: dict = {
+        "asset": {"version": "2.0", "generator": "ScanTalk for Blender"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"name": name, "mesh": 0}],
+        "meshes": [mesh],
+    }
+    if k:
+        primitive["targets"] = [
+            {"POSITION": b.add(np.ascontiguousarray(shapes[i], dtype="<f4"), FLOAT, "VEC3", ARRAY_BUFFER,
+                               min_max=True)}
+            for i in range(k)
+        ]
+        mesh["weights"] = [0.0] * k
+        mesh["extras"] = {"targetNames": names}
+        times = (np.arange(n_frames, dtype=np.float64) / float(fps)).astype("<f4")
+        t_in = b.add(times, FLOAT, "SCALAR", min_max=True)
+        w_out = b.add(np.ascontiguousarray(weights, dtype="<f4").reshape(-1), FLOAT, "SCALAR")
+        doc["animations"] = [{
+            "name": f"{name}_speech",
+            "samplers": [{"input": t_in, "output": w_out, "interpolation": "LINEAR"}],
+            "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}],
+        }]
+    doc["accessors"] = b.accessors
+    doc["bufferViews"] = b.views
+    binary = b"".join(b.blobs)
+    doc["buffers"] = [{"byteLength": len(binary)}]
+    text = json.dumps(doc, separators=(",", ":")).encode("utf-8")
+    text += b" " * ((-len(text)) % 4)
+    total = 12 + 8 + len(text) + 8 + len(binary)
+    return b"".join([
+        struct.pack("<III", GLB_MAGIC, 2, total),
+        struct.pack("<II", len(text), CHUNK_JSON), text,
+        struct.pack("<II", len(binary), CHUNK_BIN), binary,
+    ])
+
+
+def write_glb(path: str | os.PathLike[str], vertices: np.ndarray, triangles: np.ndarray, result: Compact,
+              fps: float, normals: bool = True) -> Path:
+    """Write `glb_bytes(...)` to `path` atomically; returns the path (OutputError if it cannot)."""
+    data = glb_bytes(vertices, triangles, result, fps, normals=normals, name=Path(path).stem or "ScanTalk")
+    return atomic_write(Path(path), lambda fh: fh.write(data))
