@@ -209,6 +209,10 @@ def build_parser() -> argparse.ArgumentParser:
     ba.add_argument("--checkpoint", metavar="CKPT", default=None, help="as for animate")
     ba.add_argument("--align", type=_align, default="none", metavar="{none,blender,auto,T.json}",
                     help="alignment of rows with an empty align cell (default: none)")
+
+    from .train.command import add_commands as add_train_commands  # `train` and `evaluate` (issue 21)
+
+    add_train_commands(sub)
     return parser
 
 
@@ -396,7 +400,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_usage(sys.stderr)
-        _say("error: a command is required: animate, align, batch, install-weights or inspect-checkpoint")
+        _say("error: a command is required: animate, align, batch, install-weights, inspect-checkpoint, train or "
+             "evaluate")
         return 2
     try:
         if args.command == "animate":
@@ -409,6 +414,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .batch.command import batch
 
             return batch(args, version())
+        if args.command in ("train", "evaluate"):
+            from .train.command import run as run_train_command
+
+            return run_train_command(args)
         return _install_weights(args)
     except ScanTalkError as exc:
         _say(f"error: {_one_line(str(exc)) or type(exc).__name__}")

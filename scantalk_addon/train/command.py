@@ -106,7 +106,12 @@ def _train(args: argparse.Namespace) -> int:
                    batch=args.batch, seed=args.seed, save_every=args.save_every, resume=args.resume,
                    threads=args.threads, chunk=args.chunk, progress=not args.no_progress,
                    use_cache=not args.no_cache)
-    train(opts)
+    try:
+        train(opts)
+    except KeyboardInterrupt:  # the loop saved the last finished step before re-raising
+        print(f"error: interrupted; {Path(args.out) / 'checkpoint.pth.tar'} holds the last finished step, "
+              "continue with --resume", file=sys.stderr)
+        return 130
     return 0
 
 

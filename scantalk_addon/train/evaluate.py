@@ -10,8 +10,6 @@ comparison of 30 fps predictions with 60 fps ground truth).
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -23,11 +21,9 @@ from .metrics import Report, align_rate, score_sequence
 
 def write_json(obj: dict, path: Path) -> None:
     """Atomic write (temp file + rename): a failed run leaves no half-written metrics."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".writing-", suffix=".json", dir=path.parent)
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        json.dump(obj, fh, indent=1)
-    os.replace(tmp, path)
+    from ..formats.atomic import atomic_write
+
+    atomic_write(path, lambda fh: fh.write(json.dumps(obj, indent=1).encode("utf-8")))
 
 
 def evaluate_checkpoint(checkpoint: str | None, data_dir: str, subjects: list[str] | None = None,

@@ -24,7 +24,6 @@ import math
 import os
 import signal
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -185,16 +184,10 @@ def validation_loss(model: TrainScanTalk, items: list[Loaded], spec: LossSpec) -
 
 
 def _atomic_save(obj: dict, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=".writing-", suffix=".pth.tar", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(obj, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """torch.save through a temp file and a rename: a crash mid-write leaves the previous checkpoint."""
+    from ..formats.atomic import atomic_write
+
+    atomic_write(path, lambda fh: torch.save(obj, fh))
 
 
 def checkpoint_dict(model: TrainScanTalk, optim: torch.optim.Optimizer, pos: Position, opts: Options) -> dict:

@@ -132,7 +132,9 @@ ROOMS_MAY_IMPORT: dict[str, set[str]] = {
     "pipeline": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats"},
     "batch": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline"},
     "worker": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline"},
-    "cli": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline", "batch", "worker"},
+    "train": {"errors", "paths", "audio", "net", "mesh", "motion", "formats", "pipeline"},
+    "cli": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline", "batch", "worker",
+            "train"},
 }
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -15,14 +14,29 @@ from scantalk_addon.net.checkpoint import read_checkpoint
 from scantalk_addon.train.log import read_csv
 from scantalk_addon.train.loop import CHECKPOINT, Options, train
 
-RUNNER = Path(__file__).with_name("train_runner.py")
+REPO = Path(__file__).resolve().parents[3]
 
 
 def _torchrun(opts: dict, nproc: int = 2) -> subprocess.Popen:
+    """`torchrun --standalone --nproc_per_node N -m scantalk_addon train ...` (the README's command)."""
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}",
-           str(RUNNER), json.dumps(opts)]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+           "-m", "scantalk_addon", "train", *_flags(opts)]
+    return subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+
+def _flags(opts: dict) -> list[str]:
+    out = []
+    for k, v in opts.items():
+        if k == "audio_dropout":
+            out += [] if v else ["--no-audio-dropout"]
+        elif k == "progress":
+            out += [] if v else ["--no-progress"]
+        elif v is True:
+            out.append("--" + k.replace("_", "-"))
+        elif v is not False and v is not None:
+            out += ["--" + k.replace("_", "-"), str(v)]
+    return out
 
 
 def _base(tiny_dir: Path, out: Path, **kw) -> dict:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -18,7 +17,7 @@ from scantalk_addon.net.checkpoint import load_checkpoint, read_checkpoint
 from scantalk_addon.train.log import read_csv
 from scantalk_addon.train.loop import CHECKPOINT, Options, TrainingError, train
 
-RUNNER = Path(__file__).with_name("train_runner.py")
+REPO = Path(__file__).resolve().parents[3]
 
 
 def _opts(tiny_dir: Path, out: Path, **kw) -> Options:
@@ -122,22 +121,26 @@ def test_sigterm_saves_a_checkpoint_that_resumes_to_the_same_run(tiny_dir, tmp_p
     run = tmp_path / "run"
     opts = dict(data=str(tiny_dir / "data"), out=str(run), init=str(tiny_dir / "student.pth.tar"),
                 audio_dropout=False, progress=False, steps=30, save_every=0)
-    proc = subprocess.Popen([sys.executable, str(RUNNER), json.dumps(opts)], stderr=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "scantalk_addon", "train", "--data", opts["data"], "--out", str(run),
+                             "--init", opts["init"], "--no-audio-dropout", "--no-progress", "--steps", "30",
+                             "--save-every", "0"], cwd=REPO, stderr=subprocess.PIPE,
                             env={**os.environ, "OMP_NUM_THREADS": "1"})
     log = run / "log.csv"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and (not log.exists() or len(read_csv(log)) < 2):
         time.sleep(0.2)
     proc.send_signal(signal.SIGTERM)
-    proc.communicate(timeout=120)
-    assert proc.returncode != 0
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    assert err.decode().strip().splitlines()[-1].startswith("error: interrupted;")
     stopped = read_checkpoint(run / CHECKPOINT)["scantalk_train"]
     assert 2 <= stopped["step"] < 30 and not stopped["done"]
     end = stopped["step"] + 3
-    train(Options(**{**opts, "steps": end, "resume": True}))
+    # one thread as in the stopped process: the same float summation order (Adam's eps-sized steps on
+    # rounding-noise gradients, e.g. HuBERT's key bias, would otherwise differ), while a lost or repeated
+    # Adam step would move weights by ~lr = 1e-4
+    train(Options(**{**opts, "steps": end, "resume": True, "threads": 1}))
     straight = tmp_path / "straight"
-    train(Options(**{**opts, "out": str(straight), "steps": end}))
-    # another process (its own thread count, so its own float summation order): equal to rounding, while a
-    # lost or repeated Adam step would move weights by ~lr = 1e-4
+    train(Options(**{**opts, "out": str(straight), "steps": end, "threads": 1}))
     a, b = _weights(run), _weights(straight)
     assert max(float((a[k] - b[k]).abs().max()) for k in a) <= 1e-6
