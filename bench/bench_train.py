@@ -102,7 +102,7 @@ def step_time(args: argparse.Namespace) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as train)")
     ap.add_argument("--steps", type=int, default=3)
     ap.add_argument("--loss", choices=("mse", "masked"), default="mse")
     ap.add_argument("--device", default="cpu")

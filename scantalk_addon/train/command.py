@@ -64,7 +64,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     tr.add_argument("--save-every", type=int, default=50, metavar="N",
                     help="also checkpoint every N steps (default 50; 0: only at epoch ends)")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
-    tr.add_argument("--threads", type=_positive, help="torch CPU threads (default: torch's)")
+    tr.add_argument("--threads", type=_positive, help="torch CPU threads per process (default 1: see docs/training.md)")
     tr.add_argument("--chunk", type=_positive, help="decoder frames per backward chunk (default: by memory)")
     tr.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
     tr.add_argument("--no-cache", action="store_true", help="do not read or write the operator cache")

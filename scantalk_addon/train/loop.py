@@ -267,8 +267,9 @@ def train(opts: Options) -> Position:
         device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}")
         torch.cuda.set_device(device)
     threads = torch.get_num_threads()
-    if opts.threads:
-        torch.set_num_threads(int(opts.threads))
+    # One thread per process unless told: on a shared CPU two OpenMP threads per op collapse when anything
+    # else wants a core (a FLAME step: 10 s at one thread, 74 s at two, measured with other work running).
+    torch.set_num_threads(int(opts.threads) if opts.threads else 1 if device.type == "cpu" else threads)
     world = dist_.from_environment(device)
     try:
         return _train(opts, device, world)

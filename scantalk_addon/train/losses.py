@@ -73,6 +73,8 @@ class Chunked:
         self.t, self.v = int(n_frames), int(n_vertices)
         self.lips = None if spec.kind == "mse" else _lips(lips)
         self._idx: Tensor | None = None
+        #: Only the time velocity couples frames: the other terms need no overlap between chunks.
+        self.needs_previous_frame = spec.kind == "masked" and not spec.vertex_velocity
 
     def __call__(self, pred: Tensor, target: Tensor, first: int) -> dict[str, Tensor]:
         own_p, own_t = pred[first:], target[first:]

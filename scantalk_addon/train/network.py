@@ -555,15 +555,17 @@ class TrainScanTalk(nn.Module):
         return self.decode(self.vertex_features(template, ops), latent, ops) + template
 
 
-def frames_per_chunk(n_vertices: int, width: int, budget: int = 1 << 20) -> int:
+def frames_per_chunk(n_vertices: int, width: int, budget: int = 800_000) -> int:
     """Decoder frames run at once in a training step: one (V, N, C) activation ≤ `budget` floats
-    (4 MB); backward keeps about a dozen per block, so a step stays near 200 MB for any clip."""
+    (3.2 MB: 5 frames of FLAME at width 32); backward keeps ~25 of them per block and one chunk is in
+    flight, so a FLAME step stays under 1 GiB whatever the clip's length (measured: bench_train.py)."""
     return max(1, budget // max(1, n_vertices * width))
 
 
 #: criterion(pred (N, V, 3), target (N, V, 3), first) → {component: tensor}: sums already divided by
 #: the whole clip's denominators, counting frame i's own terms only for i >= first (frame first-1,
-#: when given, is there for the velocity term only).
+#: when given, is there for the velocity term only). A criterion whose `needs_previous_frame` is
+#: False gets no such frame (first = 0): no frame is decoded twice.
 ChunkCriterion = Callable[[Tensor, Tensor, int], dict[str, Tensor]]
 
 
@@ -585,8 +587,9 @@ def step_gradients(model: TrainScanTalk, wave: Tensor, template: Tensor, target:
     feat = features.detach().requires_grad_(features.requires_grad)
     step = chunk or frames_per_chunk(ops.n_vertices, model.sizes.latent)
     totals: dict[str, float] = {}
+    overlap = int(getattr(criterion, "needs_previous_frame", True))
     for start in range(0, n_frames, step):
-        lo = max(0, start - 1)  # one frame of overlap: the velocity term pairs it with `start`
+        lo = max(0, start - overlap)  # a time-velocity term pairs the frame before with `start`
         stop = min(n_frames, start + step)
         pred = model.decode(feat, lat[lo:stop], ops) + template
         terms = criterion(pred, target[lo:stop], start - lo)

@@ -49,7 +49,7 @@ def test_chunks_add_up_to_the_whole_clip(spec, step):
     crit = Chunked(spec, pred.shape[0], pred.shape[1], lips)
     sums = {k: 0.0 for k in whole}
     for start in range(0, pred.shape[0], step):
-        lo = max(0, start - 1)
+        lo = max(0, start - int(crit.needs_previous_frame))
         for k, v in crit(pred[lo:start + step], target[lo:start + step], start - lo).items():
             sums[k] += float(v)
     for k, v in whole.items():
