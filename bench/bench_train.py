@@ -92,9 +92,11 @@ def step_time(args: argparse.Namespace) -> dict:
     out = {"bench": "train_step", "vertices": int(template.shape[0]), "frames": n, "loss": args.loss,
            "threads": torch.get_num_threads(), "device": str(device), "cold_s": round(times[0], 3),
            "median_s": round(statistics.median(times[1:]), 3), "steps_s": [round(t, 3) for t in times[1:]],
-           "median_cpu_s": round(statistics.median(cpu[1:]), 3), "peak_rss_before_steps_gib": round(rss_before, 3),
+           "median_cpu_s": round(statistics.median(cpu[1:]), 3), "min_s": round(min(times[1:]), 3),
+           "min_cpu_s": round(min(cpu[1:]), 3), "peak_rss_before_steps_gib": round(rss_before, 3),
            "peak_rss_gib": round(peak_rss_gib(), 3),
-           "official_cpu_s": [171, 181], "speedup_vs_171s": round(171 / statistics.median(times[1:]), 1)}
+           "official_cpu_s": [171, 181], "speedup_vs_171s_median": round(171 / statistics.median(times[1:]), 1),
+           "speedup_vs_171s_min_cpu": round(171 / min(cpu[1:]), 1)}
     if device.type == "cuda":
         out["peak_gpu_gib"] = round(torch.cuda.max_memory_allocated() / 2**30, 3)
     return out

@@ -206,19 +206,26 @@ class DiffusionBlock(nn.Module):
     def tail(self, x: Tensor, x_diff: Tensor, gx: Tensor, gy: Tensor, first: Tensor | None = None) -> Tensor:
         """x + MLP(cat[x, x_diff, tanh(gX ⊙ b_re + gY ⊙ b_im)]), without materialising the cat:
         [b_re | b_im] = gX·[A_reᵀ | A_imᵀ] + gY·[−A_imᵀ | A_reᵀ] and the first layer as three products
-        (`first`: its x-term, when the caller has it cheaper)."""
-        c = x.shape[-1]
+        (`first`: its x-term, when the caller has it cheaper). On (rows, C) views, each product and
+        its sum one addmm: fewer passes over memory, forward and backward."""
+        shape = x.shape
+        c = shape[-1]
+
+        def rows(t: Tensor) -> Tensor:
+            return t.reshape(-1, c)
+
         a_re, a_im = self.gradient_features.A_re.weight.t(), self.gradient_features.A_im.weight.t()
-        rotated = torch.matmul(gx, torch.cat([a_re, a_im], 1)) + torch.matmul(gy, torch.cat([-a_im, a_re], 1))
+        gx2, gy2 = rows(gx), rows(gy)
+        rotated = torch.addmm(torch.mm(gx2, torch.cat([a_re, a_im], 1)), gy2, torch.cat([-a_im, a_re], 1))
         b_re, b_im = rotated.split(c, dim=-1)  # split, not slices: its backward is one cat, no zero-fill
-        features = torch.tanh(gx * b_re + gy * b_im)
+        features = torch.tanh(torch.addcmul(gx2 * b_re, gy2, b_im))
         lin1, lin2, lin3 = (getattr(self.mlp, f"miniMLP_mlp_layer_{i:03d}") for i in range(3))
         w1 = lin1.weight
-        if first is None:
-            first = F.linear(x, w1[:, :c], lin1.bias)
-        hidden = first + torch.matmul(x_diff, w1[:, c:2 * c].t()) + torch.matmul(features, w1[:, 2 * c:].t())
-        hidden = F.relu(lin2(F.relu(hidden)))
-        return x + lin3(hidden)
+        x2 = rows(x)
+        first = torch.addmm(lin1.bias, x2, w1[:, :c].t()) if first is None else rows(first)
+        hidden = torch.addmm(torch.addmm(first, rows(x_diff), w1[:, c:2 * c].t()), features, w1[:, 2 * c:].t())
+        hidden = F.relu(torch.addmm(lin2.bias, F.relu(hidden), lin2.weight.t()))
+        return (x2 + torch.addmm(lin3.bias, hidden, lin3.weight.t())).view(shape)
 
     def forward(self, x: Tensor, ops: TrainOperators) -> Tensor:
         x_diff = ops.diffuse(x, self.coefficients(ops))
