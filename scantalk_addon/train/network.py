@@ -562,10 +562,12 @@ class TrainScanTalk(nn.Module):
         return self.decode(self.vertex_features(template, ops), latent, ops) + template
 
 
-def frames_per_chunk(n_vertices: int, width: int, budget: int = 800_000) -> int:
+def frames_per_chunk(n_vertices: int, width: int, budget: int = 1_000_000) -> int:
     """Decoder frames run at once in a training step: one (V, N, C) activation ≤ `budget` floats
-    (3.2 MB: 5 frames of FLAME at width 32); backward keeps ~25 of them per block and one chunk is in
-    flight, so a FLAME step stays under 1 GiB whatever the clip's length (measured: bench_train.py)."""
+    (4 MB: 6 frames of FLAME at width 32). Backward keeps about ten of them per block, ~70 MB a
+    FLAME frame in all, so a FLAME step stays under 1 GiB whatever the clip's length (measured with
+    bench_train.py: 6 frames 0.88 GiB, 7 frames 0.93-0.98 GiB, 8 frames 1.07 GiB; fewer frames per
+    chunk cost time)."""
     return max(1, budget // max(1, n_vertices * width))
 
 
@@ -592,9 +594,9 @@ def step_gradients(model: TrainScanTalk, wave: Tensor, template: Tensor, target:
     features = model.vertex_features(template, ops)
     lat = latent.detach().requires_grad_(latent.requires_grad)
     feat = features.detach().requires_grad_(features.requires_grad)
-    step = chunk or frames_per_chunk(ops.n_vertices, model.sizes.latent)
-    totals: dict[str, float] = {}
     overlap = int(getattr(criterion, "needs_previous_frame", True))
+    step = chunk or max(1, frames_per_chunk(ops.n_vertices, model.sizes.latent) - overlap)
+    totals: dict[str, float] = {}
     for start in range(0, n_frames, step):
         lo = max(0, start - overlap)  # a time-velocity term pairs the frame before with `start`
         stop = min(n_frames, start + step)
