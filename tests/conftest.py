@@ -47,6 +47,11 @@ def testdata_dir(shared_dir: Path) -> Path:
 
 
 @pytest.fixture(scope="session")
+def assets_dir(shared_dir: Path) -> Path:
+    return _require_dir(shared_dir / "assets", "sample speech")
+
+
+@pytest.fixture(scope="session")
 def cut_wav(tmp_path_factory: pytest.TempPathFactory):
     """cut(source, seconds=None, repeat=1, out=None) -> path of a WAV holding the first `seconds` of
     `source` (all of it when None), `repeat` times over: the short and long clips tests need, made
@@ -63,3 +68,9 @@ def cut_wav(tmp_path_factory: pytest.TempPathFactory):
         return str(out)
 
     return cut
+
+
+@pytest.fixture(scope="session")
+def short_wav(oracle_dir: Path, cut_wav) -> str:
+    """Half a second of the oracle speech (speech_b): enough for a few frames, cheap enough for any test."""
+    return cut_wav(oracle_dir / "speech_b_16k.wav", 0.5)

@@ -16,6 +16,12 @@ Order of use (as in the reference, which interpolates *before* the transformer):
     hidden = hubert.encode(resample_features(feats, n))   # (n, 768)
 
 Everything is float32 and inference only (no dropout, no masking, no autograd).
+
+Why one file of ~600 lines: it is one model with one weights layout (the checkpoint's
+``audio_encoder.*`` keys), and its parts — the conv feature extractor run in chunks, the
+positional convolution, the windowed attention for long clips and the encoder layers — are read
+together against spec section 3; split up, the shapes each part infers from the same state dict
+would be spread over several files.
 """
 
 from __future__ import annotations

@@ -39,7 +39,8 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from ..errors import CancelledError, ScanTalkError
-from .process import PACKAGE_PARENT, WorkerCrashedError, crash_error, error_from, popen, process_environment, worker_environment
+from .process import (PACKAGE_PARENT, WorkerCrashedError, crash_error, error_from, popen, process_environment,
+                      protocol_messages, worker_environment)
 from .warm import (WARM_IDLE_TIMEOUT_S, WarmWorker, current_warm, prewarm, stop_idle_warm, stop_warm,
                    warm_worker)
 
@@ -304,14 +305,7 @@ class WorkerJob:
     def _read_stdout(self) -> None:
         assert self._proc is not None and self._proc.stdout is not None
         terminal: Event | None = None
-        for line in self._proc.stdout:
-            try:
-                msg = json.loads(line)
-            except ValueError:
-                self._stderr_tail.append(line.rstrip("\n"))
-                continue
-            if not isinstance(msg, dict):
-                continue
+        for msg in protocol_messages(self._proc.stdout, self._stderr_tail.append):
             terminal = self._event(msg) or terminal
         rc = self._proc.wait()
         for t in self._threads:

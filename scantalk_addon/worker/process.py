@@ -6,12 +6,13 @@ Importing this module is cheap: stdlib only.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from .. import errors
 from ..errors import ScanTalkError
@@ -86,3 +87,17 @@ def crash_error(rc: int, stderr_tail: Sequence[str]) -> "WorkerCrashedError":
     tail = [ln for ln in stderr_tail if ln.strip()][-3:]
     last = (" Last output: " + " | ".join(tail)) if tail else ""
     return WorkerCrashedError(f"the ScanTalk worker stopped unexpectedly ({how}{hint}); nothing was changed.{last}")
+
+
+def protocol_messages(lines: Iterable[str], noise: Callable[[str], None]) -> Iterator[dict[str, Any]]:
+    """The worker's protocol messages (one JSON object a line) as dicts; any other line (a library's
+    print that reached stdout before the worker moved fd 1) goes to `noise`, so it can be shown in a
+    crash report instead of breaking the protocol."""
+    for line in lines:
+        try:
+            msg = json.loads(line)
+        except ValueError:
+            noise(line.rstrip("\n"))
+            continue
+        if isinstance(msg, dict):
+            yield msg

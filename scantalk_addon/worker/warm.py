@@ -20,7 +20,7 @@ from collections import deque
 from pathlib import Path
 from typing import Any, Callable, Protocol, Sequence
 
-from .process import WorkerCrashedError, popen, process_environment
+from .process import WorkerCrashedError, popen, process_environment, protocol_messages
 
 
 class ServedJob(Protocol):
@@ -144,13 +144,8 @@ class WarmWorker:
 
     def _read_stdout(self) -> None:
         assert self._proc.stdout is not None
-        for line in self._proc.stdout:
-            try:
-                msg = json.loads(line)
-            except ValueError:
-                self.stderr_tail.append(line.rstrip("\n"))
-                continue
-            if not isinstance(msg, dict) or msg.get("type") in ("ready", "bye"):
+        for msg in protocol_messages(self._proc.stdout, self.stderr_tail.append):
+            if msg.get("type") in ("ready", "bye"):
                 continue
             if msg.get("type") == "preloaded":
                 self.preloaded.set()

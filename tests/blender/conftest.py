@@ -31,8 +31,6 @@ import pytest
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
-SHARED = REPO.parent / "shared"
-ORACLE = SHARED / "oracle"
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -96,9 +94,9 @@ def extension_zip(pytestconfig: pytest.Config, python_line: str) -> str:
 
 
 @pytest.fixture(scope="session")
-def oracle() -> dict:
-    files = {"flame_ply": ORACLE / "FLAME_sample.ply", "audio": ORACLE / "speech_b_16k.wav",
-             "checkpoint": ORACLE / "scantalk_random.pth.tar", "expected": ORACLE / "flame_speech_b_expected.npy"}
+def oracle(oracle_dir: Path) -> dict:
+    files = {"flame_ply": oracle_dir / "FLAME_sample.ply", "audio": oracle_dir / "speech_b_16k.wav",
+             "checkpoint": oracle_dir / "scantalk_random.pth.tar", "expected": oracle_dir / "flame_speech_b_expected.npy"}
     missing = [str(p) for p in files.values() if not p.is_file()]
     if missing:
         pytest.fail(f"oracle files missing: {missing}", pytrace=False)

@@ -89,12 +89,12 @@ def test_engine_modules_the_addon_imports_do_not_load_torch_scipy_or_trimesh() -
     assert proc.stdout.strip() == "[]", f"{sorted(used)} pulled in {proc.stdout.strip()}"
 
 
-def test_fitting_a_head_in_blenders_process_loads_no_torch() -> None:
+def test_fitting_a_head_in_blenders_process_loads_no_torch(oracle_dir) -> None:
     """Show Alignment calls alignment.fit_head inside Blender: the call itself must not pull torch in."""
     code = ("import sys; from scantalk_addon.align.alignment import fit_head; from scantalk_addon.mesh.meshio import _read_trimesh; "
             "import numpy as np; from pathlib import Path; "
             "fit_head(*_read_trimesh(Path(%r))); print('torch' in sys.modules)"
-            % str(REPO.parent / "shared" / "oracle" / "FLAME_sample.ply"))
+            % str(oracle_dir / "FLAME_sample.ply"))
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "False"

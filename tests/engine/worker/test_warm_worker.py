@@ -16,27 +16,21 @@ from scantalk_addon.errors import CancelledError
 from scantalk_addon.formats.frames import read_pc2
 from scantalk_addon.mesh.meshio import load_mesh
 
-REPO = Path(__file__).resolve().parents[2]
-ORACLE = REPO.parent / "shared" / "oracle"
+REPO = Path(__file__).resolve().parents[3]
 
 pytestmark = pytest.mark.skipif(sys.platform.startswith("win"), reason="POSIX signals and process checks")
 
 
 @pytest.fixture(scope="module")
-def flame():
-    m = load_mesh(ORACLE / "FLAME_sample.ply")
+def flame(oracle_dir):
+    m = load_mesh(oracle_dir / "FLAME_sample.ply")
     return m.vertices.astype(np.float32), m.triangles
 
 
 @pytest.fixture(scope="module")
-def short_wav(cut_wav):
-    return cut_wav(ORACLE / "speech_b_16k.wav", 0.5)
-
-
-@pytest.fixture(scope="module")
-def long_wav(cut_wav):
+def long_wav(oracle_dir, cut_wav):
     """12 s (the oracle speech three times): a job that is surely still running when cancelled."""
-    return cut_wav(ORACLE / "speech_b_16k.wav", repeat=3)
+    return cut_wav(oracle_dir / "speech_b_16k.wav", repeat=3)
 
 
 @pytest.fixture(autouse=True)
@@ -47,9 +41,9 @@ def no_warm_worker_left():
     assert jobs.current_warm() is None
 
 
-def _job(tmp_path, flame, audio, name, idle_timeout=60.0, **over):
+def _job(oracle_dir: Path, tmp_path, flame, audio, name, idle_timeout=60.0, **over):
     v, t = flame
-    spec = {"audio": audio, "checkpoint": str(ORACLE / "scantalk_random.pth.tar"), "style": "vocaset",
+    spec = {"audio": audio, "checkpoint": str(oracle_dir / "scantalk_random.pth.tar"), "style": "vocaset",
             "align": "none", "cache_dir": str(tmp_path / "opcache"), "threads": 2}
     spec.update(over)
     job = jobs.WorkerJob(spec, workdir=tmp_path / name, warm=True, idle_timeout=idle_timeout)
@@ -82,18 +76,18 @@ def _no_warm_worker(within: float = 5.0) -> bool:
     return jobs.current_warm() is None
 
 
-def test_two_jobs_run_on_one_process_skip_the_start_up_and_equal_a_one_shot_worker(tmp_path, flame, short_wav):
-    done1, pid1 = _run(_job(tmp_path, flame, short_wav, "j1", output=str(tmp_path / "warm1.pc2")))
+def test_two_jobs_run_on_one_process_skip_the_start_up_and_equal_a_one_shot_worker(oracle_dir, tmp_path, flame, short_wav):
+    done1, pid1 = _run(_job(oracle_dir, tmp_path, flame, short_wav, "j1", output=str(tmp_path / "warm1.pc2")))
     assert jobs.current_warm() is not None and jobs.current_warm().pid == pid1
     # The same mesh again: operators from memory, torch and the checkpoint already loaded.
-    done2, pid2 = _run(_job(tmp_path, flame, short_wav, "j2", output=str(tmp_path / "warm2.pc2")))
+    done2, pid2 = _run(_job(oracle_dir, tmp_path, flame, short_wav, "j2", output=str(tmp_path / "warm2.pc2")))
     assert pid2 == pid1 and jobs.current_warm().jobs_served == 2
     assert done2.timings["imports"] < 0.05 <= done1.timings["imports"]
     assert done2.timings["load"] < done1.timings["load"]
     assert not (tmp_path / "j1").exists() and not (tmp_path / "j2").exists()  # files cleaned, worker kept
     assert jobs.active_jobs() == []
     v, t = flame
-    cold = jobs.WorkerJob({"audio": short_wav, "checkpoint": str(ORACLE / "scantalk_random.pth.tar"),
+    cold = jobs.WorkerJob({"audio": short_wav, "checkpoint": str(oracle_dir / "scantalk_random.pth.tar"),
                            "style": "vocaset", "align": "none", "cache_dir": str(tmp_path / "cold-cache"),
                            "threads": 2, "output": str(tmp_path / "cold.pc2")}, workdir=tmp_path / "cold")
     cold.stage_arrays(v, t)
@@ -105,9 +99,9 @@ def test_two_jobs_run_on_one_process_skip_the_start_up_and_equal_a_one_shot_work
         assert out.shape == ref.shape and np.array_equal(out, ref), name
 
 
-def test_a_killed_warm_worker_fails_its_job_and_is_replaced(tmp_path, flame, short_wav):
-    _done, pid1 = _run(_job(tmp_path, flame, short_wav, "a"))
-    job = _job(tmp_path, flame, str(ORACLE / "speech_b_16k.wav"), "b")  # long enough to be caught running
+def test_a_killed_warm_worker_fails_its_job_and_is_replaced(oracle_dir, tmp_path, flame, short_wav):
+    _done, pid1 = _run(_job(oracle_dir, tmp_path, flame, short_wav, "a"))
+    job = _job(oracle_dir, tmp_path, flame, str(oracle_dir / "speech_b_16k.wav"), "b")  # long enough to be caught running
     job.start()
     assert job.pid == pid1
     deadline = time.monotonic() + 60
@@ -119,18 +113,18 @@ def test_a_killed_warm_worker_fails_its_job_and_is_replaced(tmp_path, flame, sho
         job.wait(timeout=60)
     job.cleanup()
     assert not job.dir.exists()
-    done, pid2 = _run(_job(tmp_path, flame, short_wav, "c"))  # transparently a fresh worker
+    done, pid2 = _run(_job(oracle_dir, tmp_path, flame, short_wav, "c"))  # transparently a fresh worker
     assert pid2 != pid1 and done.frames > 0
     # Killed while idle: the next job does not notice.
     os.kill(pid2, signal.SIGKILL)
     assert _gone(pid2, 10)
-    done, pid3 = _run(_job(tmp_path, flame, short_wav, "d"))
+    done, pid3 = _run(_job(oracle_dir, tmp_path, flame, short_wav, "d"))
     assert pid3 not in (pid1, pid2) and done.frames > 0
 
 
-def test_cancel_stops_the_job_and_the_worker_stays_usable(tmp_path, flame, short_wav, long_wav):
-    _done, pid = _run(_job(tmp_path, flame, short_wav, "first"))
-    job = _job(tmp_path, flame, short_wav, "cancelled")
+def test_cancel_stops_the_job_and_the_worker_stays_usable(oracle_dir, tmp_path, flame, short_wav, long_wav):
+    _done, pid = _run(_job(oracle_dir, tmp_path, flame, short_wav, "first"))
+    job = _job(oracle_dir, tmp_path, flame, short_wav, "cancelled")
     Path(job.job["cancel_file"]).touch()  # cancelled before its first stage
     job.start()
     with pytest.raises(CancelledError):
@@ -139,7 +133,7 @@ def test_cancel_stops_the_job_and_the_worker_stays_usable(tmp_path, flame, short
     job.cleanup()
     assert not out.exists() and jobs.current_warm().pid == pid
     # Cancelled mid-run (the sidebar's Cancel): the worker stops at its next check and stays.
-    job = _job(tmp_path, flame, long_wav, "mid")
+    job = _job(oracle_dir, tmp_path, flame, long_wav, "mid")
     job.start()
     deadline = time.monotonic() + 60
     while job.stage != "network" and time.monotonic() < deadline:
@@ -152,12 +146,12 @@ def test_cancel_stops_the_job_and_the_worker_stays_usable(tmp_path, flame, short
         job.wait(timeout=60)
     job.cleanup()
     assert time.monotonic() - t0 < 30 and jobs.current_warm() is not None and jobs.current_warm().pid == pid
-    done, pid_after = _run(_job(tmp_path, flame, short_wav, "after"))
+    done, pid_after = _run(_job(oracle_dir, tmp_path, flame, short_wav, "after"))
     assert pid_after == pid and done.frames > 0
 
 
-def test_idle_timeout_ends_the_worker_by_itself(tmp_path, flame, short_wav):
-    _done, pid = _run(_job(tmp_path, flame, short_wav, "x", idle_timeout=1.0))
+def test_idle_timeout_ends_the_worker_by_itself(oracle_dir, tmp_path, flame, short_wav):
+    _done, pid = _run(_job(oracle_dir, tmp_path, flame, short_wav, "x", idle_timeout=1.0))
     assert _gone(pid, 15), "the warm worker outlived its idle timeout"
     assert _no_warm_worker()
     # Blender's timer side: stop_idle_warm() stops a worker idle for longer than asked (one that
@@ -175,11 +169,11 @@ def _serve(*args):
     return proc
 
 
-def test_prewarm_starts_the_worker_that_the_next_job_uses(tmp_path, flame, short_wav):
-    w = jobs.prewarm(idle_timeout=60, checkpoint=str(ORACLE / "scantalk_random.pth.tar"))
+def test_prewarm_starts_the_worker_that_the_next_job_uses(oracle_dir, tmp_path, flame, short_wav):
+    w = jobs.prewarm(idle_timeout=60, checkpoint=str(oracle_dir / "scantalk_random.pth.tar"))
     assert w is not None and jobs.prewarm(idle_timeout=60) is w  # once
     assert w.preloaded.wait(120), "no preloaded answer"
-    done, pid = _run(_job(tmp_path, flame, short_wav, "after-prewarm"))
+    done, pid = _run(_job(oracle_dir, tmp_path, flame, short_wav, "after-prewarm"))
     assert pid == w.pid and done.timings["imports"] < 0.05 and done.timings["load"] < 0.05, done.timings
 
 

@@ -19,7 +19,7 @@ import trimesh
 MAX_TOL = 1e-5
 RMS_TOL = 1e-6
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+REPO_ROOT = Path(__file__).resolve().parents[3]
 
 
 def _cases() -> list[dict]:

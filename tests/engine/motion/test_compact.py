@@ -1,7 +1,6 @@
 """compact.py: K basis shapes + weights on the network's real output (the oracle's FLAME case)."""
 
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,15 +10,14 @@ from scantalk_addon.motion.compact import OFFSET_NAME, Compact, _rebase, compact
 from scantalk_addon.errors import MotionError
 from scantalk_addon.mesh.meshio import load_mesh
 
-ORACLE = Path(__file__).resolve().parents[2].parent / "shared" / "oracle"
 
 
 @pytest.fixture(scope="module")
-def flame():
+def flame(oracle_dir):
     """FLAME rest mesh and the engine's output on speech b (115 frames, 5,023 vertices)."""
-    mesh = load_mesh(ORACLE / "FLAME_sample.ply")
+    mesh = load_mesh(oracle_dir / "FLAME_sample.ply")
     rest = mesh.vertices.astype(np.float32)
-    frames = np.load(ORACLE / "flame_speech_b_expected.npy")
+    frames = np.load(oracle_dir / "flame_speech_b_expected.npy")
     return rest, frames, frames - rest[None]
 
 

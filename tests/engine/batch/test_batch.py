@@ -34,7 +34,7 @@ from scantalk_addon.batch.manifest import ManifestError, read_manifest
 from scantalk_addon.cli import main as cli_main
 from scantalk_addon.formats.frames import read_pc2
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 BIN = Path(sys.executable).parent
 RATE = 16000
 

@@ -18,7 +18,7 @@ from scantalk_addon.errors import RegionError
 from scantalk_addon.mesh.meshio import load_mesh
 from scantalk_addon.mesh.region import load_region, region_weights, submesh
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 
 # ----------------------------------------------------------------------------- validation (no network)

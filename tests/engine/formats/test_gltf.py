@@ -16,20 +16,19 @@ import pytest
 from scantalk_addon import cli
 from scantalk_addon.mesh.meshio import load_mesh
 
-REPO = Path(__file__).resolve().parents[2]
-ORACLE = REPO.parent / "shared" / "oracle"
+REPO = Path(__file__).resolve().parents[3]
 VALIDATOR = REPO / "tools" / "node" / "validate_gltf.js"
 
 
 @pytest.fixture(scope="module")
-def glb(tmp_path_factory):
+def glb(oracle_dir, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("glb")
     out = tmp / "anim.glb"
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("SCANTALK_CACHE_DIR", str(tmp / "cache"))
-        status = cli.main(["animate", "--mesh", str(ORACLE / "flame_decimated.ply"),
-                           "--audio", str(ORACLE / "speech_a_16k.wav"),
-                           "--checkpoint", str(ORACLE / "scantalk_random.pth.tar"), "--style", "biwi",
+        status = cli.main(["animate", "--mesh", str(oracle_dir / "flame_decimated.ply"),
+                           "--audio", str(oracle_dir / "speech_a_16k.wav"),
+                           "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--style", "biwi",
                            "--output", str(out), "--max-keys", "128"])
     assert status == 0
     return out
@@ -70,17 +69,17 @@ def test_the_khronos_validator_finds_no_errors(glb):
     assert info["hasMorphTargets"] and info["animationCount"] == 1 and info["totalVertexCount"] == 2533
 
 
-def test_trimesh_reads_exactly_the_inputs_vertices_in_their_order(glb):
+def test_trimesh_reads_exactly_the_inputs_vertices_in_their_order(oracle_dir, glb):
     import trimesh
 
     scene = trimesh.load(glb, process=False, maintain_order=True)
     (mesh,) = scene.geometry.values()
-    source = load_mesh(ORACLE / "flame_decimated.ply")
+    source = load_mesh(oracle_dir / "flame_decimated.ply")
     assert np.array_equal(mesh.vertices, source.vertices.astype(np.float32))
     assert np.array_equal(mesh.faces, source.triangles)
 
 
-def test_positions_at_sampled_frames_are_the_engines_within_half_a_millimetre(glb):
+def test_positions_at_sampled_frames_are_the_engines_within_half_a_millimetre(oracle_dir, glb):
     doc, blob = read_glb(glb)
     (prim,) = doc["meshes"][0]["primitives"]
     base = accessor(doc, blob, prim["attributes"]["POSITION"]).astype(np.float64)
@@ -90,7 +89,7 @@ def test_positions_at_sampled_frames_are_the_engines_within_half_a_millimetre(gl
     assert sampler["interpolation"] == "LINEAR" and anim["channels"][0]["target"] == {"node": 0, "path": "weights"}
     times = accessor(doc, blob, sampler["input"])
     weights = accessor(doc, blob, sampler["output"]).reshape(len(times), len(targets)).astype(np.float64)
-    expected = np.load(ORACLE / "decimated_speech_a_expected.npy")
+    expected = np.load(oracle_dir / "decimated_speech_a_expected.npy")
     assert len(times) == len(expected) and np.allclose(times, np.arange(len(expected)) / 25.0, atol=1e-6)
     names = doc["meshes"][0]["extras"]["targetNames"]
     assert names == [f"ScanTalk_B{k:02d}" for k in range(len(targets) - 1)] + ["ScanTalk_Offset"], names
@@ -111,9 +110,9 @@ def test_positions_at_sampled_frames_are_the_engines_within_half_a_millimetre(gl
     (["--blend-frames", "-3"], "blend_frames"), (["--max-error-mm", "0"], "above 0"),
     (["--max-keys", "0"], "1 to 256"), (["--output", "x.gltf"], "unsupported output format"),
 ])
-def test_bad_motion_and_compact_flags_fail_before_any_compute(flag, words, tmp_path, capsys):
-    args = ["animate", "--mesh", str(ORACLE / "flame_decimated.ply"), "--audio", str(ORACLE / "speech_a_16k.wav"),
-            "--checkpoint", str(ORACLE / "scantalk_random.pth.tar"), "--output", str(tmp_path / "a.glb"), *flag]
+def test_bad_motion_and_compact_flags_fail_before_any_compute(oracle_dir, flag, words, tmp_path, capsys):
+    args = ["animate", "--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", str(oracle_dir / "speech_a_16k.wav"),
+            "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(tmp_path / "a.glb"), *flag]
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(tmp_path)
         try:

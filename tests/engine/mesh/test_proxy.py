@@ -17,7 +17,7 @@ from scantalk_addon.mesh import proxy
 from scantalk_addon.audio.waveform import Waveform
 from scantalk_addon.errors import MeshError
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+REPO_ROOT = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture(scope="module")

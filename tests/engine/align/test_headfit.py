@@ -227,7 +227,7 @@ def test_an_unseen_flame_identity_keeps_flame_placement_leave_one_out(shared_dir
 
     from scantalk_addon.align import headfit
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
     from tools.measure_face_points import measure
 
     loo = headfit.Reference.from_points("flame", measure({"oracle/FLAME_sample.ply": 1.0}, shared_dir))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import struct
 import wave
 from pathlib import Path
@@ -15,7 +14,6 @@ from scantalk_addon.audio.waveform import MODEL_RATE, load_audio, read_wav, to_m
 from scantalk_addon.errors import AudioError
 
 # CI lays shared/ beside the clone (SCANTALK_SHARED_DIR overrides, as in tests/conftest.py).
-SHARED = Path(os.environ.get("SCANTALK_SHARED_DIR", Path(__file__).resolve().parents[2].parent / "shared"))
 
 
 # ----------------------------------------------------------------------------------- helpers
@@ -184,10 +182,10 @@ def test_silent_file_loads_as_finite_zeros(tmp_path: Path) -> None:
     assert np.isfinite(y).all() and np.all(y == 0.0)
 
 
-def test_resampled_photo_clip_matches_librosa_soxr_reference() -> None:
+def test_resampled_photo_clip_matches_librosa_soxr_reference(shared_dir) -> None:
     # photo_16k.wav is photo_48k_stereo.wav mixed down and resampled by librosa (soxr_hq), stored as int16.
-    ours = load_audio(SHARED / "testdata" / "photo_48k_stereo.wav")
-    ref = load_audio(SHARED / "testdata" / "photo_16k.wav")
+    ours = load_audio(shared_dir / "testdata" / "photo_48k_stereo.wav")
+    ref = load_audio(shared_dir / "testdata" / "photo_16k.wav")
     assert ours.shape == ref.shape
     diff = ours.astype(np.float64) - ref
     # Measured: RMS 0.0052, max 0.074 (units of the normalised signal's std = 1).

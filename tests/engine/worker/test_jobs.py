@@ -13,7 +13,7 @@ import pytest
 from scantalk_addon.worker import jobs
 from scantalk_addon.errors import AudioError, CancelledError
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 FAKE = textwrap.dedent(
     """
@@ -159,7 +159,7 @@ def test_worker_environment_puts_the_package_first_and_drops_user_site(tmp_path)
     parts = env["PYTHONPATH"].split(os.pathsep)
     assert parts == [jobs.PACKAGE_PARENT, str(tmp_path)]
     assert env["PYTHONNOUSERSITE"] == "1"
-    assert Path(jobs.PACKAGE_PARENT, "scantalk_addon", "jobs.py").is_file()
+    assert Path(jobs.PACKAGE_PARENT, "scantalk_addon", "worker", "jobs.py").is_file()
 
 
 def test_importing_jobs_and_timing_pulls_no_heavy_module():

@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from scantalk_addon.mesh.meshio import load_mesh
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+REPO_ROOT = Path(__file__).resolve().parents[3]
 
 
 def run_cli(args: list[str], cache_dir: Path) -> subprocess.CompletedProcess:

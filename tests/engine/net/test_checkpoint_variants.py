@@ -30,7 +30,7 @@ from scantalk_addon.net.checkpoint import (_benign_globals, _ndarray_reconstruct
 from scantalk_addon.net.checkpoint_report import inspect_checkpoint
 from scantalk_addon.errors import CheckpointError
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 CASE = {"mesh": "flame_decimated.ply", "audio": "speech_a_16k.wav", "style": "BIWI",
         "expected": "decimated_speech_a_expected.npy"}
 

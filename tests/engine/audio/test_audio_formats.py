@@ -24,14 +24,13 @@ from scantalk_addon.errors import AudioError
 from scantalk_addon.formats.frames import read_pc2
 from scantalk_addon.mesh.meshio import load_mesh
 
-REPO = Path(__file__).resolve().parents[2]
-ORACLE = Path(os.environ.get("SCANTALK_SHARED_DIR", REPO.parent / "shared")) / "oracle"
+REPO = Path(__file__).resolve().parents[3]
 TOL_MAX, TOL_RMS = 1e-5, 1e-6
 
 
 @pytest.fixture(scope="module")
-def speech() -> tuple[int, np.ndarray]:
-    rate, data = scipy.io.wavfile.read(ORACLE / "speech_b_16k.wav")
+def speech(oracle_dir) -> tuple[int, np.ndarray]:
+    rate, data = scipy.io.wavfile.read(oracle_dir / "speech_b_16k.wav")
     assert rate == 16000 and data.dtype == np.int16 and data.ndim == 1
     return rate, data
 
@@ -57,12 +56,12 @@ def _message(exc: pytest.ExceptionInfo) -> str:
 # ------------------------------------------------------------------ decoding
 
 
-def test_flac_at_16k_mono_decodes_to_exactly_the_wav_input(encoded) -> None:
-    np.testing.assert_array_equal(load_audio(encoded["flac"]), load_audio(ORACLE / "speech_b_16k.wav"))
+def test_flac_at_16k_mono_decodes_to_exactly_the_wav_input(oracle_dir, encoded) -> None:
+    np.testing.assert_array_equal(load_audio(encoded["flac"]), load_audio(oracle_dir / "speech_b_16k.wav"))
 
 
-def test_lossy_formats_keep_the_length_and_the_speech(encoded, speech) -> None:
-    ref = load_audio(ORACLE / "speech_b_16k.wav")
+def test_lossy_formats_keep_the_length_and_the_speech(oracle_dir, encoded, speech) -> None:
+    ref = load_audio(oracle_dir / "speech_b_16k.wav")
     for fmt in ("ogg", "mp3"):
         y = load_audio(encoded[fmt])
         assert y.shape == ref.shape, (fmt, y.shape, ref.shape)
@@ -72,8 +71,8 @@ def test_lossy_formats_keep_the_length_and_the_speech(encoded, speech) -> None:
         assert np.corrcoef(*env)[0, 1] > 0.9, fmt
 
 
-def test_wav_is_still_read_by_the_wav_reader(speech) -> None:
-    rate, data = read_audio(ORACLE / "speech_b_16k.wav")
+def test_wav_is_still_read_by_the_wav_reader(oracle_dir, speech) -> None:
+    rate, data = read_audio(oracle_dir / "speech_b_16k.wav")
     assert rate == 16000 and data.shape == (len(speech[1]), 1)
     np.testing.assert_array_equal(data[:, 0], speech[1] / 32768.0)
 
@@ -163,31 +162,31 @@ def test_sample_range_takes_the_first_sample_at_or_after_each_time() -> None:
 # ------------------------------------------------------------------ end to end
 
 
-def _cli(tmp_path: Path, audio: Path, out: Path) -> np.ndarray:
+def _cli(oracle_dir: Path, tmp_path: Path, audio: Path, out: Path) -> np.ndarray:
     env = dict(os.environ, SCANTALK_CACHE_DIR=str(tmp_path / "cache"), PYTHONPATH=str(REPO))
     env.pop("SCANTALK_CHECKPOINT", None)
-    r = subprocess.run([sys.executable, "-m", "scantalk_addon", "animate", "--mesh", str(ORACLE / "FLAME_sample.ply"),
-                        "--audio", str(audio), "--checkpoint", str(ORACLE / "scantalk_random.pth.tar"), "--align", "none",
+    r = subprocess.run([sys.executable, "-m", "scantalk_addon", "animate", "--mesh", str(oracle_dir / "FLAME_sample.ply"),
+                        "--audio", str(audio), "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--align", "none",
                         "--output", str(out)], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     return np.load(out)
 
 
-def test_cli_flac_gives_the_wav_oracle_result_and_mp3_the_same_frame_count(tmp_path, encoded) -> None:
-    expected = np.load(ORACLE / "flame_speech_b_expected.npy")
-    flac = _cli(tmp_path, encoded["flac"], tmp_path / "flac.npy")
+def test_cli_flac_gives_the_wav_oracle_result_and_mp3_the_same_frame_count(oracle_dir, tmp_path, encoded) -> None:
+    expected = np.load(oracle_dir / "flame_speech_b_expected.npy")
+    flac = _cli(oracle_dir, tmp_path, encoded["flac"], tmp_path / "flac.npy")
     d = flac.astype(np.float64) - expected
     assert flac.shape == expected.shape
     assert np.abs(d).max() <= TOL_MAX and np.sqrt((d ** 2).mean()) <= TOL_RMS
-    mp3 = _cli(tmp_path, encoded["mp3"], tmp_path / "mp3.npy")
+    mp3 = _cli(oracle_dir, tmp_path, encoded["mp3"], tmp_path / "mp3.npy")
     assert mp3.shape == expected.shape and np.isfinite(mp3).all()
 
 
-def test_worker_reads_decoded_samples_instead_of_the_file(tmp_path, speech) -> None:
+def test_worker_reads_decoded_samples_instead_of_the_file(oracle_dir, tmp_path, speech) -> None:
     """The Blender path: samples decoded by `aud` (float32, another int16 divisor) in audio_samples."""
-    m = load_mesh(ORACLE / "FLAME_sample.ply")
+    m = load_mesh(oracle_dir / "FLAME_sample.ply")
     rate, data = speech
-    job = jobs.WorkerJob({"audio": "(decoded) speech_b_16k.wav", "checkpoint": str(ORACLE / "scantalk_random.pth.tar"),
+    job = jobs.WorkerJob({"audio": "(decoded) speech_b_16k.wav", "checkpoint": str(oracle_dir / "scantalk_random.pth.tar"),
                           "style": "vocaset", "align": "none", "cache_dir": str(tmp_path / "opcache"), "threads": 2},
                          workdir=tmp_path / "job")
     try:
@@ -198,7 +197,7 @@ def test_worker_reads_decoded_samples_instead_of_the_file(tmp_path, speech) -> N
         frames, _start, _rate = read_pc2(done.output)
     finally:
         job.cleanup()
-    expected = np.load(ORACLE / "flame_speech_b_expected.npy")
+    expected = np.load(oracle_dir / "flame_speech_b_expected.npy")
     d = frames.astype(np.float64) - expected
     assert frames.shape == expected.shape
     assert np.abs(d).max() <= TOL_MAX and np.sqrt((d ** 2).mean()) <= TOL_RMS

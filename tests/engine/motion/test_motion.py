@@ -1,6 +1,5 @@
 """Motion controls (motion.py) on the network's real output, and through pipeline.animate."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,15 +8,14 @@ from scantalk_addon.errors import MotionError, RegionError
 from scantalk_addon.mesh.meshio import load_mesh
 from scantalk_addon.motion.controls import MotionControls, apply_motion, blend_envelope
 
-ORACLE = Path(__file__).resolve().parents[2].parent / "shared" / "oracle"
 
 
 @pytest.fixture(scope="module")
-def case():
+def case(oracle_dir):
     """The oracle's decimated-FLAME case: rest mesh, the engine's expected output, displacements."""
-    mesh = load_mesh(ORACLE / "flame_decimated.ply")
+    mesh = load_mesh(oracle_dir / "flame_decimated.ply")
     rest = mesh.vertices.astype(np.float32)
-    expected = np.load(ORACLE / "decimated_speech_a_expected.npy")
+    expected = np.load(oracle_dir / "decimated_speech_a_expected.npy")
     return mesh, rest, expected, expected - rest[None]
 
 
@@ -101,17 +99,17 @@ def test_integral_floats_are_whole_frames():
     assert MotionControls(offset=-2.0, blend_frames=np.int64(3)) == MotionControls(offset=-2, blend_frames=3)
 
 
-def test_pipeline_applies_the_controls_to_the_network_output(case, tmp_path):
+def test_pipeline_applies_the_controls_to_the_network_output(oracle_dir, case, tmp_path):
     """animate(motion=...) = rest + apply_motion(the engine's default output - rest), to the oracle tolerance."""
     from scantalk_addon.pipeline import animate
 
     mesh, rest, expected, disp = case
     controls = MotionControls(strength=0.8, smoothing=2.5, offset=-1, blend_frames=4)
-    anim = animate(mesh.vertices, mesh.triangles, ORACLE / "speech_a_16k.wav", ORACLE / "scantalk_random.pth.tar",
+    anim = animate(mesh.vertices, mesh.triangles, oracle_dir / "speech_a_16k.wav", oracle_dir / "scantalk_random.pth.tar",
                    style="biwi", motion=controls, cache_dir=tmp_path, threads=2)
     want = rest[None] + apply_motion(disp, controls)
     assert anim.frames.shape == expected.shape and anim.scale == 1.0
     assert np.abs(anim.frames - want).max() <= 1e-5
     with pytest.raises(ValueError, match="not two different values"):
-        animate(mesh.vertices, mesh.triangles, ORACLE / "speech_a_16k.wav", ORACLE / "scantalk_random.pth.tar",
+        animate(mesh.vertices, mesh.triangles, oracle_dir / "speech_a_16k.wav", oracle_dir / "scantalk_random.pth.tar",
                 strength=0.5, motion=controls)

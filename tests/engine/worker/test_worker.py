@@ -13,21 +13,20 @@ from scantalk_addon.errors import AudioError, CancelledError, CheckpointError
 from scantalk_addon.formats.frames import read_pc2
 from scantalk_addon.mesh.meshio import load_mesh
 
-REPO = Path(__file__).resolve().parents[2]
-ORACLE = REPO.parent / "shared" / "oracle"
+REPO = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture(scope="module")
-def flame():
-    m = load_mesh(ORACLE / "FLAME_sample.ply")
+def flame(oracle_dir):
+    m = load_mesh(oracle_dir / "FLAME_sample.ply")
     return m.vertices.astype(np.float32), m.triangles
 
 
-def _job(tmp_path, flame, **over):
+def _job(oracle_dir: Path, tmp_path, flame, **over):
     v, t = flame
     spec = {
-        "audio": str(ORACLE / "speech_b_16k.wav"),
-        "checkpoint": str(ORACLE / "scantalk_random.pth.tar"),
+        "audio": str(oracle_dir / "speech_b_16k.wav"),
+        "checkpoint": str(oracle_dir / "scantalk_random.pth.tar"),
         "style": "vocaset",
         "align": "none",
         "cache_dir": str(tmp_path / "opcache"),
@@ -39,15 +38,15 @@ def _job(tmp_path, flame, **over):
     return job
 
 
-def test_flame_case_matches_the_oracle(tmp_path, flame):
-    job = _job(tmp_path, flame).start()
+def test_flame_case_matches_the_oracle(oracle_dir, tmp_path, flame):
+    job = _job(oracle_dir, tmp_path, flame).start()
     stages = []
     try:
         done = job.wait(timeout=600, on_progress=lambda p: stages.append(p.stage))
         frames, start, rate = read_pc2(done.output)
     finally:
         job.cleanup()
-    expected = np.load(ORACLE / "flame_speech_b_expected.npy")
+    expected = np.load(oracle_dir / "flame_speech_b_expected.npy")
     assert frames.shape == expected.shape == (done.frames, done.vertices, 3)
     assert done.fps == 30 and (start, rate) == (0.0, 1.0)
     d = frames.astype(np.float64) - expected
@@ -57,23 +56,23 @@ def test_flame_case_matches_the_oracle(tmp_path, flame):
     assert not job.dir.exists()
 
 
-def test_user_error_passes_through_verbatim(tmp_path, flame):
-    with _job(tmp_path, flame, audio=str(tmp_path / "missing.wav")).start() as job:
+def test_user_error_passes_through_verbatim(oracle_dir, tmp_path, flame):
+    with _job(oracle_dir, tmp_path, flame, audio=str(tmp_path / "missing.wav")).start() as job:
         with pytest.raises(AudioError) as info:
             job.wait(timeout=300)
     assert "missing.wav" in str(info.value)
 
 
-def test_invalid_checkpoint_is_a_checkpoint_error(tmp_path, flame):
+def test_invalid_checkpoint_is_a_checkpoint_error(oracle_dir, tmp_path, flame):
     bad = tmp_path / "bad.pth.tar"
     bad.write_bytes(b"not a checkpoint at all")
-    with _job(tmp_path, flame, checkpoint=str(bad)).start() as job:
+    with _job(oracle_dir, tmp_path, flame, checkpoint=str(bad)).start() as job:
         with pytest.raises(CheckpointError):
             job.wait(timeout=300)
 
 
-def test_cancel_file_present_stops_before_any_output(tmp_path, flame):
-    job = _job(tmp_path, flame)
+def test_cancel_file_present_stops_before_any_output(oracle_dir, tmp_path, flame):
+    job = _job(oracle_dir, tmp_path, flame)
     Path(job.job["cancel_file"]).touch()
     job.start()
     out = Path(job.job["output"])
@@ -105,12 +104,7 @@ def test_protocol_stdout_carries_only_json(tmp_path):
     assert "noise" in r.stderr and "raw noise" in r.stderr
 
 
-@pytest.fixture(scope="module")
-def short_wav(cut_wav):
-    return cut_wav(ORACLE / "speech_b_16k.wav", 0.5)
-
-
-def test_matrix_alignment_region_and_strength_equal_the_engine_run(tmp_path, flame, short_wav):
+def test_matrix_alignment_region_and_strength_equal_the_engine_run(oracle_dir, tmp_path, flame, short_wav):
     """The job's {"matrix"} align, region .npy and strength reach pipeline.animate unchanged."""
     from scantalk_addon.align.alignment import Similarity
     from scantalk_addon.pipeline import animate
@@ -121,13 +115,13 @@ def test_matrix_alignment_region_and_strength_equal_the_engine_run(tmp_path, fla
     mesh_v = sim.from_network(v.astype(np.float64)).astype(np.float32)
     weights = np.where(v[:, 1] > np.median(v[:, 1]), 1.0, 0.0).astype(np.float32)
     weights[weights > 0] *= np.linspace(0.2, 1.0, int((weights > 0).sum()), dtype=np.float32)
-    job = _job(tmp_path, (mesh_v, t), audio=short_wav, align={"matrix": sim.matrix.tolist()}, strength=0.5)
+    job = _job(oracle_dir, tmp_path, (mesh_v, t), audio=short_wav, align={"matrix": sim.matrix.tolist()}, strength=0.5)
     job.stage_arrays(mesh_v, t, weights)
     with job.start():
         done = job.wait(timeout=600)
         frames, _start, _rate = read_pc2(done.output)
     assert done.alignment is None  # only "auto" reports a fit
-    ref = animate(mesh_v, t, short_wav, ORACLE / "scantalk_random.pth.tar", align=sim, region=weights,
+    ref = animate(mesh_v, t, short_wav, oracle_dir / "scantalk_random.pth.tar", align=sim, region=weights,
                   strength=0.5, cache_dir=tmp_path / "opcache")
     np.testing.assert_array_equal(frames, ref.frames)
     still = weights == 0
@@ -135,12 +129,12 @@ def test_matrix_alignment_region_and_strength_equal_the_engine_run(tmp_path, fla
     assert np.abs(frames[:, ~still] - mesh_v[~still]).max() > 1e-4  # centimetres: the region moves
 
 
-def test_auto_job_reports_its_fit_and_a_bad_align_is_a_job_error(tmp_path, flame, short_wav):
-    with _job(tmp_path, flame, audio=short_wav, align="auto").start() as job:
+def test_auto_job_reports_its_fit_and_a_bad_align_is_a_job_error(oracle_dir, tmp_path, flame, short_wav):
+    with _job(oracle_dir, tmp_path, flame, audio=short_wav, align="auto").start() as job:
         done = job.wait(timeout=600)
     assert set(done.alignment) >= {"matrix", "scale", "confidence", "warnings"}
     assert np.asarray(done.alignment["matrix"]).shape == (4, 4)
     assert done.lip_line is None or all(0 <= i < len(flame[0]) for i in done.lip_line)
-    with _job(tmp_path / "bad", flame, audio=short_wav, align={"rows": 4}).start() as job:
+    with _job(oracle_dir, tmp_path / "bad", flame, audio=short_wav, align={"rows": 4}).start() as job:
         with pytest.raises(jobs.ScanTalkError, match="the job's align must be a mode name"):
             job.wait(timeout=300)

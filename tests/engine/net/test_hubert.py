@@ -7,8 +7,6 @@ never imports it.
 from __future__ import annotations
 
 import math
-import os
-from pathlib import Path
 
 import pytest
 import torch
@@ -19,9 +17,6 @@ from scantalk_addon.net.hubert import Hubert, frame_count, resample_features
 
 import transformers  # test-only oracle (in the dev venv, never imported by the engine)
 
-# CI lays shared/ beside the clone (SCANTALK_SHARED_DIR overrides, as in tests/conftest.py).
-SHARED = Path(os.environ.get("SCANTALK_SHARED_DIR", Path(__file__).resolve().parents[2].parent / "shared"))
-ORACLE_CKPT = SHARED / "oracle" / "scantalk_random.pth.tar"
 PREFIX = "audio_encoder."
 POS = "encoder.pos_conv_embed.conv."
 NEW_G, NEW_V = POS + "parametrizations.weight.original0", POS + "parametrizations.weight.original1"
@@ -115,8 +110,8 @@ def base_sd(base_ref) -> dict[str, torch.Tensor]:
 
 
 @pytest.fixture(scope="module")
-def oracle_sd() -> dict[str, torch.Tensor]:
-    ckpt = torch.load(ORACLE_CKPT, map_location="cpu", weights_only=True)
+def oracle_sd(oracle_dir) -> dict[str, torch.Tensor]:
+    ckpt = torch.load(oracle_dir / "scantalk_random.pth.tar", map_location="cpu", weights_only=True)
     return ckpt["autoencoder_state_dict"]
 
 
