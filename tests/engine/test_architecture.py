@@ -34,9 +34,9 @@ def imported_modules(path: Path) -> set[str]:
     return names
 
 
-def _dotted(tail: str, names: list[str]) -> set[str]:
+def _dotted(tail: str, names: list[str], root: Path = ENGINE) -> set[str]:
     """Engine modules (dotted, under scantalk_addon) that `from scantalk_addon.<tail> import <names>` loads."""
-    package = ENGINE.joinpath(*tail.split(".")) if tail else ENGINE
+    package = root.joinpath(*tail.split(".")) if tail else root
     if package.is_dir():  # `from scantalk_addon.room import module, ...`
         return {f"{tail}.{n}".strip(".") for n in names if (package / f"{n}.py").exists()} | ({tail} if tail else set())
     return {tail}
@@ -54,11 +54,11 @@ def engine_modules_used_by_the_addon() -> set[str]:
     return used
 
 
-def engine_module_names() -> list[str]:
+def engine_module_names(root: Path = ENGINE) -> list[str]:
     """Every engine module, dotted under scantalk_addon (`net.model`, `cli`, `worker`, ...)."""
     names = []
-    for path in sorted(ENGINE.rglob("*.py")):
-        parts = path.relative_to(ENGINE).with_suffix("").parts
+    for path in sorted(root.rglob("*.py")):
+        parts = path.relative_to(root).with_suffix("").parts
         if parts[-1] == "__main__":
             continue
         names.append(".".join(parts[:-1] if parts[-1] == "__init__" else parts))
@@ -136,12 +136,12 @@ ROOMS_MAY_IMPORT: dict[str, set[str]] = {
 }
 
 
-def engine_imports(module: str) -> set[str]:
+def engine_imports(module: str, root: Path = ENGINE) -> set[str]:
     """Engine modules (dotted) that `module` imports anywhere in its file, relative or absolute."""
     parts = module.split(".")
-    path = ENGINE.joinpath(*parts).with_suffix(".py")
+    path = root.joinpath(*parts).with_suffix(".py")
     if not path.exists():
-        path = ENGINE.joinpath(*parts, "__init__.py")
+        path = root.joinpath(*parts, "__init__.py")
     package = parts if path.name == "__init__.py" else parts[:-1]
     found: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
@@ -153,7 +153,7 @@ def engine_imports(module: str) -> set[str]:
                 tail = node.module.partition(".")[2]
             else:
                 continue
-            found |= _dotted(tail, [alias.name for alias in node.names])
+            found |= _dotted(tail, [alias.name for alias in node.names], root)
         elif isinstance(node, ast.Import):
             found |= {a.name.partition(".")[2] for a in node.names if a.name.startswith("scantalk_addon.")}
     return found - {module, ""}
@@ -173,19 +173,22 @@ def test_the_top_level_holds_only_the_entry_points_and_the_shared_leaves() -> No
     assert top == ["__init__", "__main__", "cli", "errors", "paths", "pipeline"]
 
 
-def test_rooms_import_only_the_rooms_below_them() -> None:
+def wrong_way_imports(root: Path = ENGINE) -> dict[str, list[str]]:
+    """{module: [what it imports from a room it may not import]} for the engine under `root`."""
     offenders = {}
-    for module in engine_module_names():
+    for module in engine_module_names(root):
         room = room_of(module)
-        wrong = sorted(m for m in engine_imports(module) if room_of(m) not in ROOMS_MAY_IMPORT[room] | {room})
+        wrong = sorted(m for m in engine_imports(module, root) if room_of(m) not in ROOMS_MAY_IMPORT[room] | {room})
         if wrong:
             offenders[module] = wrong
-    assert offenders == {}
+    return offenders
 
 
-def test_no_engine_module_imports_itself_round_a_circle() -> None:
-    graph = {m: engine_imports(m) & set(engine_module_names()) for m in engine_module_names()}
-    cycles = []
+def import_circles(root: Path = ENGINE) -> list[list[str]]:
+    """Every circle of imports found by a depth-first walk of the engine's import graph."""
+    names = set(engine_module_names(root))
+    graph = {m: engine_imports(m, root) & names for m in names}
+    cycles: list[list[str]] = []
 
     def visit(node: str, stack: list[str], state: dict[str, int]) -> None:
         state[node] = 1
@@ -200,10 +203,27 @@ def test_no_engine_module_imports_itself_round_a_circle() -> None:
     for m in sorted(graph):
         if m not in state:
             visit(m, [m], state)
-    assert cycles == []
+    return cycles
 
 
-def test_the_room_rules_see_a_wrong_way_import(tmp_path) -> None:
-    """The checker itself: an import from a lower room into a higher one is reported."""
-    assert "pipeline" in engine_imports("worker.child")
-    assert "pipeline" not in ROOMS_MAY_IMPORT["net"]  # so a net module importing pipeline would be an offender
+def test_rooms_import_only_the_rooms_below_them() -> None:
+    assert wrong_way_imports() == {}
+
+
+def test_no_engine_module_imports_itself_round_a_circle() -> None:
+    assert import_circles() == []
+
+
+def test_the_checks_see_a_wrong_way_import_and_a_circle(tmp_path) -> None:
+    """The checkers themselves, on a small engine made for it: `net` importing `pipeline` lazily is a
+    wrong-way import (and, as pipeline imports net, a circle), and two motion modules importing each
+    other are a circle."""
+    for rel, text in {"pipeline.py": "from .net import model\n",
+                      "net/__init__.py": "", "net/model.py": "def f():\n    from ..pipeline import animate\n",
+                      "motion/__init__.py": "", "motion/a.py": "from . import b\n", "motion/b.py": "from .a import x\n"}.items():
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text(text)
+    assert wrong_way_imports(tmp_path) == {"net.model": ["pipeline"]}
+    # pipeline -> net.model -> pipeline is a circle too, as well as a wrong-way import
+    assert {frozenset(c) for c in import_circles(tmp_path)} == {frozenset({"motion.a", "motion.b"}),
+                                                                 frozenset({"net.model", "pipeline"})}
