@@ -145,8 +145,8 @@ def run_manifest(args: argparse.Namespace) -> int:
         return 2
     addon = ensure_addon()
     engine = addon + ".scantalk_addon"  # the extension's own engine: the same code path as the add-on
-    manifest = importlib.import_module(engine + ".batch_manifest")
-    task = importlib.import_module(engine + ".batch_task")
+    manifest = importlib.import_module(engine + ".batch.manifest")
+    task = importlib.import_module(engine + ".batch.task")
     try:
         rows = manifest.read_manifest(args.manifest, source="blend")
     except manifest.ManifestError as exc:
@@ -190,7 +190,7 @@ def run_manifest(args: argparse.Namespace) -> int:
             bpy.ops.wm.save_mainfile()
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        report = importlib.import_module(engine + ".batch_report")
+        report = importlib.import_module(engine + ".batch.report")
         report.write_report(out, {"manifest": str(Path(args.manifest).resolve()), "in_place": args.in_place},
                             [(row.line, done[row.id]) for row in rows])
     ok = all(r["ok"] for r in results)

@@ -54,8 +54,8 @@ def test_manifest_and_contents(extension_zip, python_line, bpy_python):
         assert torch == [] and python_line == "py313"
     else:
         assert len(torch) == 1 and "+cpu" in torch[0], "linux torch must be the CPU build"
-    assert {"__init__.py", "blender_manifest.toml", "compat.py", "scantalk_addon/worker.py", "scantalk_addon/jobs.py",
-            "scantalk_addon/enginepy.py", "scantalk_addon/timing.py", "operators/animate.py",
+    assert {"__init__.py", "blender_manifest.toml", "compat.py", "scantalk_addon/worker/__main__.py", "scantalk_addon/worker/child.py", "scantalk_addon/worker/jobs.py",
+            "scantalk_addon/worker/enginepy.py", "scantalk_addon/motion/timing.py", "scantalk_addon/net/model.py", "operators/animate.py",
             "ui/panels.py"} <= set(names)
     top = {n.split("/")[0] for n in names}
     assert not top & {"tests", "tools", "bench", "docs", "samples", "dist", ".venv", ".venv-bpy42", ".venv-bpy45",
