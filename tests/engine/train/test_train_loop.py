@@ -144,3 +144,28 @@ def test_sigterm_saves_a_checkpoint_that_resumes_to_the_same_run(tiny_dir, tmp_p
     train(Options(**{**opts, "out": str(straight), "steps": end, "threads": 1}))
     a, b = _weights(run), _weights(straight)
     assert max(float((a[k] - b[k]).abs().max()) for k in a) <= 1e-6
+
+
+def test_no_shuffle_is_sorted_file_order_and_shuffle_covers_every_clip_each_epoch(tiny_dir, tmp_path):
+    train(_opts(tiny_dir, tmp_path / "sorted", steps=6, shuffle=False))
+    names = [r["sample"] for r in read_csv(tmp_path / "sorted" / "log.csv") if r["sample"] != "val"]
+    assert names == ["studio/clip_0", "studio/clip_1", "studio/clip_2"] * 2
+    train(_opts(tiny_dir, tmp_path / "shuffled", steps=9, seed=3))
+    names = [r["sample"] for r in read_csv(tmp_path / "shuffled" / "log.csv") if r["sample"] != "val"]
+    epochs = [names[i:i + 3] for i in range(0, 9, 3)]
+    assert all(sorted(e) == ["studio/clip_0", "studio/clip_1", "studio/clip_2"] for e in epochs)
+    assert len({tuple(e) for e in epochs}) > 1  # a new permutation each epoch
+
+
+def test_audio_dropout_on_trains_masked_spec_embed_and_is_seeded(tiny_dir, tmp_path):
+    """HuBERT's train mode (dropouts, LayerDrop, SpecAugment) as the official: SpecAugment fires on a
+    30-frame clip (2 spans of 10), so masked_spec_embed learns; the same seed gives the same run."""
+    for name in ("a", "b"):
+        train(_opts(tiny_dir, tmp_path / name, steps=2, audio_dropout=True))
+    before = load_checkpoint(tiny_dir / "student.pth.tar").state["audio_encoder.masked_spec_embed"]
+    a, b = _weights(tmp_path / "a"), _weights(tmp_path / "b")
+    assert not torch.equal(a["audio_encoder.masked_spec_embed"], before)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    plain = tmp_path / "plain"
+    train(_opts(tiny_dir, plain, steps=2, audio_dropout=False))
+    assert torch.equal(_weights(plain)["audio_encoder.masked_spec_embed"], before)
