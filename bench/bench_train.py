@@ -9,8 +9,11 @@ Uses the random-weights oracle checkpoint (official format, small 2-layer HuBERT
 figures above are for that same HuBERT) and the oracle FLAME mesh and speech; the clip is the two
 oracle WAVs joined and cut to 4.0 s = 120 frames at 30 fps (the official measurement: 119).
 Prints one JSON line: median / all step times, the first (cold) step, peak RSS of the process.
-`--learning` instead runs the learning benchmark (teacher → student on one template, see
-`learning()`).
+`--dense-reference` then also times, in the same run and process, one step of the same network the
+way the official code computes it (dense V×V gradient operators applied to every frame, the
+decoder's input concatenated, one graph for the clip: a transcription of spec §5/§6, not the
+official code, which is not run here) and prints the ratio of the two at the same machine load.
+The learning benchmark is bench/bench_learning.py.
 """
 
 from __future__ import annotations
@@ -102,6 +105,51 @@ def step_time(args: argparse.Namespace) -> dict:
     return out
 
 
+def _dense_net(params: dict, prefix: str, x: torch.Tensor, dense: dict) -> torch.Tensor:
+    """DiffusionNet with dense operators per frame, as the official batched code: (T, V, C_in) → (T, V, C_out)."""
+    import torch.nn.functional as F
+
+    w = {k[len(prefix):]: v for k, v in params.items() if k.startswith(prefix)}
+    h = F.linear(x, w["first_lin.weight"], w["first_lin.bias"])
+    b = 0
+    while f"block_{b}.diffusion.diffusion_time" in w:
+        p = f"block_{b}."
+        t = w[p + "diffusion.diffusion_time"]
+        spec = torch.matmul(dense["phi"].t(), h * dense["mass"][:, None])
+        diff = torch.matmul(dense["phi"], torch.exp(-dense["evals"][:, None] * t[None, :]) * spec)
+        gx, gy = torch.matmul(dense["gx"], diff), torch.matmul(dense["gy"], diff)
+        a_re, a_im = w[p + "gradient_features.A_re.weight"], w[p + "gradient_features.A_im.weight"]
+        feat = torch.tanh(gx * (F.linear(gx, a_re) - F.linear(gy, a_im)) + gy * (F.linear(gy, a_re) + F.linear(gx, a_im)))
+        z = torch.cat([h, diff, feat], dim=-1)
+        for i in range(3):
+            z = F.linear(z, w[p + f"mlp.miniMLP_mlp_layer_{i:03d}.weight"], w[p + f"mlp.miniMLP_mlp_layer_{i:03d}.bias"])
+            z = F.relu(z) if i < 2 else z
+        h = h + z
+        b += 1
+    return F.linear(h, w["last_lin.weight"], w["last_lin.bias"])
+
+
+def dense_step(model: TrainScanTalk, ops, wave_t: torch.Tensor, template: torch.Tensor, target: torch.Tensor) -> float:
+    """One forward + backward + Adam step computed the official way (dense operators); seconds."""
+    dense = {"phi": torch.tensor(ops.evecs, dtype=torch.float32), "mass": torch.tensor(ops.mass, dtype=torch.float32),
+             "evals": torch.tensor(ops.evals, dtype=torch.float32),
+             "gx": torch.tensor(ops.grad_x.toarray(), dtype=torch.float32),
+             "gy": torch.tensor(ops.grad_y.toarray(), dtype=torch.float32)}
+    optim = torch.optim.Adam(model.parameters(), lr=1e-4)
+    t0 = time.perf_counter()
+    params = dict(model.named_parameters())
+    model.clamp_times()
+    latent = model.audio_latent(wave_t, target.shape[0])
+    f = _dense_net(params, "encoder.", template[None], dense)[0]
+    t = latent.shape[0]
+    comb = torch.cat([f[None].expand(t, -1, -1), latent[:, None, :].expand(-1, f.shape[0], -1)], dim=-1)
+    pred = _dense_net(params, "decoder.", comb, dense) + template
+    optim.zero_grad()
+    torch.nn.functional.mse_loss(pred, target).backward()
+    optim.step()
+    return time.perf_counter() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as train)")
@@ -109,10 +157,33 @@ def main() -> None:
     ap.add_argument("--loss", choices=("mse", "masked"), default="mse")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--chunk", type=int, default=None)
+    ap.add_argument("--dense-reference", action="store_true",
+                    help="also time one dense (official-style) step in this run, and print the ratio")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    print(json.dumps(step_time(args)))
+    out = step_time(args)
+    if args.dense_reference:
+        c0 = time.process_time()
+        out["dense_step_s"] = round(_dense_reference(args), 2)
+        out["dense_step_cpu_s"] = round(time.process_time() - c0, 2)
+        out["dense_peak_rss_gib"] = round(peak_rss_gib(), 3)
+        out["ratio_wall_median"] = round(out["dense_step_s"] / out["median_s"], 1)
+        out["ratio_cpu_median"] = round(out["dense_step_cpu_s"] / out["median_cpu_s"], 1)
+    print(json.dumps(out))
+
+
+def _dense_reference(args: argparse.Namespace) -> float:
+    model = TrainScanTalk.from_weights(load_checkpoint(ORACLE / "scantalk_random.pth.tar"))
+    model.set_audio_training(AudioTraining.off())
+    model.train()
+    mesh = load_mesh(ORACLE / "FLAME_sample.ply")
+    ops, _ = load_or_compute(mesh.vertices, mesh.triangles, 128)
+    wave_t = torch.from_numpy(load_audio(four_seconds(Path("/tmp") / "scantalk_bench_train_4s.wav")))
+    template = torch.from_numpy(mesh.vertices.astype(np.float32))
+    gen = torch.Generator().manual_seed(0)
+    target = template + 0.003 * torch.randn((120, *template.shape), generator=gen)
+    return dense_step(model, ops, wave_t, template, target)
 
 
 if __name__ == "__main__":
