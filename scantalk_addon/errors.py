@@ -61,3 +61,8 @@ def is_out_of_memory(exc: BaseException) -> bool:
 
 class MotionError(ScanTalkError):
     """A motion control (smoothing, offset, blend frames) or a compact-output setting is unusable."""
+
+
+class RigError(ScanTalkError):
+    """The character's shape keys cannot be solved onto as they are (no keys, absolute keys, a key set that
+    cannot move the region, a motion on another vertex count, a bad mapping)."""
