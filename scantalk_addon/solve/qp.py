@@ -1,0 +1,124 @@
+"""The whole-clip bounded quadratic program behind the rig solve, solved by ADMM on its own structure.
+
+    minimise over X (T, K):  Σ_t ½ x_tᵀ P x_t + q_tᵀ x_t  +  ½ Σ_t (ΔX)_tᵀ P (ΔX)_t …     subject to  lo ≤ X ≤ hi
+
+P (K, K) is one frame's curvature (data, ridge, symmetry), q (T, K) the linear term, and the roughness of the
+weights over time (first and second differences, L = a·D1ᵀD1 + b·D2ᵀD2: a pentadiagonal T×T matrix) is measured
+in the same metric P as the data: the Hessian is (I + L)⊗P. Without the box, the answer is then exactly the
+unsmoothed one passed through the low-pass filter (I + L)⁻¹, the same for every direction of the key space:
+smoothing costs a small key or an ill-determined mix of keys no more than it costs the jaw. With
+P = U diag(μ) Uᵀ the ADMM x-step (Q + ρI) x = b splits into K independent pentadiagonal T×T systems
+μ_k (I + L) + ρ I, each factorised once (banded Cholesky) and solved in O(T). One iteration costs two (T, K)·(K, K) products and K
+banded solves, so 3,600 frames × 53 keys take milliseconds per iteration; a dense or sparse direct solve of the
+190k-variable box-constrained problem would not fit the 5 s budget, and a per-frame solve (Audio2Face's) cannot
+see the frames after the current one. The box is enforced by the projection, so the answer Z lies in
+[lo, hi] exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+
+@dataclass(frozen=True)
+class QPResult:
+    x: np.ndarray  # (T, K) float64 inside [lo, hi]
+    iterations: int
+    converged: bool
+
+
+def difference_penalty(n_frames: int, first: float, second: float) -> np.ndarray:
+    """L in upper banded form (3, T) for scipy: first·D1ᵀD1 + second·D2ᵀD2 (D_k: k-th differences)."""
+    t = n_frames
+    diag = np.zeros(t)
+    off1 = np.zeros(t)  # off1[i] couples i-1 and i (upper form: row 1, column i)
+    off2 = np.zeros(t)
+    if t >= 2 and first:
+        d1 = np.zeros(t)
+        d1[:-1] += 1.0
+        d1[1:] += 1.0
+        diag += first * d1
+        off1[1:] += -first
+    if t >= 3 and second:
+        d2 = np.zeros(t)
+        d2[:-2] += 1.0
+        d2[1:-1] += 4.0
+        d2[2:] += 1.0
+        diag += second * d2
+        o1 = np.zeros(t)
+        o1[1:-1] += -2.0  # pairs (i-1, i) for i = 1..T-2 from the rows starting at i-1
+        o1[2:] += -2.0
+        off1 += second * o1
+        off2[2:] += second
+    return np.vstack([off2, off1, diag])
+
+
+class _Factor:
+    """(L + (μ_k + ρ) I) factorised for every k, in the eigenbasis of P."""
+
+    def __init__(self, banded: np.ndarray | None, mu: np.ndarray, rho: float) -> None:
+        self.rho = rho
+        self.shift = mu + rho
+        self.chol: list[np.ndarray] | None = None
+        if banded is not None:
+            self.chol = []
+            for m, s in zip(mu, self.shift):
+                ab = m * banded
+                ab[-1] += s
+                self.chol.append(scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False))
+
+    def solve(self, rhs_u: np.ndarray) -> np.ndarray:
+        """rhs in the eigenbasis (T, K) -> solution in the eigenbasis."""
+        if self.chol is None:
+            return rhs_u / self.shift
+        out = np.empty_like(rhs_u)
+        for k, c in enumerate(self.chol):
+            out[:, k] = scipy.linalg.cho_solve_banded((c, False), rhs_u[:, k], check_finite=False)
+        return out
+
+
+def solve_box_qp(p: np.ndarray, q: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float,
+                 first: float = 0.0, second: float = 0.0, x0: np.ndarray | None = None,
+                 tol: float = 1e-5, max_iter: int = 3000) -> QPResult:
+    """Minimise ½ tr(Xᵀ(I + L)XP) + Σ qᵀx, L = first·D1ᵀD1 + second·D2ᵀD2, over lo ≤ X ≤ hi.
+
+    p (K, K) symmetric positive definite; q (T, K); lo/hi scalars or (T, K). `tol`: the largest change of a
+    weight between iterations and the largest gap between the unconstrained and the projected iterate at the end.
+    """
+    t, k = q.shape
+    mu, u = np.linalg.eigh(p)
+    mu = np.maximum(mu, 1e-12 * max(mu.max(), 1e-30))
+    banded = difference_penalty(t, first, second) if t >= 2 and (first or second) else None
+    # ρ in the middle of the Hessian's spectrum (geometric mean), the usual choice for a fast start.
+    top = mu.max() * (1.0 + 4.0 * first + 16.0 * second)
+    rho = float(np.sqrt(mu.min() * top))
+    factor = _Factor(banded, mu, rho)
+    z = np.clip(np.zeros((t, k)) if x0 is None else x0, lo, hi)
+    w = np.zeros((t, k))  # the scaled dual
+    alpha = 1.6  # over-relaxation
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        rhs = rho * (z - w) - q
+        x = factor.solve(rhs @ u) @ u.T
+        xr = alpha * x + (1.0 - alpha) * z
+        z_old = z
+        z = np.clip(xr + w, lo, hi)
+        w += xr - z
+        primal = float(np.abs(x - z).max())
+        dual = float(np.abs(z - z_old).max())
+        if primal < tol and dual < tol:
+            converged = True
+            break
+        if it % 25 == 0:
+            # Residual balancing: a primal gap much larger than the dual step wants a stiffer ρ, and vice versa.
+            ratio = primal / max(dual, 1e-12)
+            if ratio > 10.0 or ratio < 0.1:
+                scale = float(np.clip(np.sqrt(ratio), 0.2, 5.0))
+                rho *= scale
+                w /= scale
+                factor = _Factor(banded, mu, rho)
+    return QPResult(x=z, iterations=it, converged=converged)
