@@ -129,10 +129,12 @@ ROOMS_MAY_IMPORT: dict[str, set[str]] = {
     "align": {"errors", "mesh"},
     "motion": {"errors", "mesh"},
     "formats": {"errors", "motion"},
-    "pipeline": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats"},
-    "batch": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline"},
-    "worker": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline"},
-    "cli": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline", "batch", "worker"},
+    "solve": {"errors", "mesh", "motion", "formats"},  # issue 19
+    "pipeline": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "solve"},
+    "batch": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline", "solve"},
+    "worker": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline", "solve"},
+    "cli": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline", "batch", "worker",
+            "solve"},
 }
 
 
