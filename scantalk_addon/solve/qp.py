@@ -8,7 +8,7 @@ in the same metric P as the data: the Hessian is (I + L)⊗P. Without the box, t
 unsmoothed one passed through the low-pass filter (I + L)⁻¹, the same for every direction of the key space:
 smoothing costs a small key or an ill-determined mix of keys no more than it costs the jaw. With
 P = U diag(μ) Uᵀ the ADMM x-step (Q + ρI) x = b splits into K independent pentadiagonal T×T systems
-μ_k (I + L) + ρ I, each factorised once (banded Cholesky) and solved in O(T). One iteration costs two (T, K)·(K, K) products and K
+μ_k (I + L) + ρ I, factorised once together (one banded Cholesky) and solved in O(T·K). One iteration costs two (T, K)·(K, K) products and K
 banded solves, so 3,600 frames × 53 keys take milliseconds per iteration; a dense or sparse direct solve of the
 190k-variable box-constrained problem would not fit the 5 s budget, and a per-frame solve (Audio2Face's) cannot
 see the frames after the current one. The box is enforced by the projection, so the answer Z lies in
@@ -57,27 +57,26 @@ def difference_penalty(n_frames: int, first: float, second: float) -> np.ndarray
 
 
 class _Factor:
-    """(L + (μ_k + ρ) I) factorised for every k, in the eigenbasis of P."""
+    """(μ_k (I + L) + ρ I) for every k, factorised as one banded matrix: in the eigenbasis of P the keys do not
+    couple, so with the frames of key 0 first, then key 1's, … the whole (T·K)² system is pentadiagonal and one
+    banded Cholesky (and one banded solve per iteration) does all K at once."""
 
     def __init__(self, banded: np.ndarray | None, mu: np.ndarray, rho: float) -> None:
         self.rho = rho
         self.shift = mu + rho
-        self.chol: list[np.ndarray] | None = None
+        self.chol: np.ndarray | None = None
         if banded is not None:
-            self.chol = []
-            for m, s in zip(mu, self.shift):
-                ab = m * banded
-                ab[-1] += s
-                self.chol.append(scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False))
+            t = banded.shape[1]
+            ab = np.tile(banded, (1, len(mu))) * np.repeat(mu, t)
+            ab[-1] += np.repeat(self.shift, t)
+            self.chol = scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False)
 
     def solve(self, rhs_u: np.ndarray) -> np.ndarray:
         """rhs in the eigenbasis (T, K) -> solution in the eigenbasis."""
         if self.chol is None:
             return rhs_u / self.shift
-        out = np.empty_like(rhs_u)
-        for k, c in enumerate(self.chol):
-            out[:, k] = scipy.linalg.cho_solve_banded((c, False), rhs_u[:, k], check_finite=False)
-        return out
+        flat = scipy.linalg.cho_solve_banded((self.chol, False), rhs_u.T.reshape(-1), check_finite=False)
+        return flat.reshape(rhs_u.shape[1], rhs_u.shape[0]).T
 
 
 def solve_box_qp(p: np.ndarray, q: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float,

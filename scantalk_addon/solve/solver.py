@@ -17,6 +17,7 @@ chunks; a second pass measures the residual per vertex. docs/rig-solve.md says w
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -87,6 +88,7 @@ class RigSolve:
     iterations: int
     converged: bool
     warnings: list[str] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)  # seconds: "project", "qp", "residual"
 
 
 @dataclass(frozen=True)
@@ -180,6 +182,8 @@ def solve(rig: Rig, motion: np.ndarray, fps: float, settings: SolveSettings | No
     gains = _gains(gain, names, 1.0, "gain")
     offsets = _gains(offset, names, 0.0, "offset")
 
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
     k_all = len(names)
     b = rig.deltas.reshape(k_all, -1)  # (K, 3V)
     r3 = np.repeat(r, 3)
@@ -205,21 +209,26 @@ def solve(rig: Rig, motion: np.ndarray, fps: float, settings: SolveSettings | No
     for start in range(0, len(motion), CHUNK_FRAMES):
         chunk = motion[start:start + CHUNK_FRAMES].reshape(-1, neutral_flat.size) - neutral_flat
         rhs[start:start + len(chunk)] = chunk @ bt
+    timings["project"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     x = _solve_normalised(gram[np.ix_(idx, idx)], rhs, fps, settings, match, idx)
+    timings["qp"] = time.perf_counter() - t0
     weights = np.zeros((len(motion), k_all), dtype=np.float64)
     weights[:, idx] = x.x
     weights = np.clip(weights * gains + offsets, 0.0, 1.0)
     weights[:, ~active] = 0.0
     weights = weights.astype(np.float32)
 
+    t0 = time.perf_counter()
     residual = measure_residual(rig, motion, weights, r)
+    timings["residual"] = time.perf_counter() - t0
     residual_mm = residual.scaled(mm_per_unit) if mm_per_unit else None
     if not x.converged:
         warnings.append(f"the solve stopped after {x.iterations} iterations before reaching its tolerance; "
                         "the weights are close but not exact")
     return RigSolve(weights=weights, names=names, match=match, fps=float(fps), solved=active, no_effect=no_effect,
                     residual=residual, residual_mm=residual_mm, iterations=x.iterations, converged=x.converged,
-                    warnings=warnings)
+                    warnings=warnings, timings=timings)
 
 
 def _solve_normalised(g: np.ndarray, h: np.ndarray, fps: float, settings: SolveSettings, match: RigMatch,
