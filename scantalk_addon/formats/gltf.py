@@ -88,6 +88,18 @@ class _Builder:
 def glb_bytes(vertices: np.ndarray, triangles: np.ndarray, result: Compact, fps: float,
               normals: bool = True, name: str = "ScanTalk") -> bytes:
     """The .glb file as bytes; see the module docstring. vertices (V, 3), triangles (F, 3) int."""
+    if result.basis.shape[1:] != np.shape(vertices):
+        raise ValueError(f"the basis is for {result.basis.shape[1]} vertices, the mesh has {len(vertices)}")
+    names, shapes, weights = result.keys()
+    return morph_glb_bytes(vertices, triangles, names, shapes, weights, fps, normals=normals, name=name)
+
+
+def morph_glb_bytes(vertices: np.ndarray, triangles: np.ndarray, names: list[str], shapes: np.ndarray,
+                    weights: np.ndarray, fps: float, normals: bool = True, name: str = "ScanTalk") -> bytes:
+    """A .glb of the mesh with K named morph targets `shapes` (K, V, 3) and their weights (T, K) animated.
+
+    The compact output's writer (glb_bytes) and the rig solve's (a rig's own keys, solve/exports.py) share it.
+    """
     verts = np.ascontiguousarray(vertices, dtype="<f4")
     tris = np.asarray(triangles)
     if verts.ndim != 2 or verts.shape[1] != 3 or len(verts) < 1:
@@ -96,11 +108,8 @@ def glb_bytes(vertices: np.ndarray, triangles: np.ndarray, result: Compact, fps:
         raise ValueError(f"triangles must be a non-empty (F, 3) array, got shape {tris.shape}")
     if tris.min() < 0 or tris.max() >= len(verts):
         raise ValueError(f"triangles index outside 0..{len(verts) - 1}")
-    if result.basis.shape[1:] != verts.shape:
-        raise ValueError(f"the basis is for {result.basis.shape[1]} vertices, the mesh has {len(verts)}")
     if not fps > 0:
         raise ValueError(f"fps must be positive, got {fps!r}")
-    names, shapes, weights = result.keys()
     k, n_frames = len(names), weights.shape[0]
 
     b = _Builder()
@@ -124,7 +133,7 @@ def glb_bytes(vertices: np.ndarray, triangles: np.ndarray, result: Compact, fps:
             for i in range(k)
         ]
         mesh["weights"] = [0.0] * k
-        mesh["extras"] = {"targetNames": names}
+        mesh["extras"] = {"targetNames": list(names)}
         times = (np.arange(n_frames, dtype=np.float64) / float(fps)).astype("<f4")
         t_in = b.add(times, FLOAT, "SCALAR", min_max=True)
         w_out = b.add(np.ascontiguousarray(weights, dtype="<f4").reshape(-1), FLOAT, "SCALAR")
@@ -137,6 +146,12 @@ def glb_bytes(vertices: np.ndarray, triangles: np.ndarray, result: Compact, fps:
     doc["bufferViews"] = b.views
     binary = b"".join(b.blobs)
     doc["buffers"] = [{"byteLength": len(binary)}]
+    return glb_container(doc, binary)
+
+
+def glb_container(doc: dict, binary: bytes) -> bytes:
+    """The GLB container around a document and its one BIN buffer (each chunk padded to 4 bytes)."""
+    binary = binary + b"\0" * ((-len(binary)) % 4)
     text = json.dumps(doc, separators=(",", ":")).encode("utf-8")
     text += b" " * ((-len(text)) % 4)
     total = 12 + 8 + len(text) + 8 + len(binary)
