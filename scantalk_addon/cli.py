@@ -1,4 +1,4 @@
-"""Command line: `python -m scantalk_addon animate|align|install-weights|inspect-checkpoint|batch|--version`.
+"""Command line: `python -m scantalk_addon animate|align|solve|install-weights|inspect-checkpoint|batch|--version`.
 
 Contract (scripts and the CI depend on it):
 * exit 0 on success; exit 2 with ONE line ``error: <message>`` on stderr for every user error
@@ -128,7 +128,13 @@ def build_parser() -> argparse.ArgumentParser:
             "with `install-weights` (in the user cache; $SCANTALK_CACHE_DIR overrides it)."
         ),
     )
-    an.add_argument("--mesh", required=True, metavar="MESH", help="neutral face mesh (.ply, .obj, .off)")
+    an.add_argument("--mesh", metavar="MESH", help="neutral face mesh (.ply, .obj, .off); not with --rig")
+    an.add_argument("--rig", metavar="RIG", default=None,
+                    help="animate a character's own rig (.glb/.gltf with morph targets, or .npz) and solve the "
+                         "motion onto its shape keys; --output is then .json, .csv (Live Link Face) or .glb "
+                         "(see `solve`)")
+    an.add_argument("--keys", metavar="NAME,NAME,...", default=None, help="with --rig: solve onto these keys only")
+    an.add_argument("--map", metavar="MAP.json", default=None, help="with --rig: key name -> ARKit name (see `solve`)")
     an.add_argument("--audio", required=True, metavar="AUDIO", help="speech audio: .wav, or .flac/.ogg/.mp3 when the optional soundfile package is installed "
                     "(pip install soundfile)")
     an.add_argument("--checkpoint", metavar="CKPT", default=None,
@@ -178,6 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
     al.add_argument("--output", "-o", required=True, metavar="T.json", help="where to write the transform")
     al.add_argument("--region", metavar="FILE", default=None,
                     help="fit only this part of the mesh: a .npy of vertex indices or per-vertex weights")
+
+    _add_solve_parser(sub)
 
     iw = sub.add_parser("install-weights", help="validate a checkpoint and install it into the user cache",
                         description="Validate FILE as a ScanTalk checkpoint and copy it into the weights "
@@ -244,6 +252,8 @@ def _animate(args: argparse.Namespace) -> int:
     motion = MotionControls(strength=args.strength, smoothing=args.smoothing, offset=args.offset,
                             blend_frames=args.blend_frames)
     max_error, max_keys = check_settings(args.max_error_mm * 1e-3, args.max_keys)
+    if args.rig is not None or args.mesh is None:
+        return _animate_rig(args, motion)
 
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh)
@@ -386,6 +396,123 @@ def _inspect_checkpoint(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- the character's own rig (issue 19): `solve`, and `animate --rig` -------------------------------------------
+
+def _add_solve_parser(sub) -> None:
+    so = sub.add_parser(
+        "solve", help="solve a motion onto a rig's own shape keys (ARKit or any set)",
+        description="Find per-frame weights in [0, 1] of RIG's shape keys that reproduce MOTION (the whole clip "
+                    "at once: docs/rig-solve.md) and write them by --output's suffix.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=(
+            "rigs: .glb/.gltf with morph targets (names from mesh.extras.targetNames) or .npz (neutral, names,\n"
+            "      deltas). motions: .npy (frames, vertices, 3) absolute positions or .pc2, on the rig's vertices.\n"
+            "outputs (by --output):\n"
+            "  *.json  {fps, names, arkit, weights, residual_mm, residual_units, no_effect}\n"
+            "  *.csv   Live Link Face: Timecode, BlendShapeCount, 52 ARKit columns, 9 head/eye columns\n"
+            "  *.glb   the rig with a weights animation (frame i at i / fps)"
+        ),
+    )
+    so.add_argument("--rig", required=True, metavar="RIG", help="the rig: .glb, .gltf or .npz")
+    so.add_argument("--motion", required=True, metavar="MOTION", help="positions per frame: .npy or .pc2")
+    so.add_argument("--output", "-o", required=True, metavar="OUT", help=".json, .csv or .glb")
+    so.add_argument("--fps", type=float, default=30.0, metavar="F", help="the motion's frame rate (default: 30)")
+    _add_rig_options(so)
+    so.add_argument("--align", type=_align, default="auto", metavar="{none,blender,auto,T.json}",
+                    help="how the rig sits in the network's space, for the residual in mm of that space "
+                         "(default: auto = fitted; a rig that is no head gets its residual in its own units only)")
+
+
+def _add_rig_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--region", metavar="FILE", default=None,
+                        help="weigh the fit per vertex: a .npy of vertex indices or weights (default: every vertex)")
+    parser.add_argument("--keys", metavar="NAME,NAME,...", default=None,
+                        help="solve onto these keys only (default: every key)")
+    parser.add_argument("--map", metavar="MAP.json", default=None,
+                        help='key name -> ARKit name (or null), overriding what the names say: {"Jaw_Down": "jawOpen"}')
+
+
+def _rig_solve_and_write(args: argparse.Namespace, rig_file, frames, fps: float, mm_per_unit: float | None,
+                         region) -> str:
+    from .solve.exports import write_weights
+    from .solve.names import load_mapping
+    from .solve.solver import solve
+
+    keys = [k.strip() for k in args.keys.split(",") if k.strip()] if getattr(args, "keys", None) else None
+    mapping = load_mapping(args.map) if getattr(args, "map", None) else None
+    result = solve(rig_file.rig, frames, fps, region=region, keys=keys, mapping=mapping, mm_per_unit=mm_per_unit)
+    written, warnings = write_weights(args.output, result, rig_file)
+    for warning in [*rig_file.warnings, *result.warnings, *warnings]:
+        _say(f"warning: {_one_line(warning)}")
+    found = sum(a is not None for a in result.match.arkit)
+    res = result.residual_mm if result.residual_mm is not None else result.residual
+    unit = "mm" if result.residual_mm is not None else "rig units"
+    _say(f"solve: {len(result.names)} keys ({found} with ARKit names, {len(result.no_effect)} without effect), "
+         f"residual max {res.max:.4g} {unit}, rms {res.rms:.4g} {unit}; "
+         f"{sum(result.timings.values()):.2f} s")
+    return f"wrote {len(result.weights)} frames of {len(result.names)} weights at {fps:g} fps to {written}"
+
+
+def _solve_command(args: argparse.Namespace) -> int:
+    from .align.alignment import resolve_alignment
+    from .errors import AlignmentError
+    from .mesh.region import load_region
+    from .solve.exports import check_weights_output
+    from .solve.rigfile import load_motion, load_rig
+
+    check_weights_output(args.output)
+    if not args.fps > 0:
+        from .errors import RigError
+
+        raise RigError(f"--fps must be positive, got {args.fps:g}")
+    rig_file = load_rig(args.rig)
+    frames = load_motion(args.motion)
+    region = None if args.region is None else load_region(args.region, len(rig_file.rig.neutral))
+    mm_per_unit = None
+    if rig_file.triangles is not None and len(rig_file.triangles):
+        try:
+            transform, _ = resolve_alignment(args.align, rig_file.rig.neutral, rig_file.triangles, region)
+            mm_per_unit = 1000.0 * float(transform.scale)
+        except AlignmentError as exc:
+            _say(f"warning: the residual is in the rig's units only: {_one_line(str(exc))}")
+    _say(_rig_solve_and_write(args, rig_file, frames, args.fps, mm_per_unit, region))
+    return 0
+
+
+def _animate_rig(args: argparse.Namespace, motion) -> int:
+    from .errors import RigError
+    from .mesh.region import load_region
+    from .paths import find_checkpoint
+    from .solve.exports import check_weights_output
+    from .solve.rigfile import load_rig
+
+    if args.rig is None or args.mesh is not None:
+        raise RigError("give the face as --mesh MESH, or a character's rig as --rig RIG (not both)")
+    if args.output is None:
+        raise RigError("--rig needs --output: a .json, .csv (Live Link Face) or .glb for the solved weights")
+    check_weights_output(args.output)
+    rig_file = load_rig(args.rig)
+    if rig_file.triangles is None or not len(rig_file.triangles):
+        raise RigError(f"the rig {args.rig} has no faces, and the network needs a mesh; give a rig with its faces")
+    region = None if args.region is None else load_region(args.region, len(rig_file.rig.neutral))
+    checkpoint = find_checkpoint(args.checkpoint)
+    from .pipeline import animate  # lazy: imports torch
+
+    _say(f"rig {args.rig}: {len(rig_file.rig.neutral)} vertices, {len(rig_file.rig.names)} shape keys; "
+         f"checkpoint {checkpoint}")
+    anim = animate(rig_file.rig.neutral, rig_file.triangles, str(args.audio), str(checkpoint), style=args.style,
+                   align=args.align, progress=_Progress(), use_cache=not args.no_cache, region=region,
+                   motion=motion, proxy=args.proxy)
+    if anim.alignment is not None:
+        _say(_fit_summary(anim.alignment))
+    for warning in anim.warnings:
+        _say(f"warning: {_one_line(warning)}")
+    _say(_rig_solve_and_write(args, rig_file, anim.frames, float(anim.fps), 1000.0 * anim.scale, region))
+    return 0
+
+# --- end of the rig solve block ----------------------------------------------------------------------------------
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status (0 ok, 2 user error, 130 interrupted)."""
     try:  # a non-ASCII path in a message must not crash a cp1252 console
@@ -396,13 +523,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_usage(sys.stderr)
-        _say("error: a command is required: animate, align, batch, install-weights or inspect-checkpoint")
+        _say("error: a command is required: animate, align, solve, batch, install-weights or inspect-checkpoint")
         return 2
     try:
         if args.command == "animate":
             return _animate(args)
         if args.command == "align":
             return _align_command(args)
+        if args.command == "solve":
+            return _solve_command(args)
         if args.command == "inspect-checkpoint":
             return _inspect_checkpoint(args)
         if args.command == "batch":
