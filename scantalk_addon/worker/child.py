@@ -29,6 +29,8 @@ Job file (JSON object; paths absolute):
     cache_dir      operator cache directory or null (engine default)
     threads        CPU threads the engine uses (pipeline.animate threads=), 0 = torch's default
     cancel_file    path; when it exists the run stops at the next check (optional)
+    output_format "rig", task "solve", rig_*, keep_residual
+                   the character's own shape keys (issue 19): worker/rig.py says what they hold
 
 Protocol: one JSON object per line on stdout (anything else the libraries print goes to stderr):
     {"type": "progress", "stage": "network", "fraction": 0.42}
@@ -128,7 +130,8 @@ def read_job(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise JobFileError(f"job file {p} must hold a JSON object, not {type(job).__name__}")
     if job.get("protocol", PROTOCOL) != PROTOCOL:
         raise JobFileError(f"job file protocol {job.get('protocol')!r} is not supported (this worker speaks {PROTOCOL})")
-    missing = [k for k in _REQUIRED if k not in job]
+    required = _REQUIRED if job.get("task") != "solve" else ("vertices", "triangles", "motion", "output", "fps")
+    missing = [k for k in required if k not in job]
     if missing:
         raise JobFileError(f"job file {p} lacks {', '.join(missing)}")
     return job
@@ -177,6 +180,10 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
     except (OSError, ValueError) as exc:
         raise JobFileError(f"cannot read the mesh arrays of the job: {exc}") from exc
     region = load_region(job["region"], len(vertices)) if job.get("region") else None
+    if job.get("task") == "solve":  # the rig solve of a given motion: no network (worker/rig.py)
+        from .rig import run_solve_job
+
+        return run_solve_job(job, region, job_alignment(job.get("align", "auto")))
     audio = job["audio"]
     if job.get("audio_samples"):
         from ..audio.waveform import Waveform
@@ -186,8 +193,8 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise JobFileError(f"cannot read the decoded audio of the job: {exc}") from exc
     output_format = job.get("output_format", "pc2")
-    if output_format not in ("pc2", "compact"):
-        raise JobFileError(f"the job's output_format must be \"pc2\" or \"compact\", not {output_format!r}")
+    if output_format not in ("pc2", "compact", "rig"):
+        raise JobFileError(f"the job's output_format must be \"pc2\", \"compact\" or \"rig\", not {output_format!r}")
     max_error, max_k = check_settings(job.get("compact_max_error", DEFAULT_MAX_ERROR_M),
                                       job.get("compact_max_k", DEFAULT_MAX_K))  # before minutes of compute
     motion = MotionControls(strength=job.get("strength", 1.0), smoothing=job.get("smoothing", 0.0),
@@ -221,6 +228,11 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
         timings_compact = time.perf_counter() - t0
         save_npz(job["output"], result, anim.fps)
         summary = result.summary()
+    elif output_format == "rig":  # solved onto the object's own shape keys (worker/rig.py)
+        from .rig import write_rig_output
+
+        rig_out = write_rig_output(job, vertices, region, anim.frames, anim.fps, anim.scale)
+        anim.warnings.extend(rig_out["warnings"])
     else:
         write_pc2(job["output"], anim.frames)
     timings = dict(anim.timings)
@@ -238,6 +250,7 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
         "alignment": anim.alignment.to_json() if anim.alignment is not None else None,
         "lip_line": [int(i) for i in anim.lip_line] if anim.lip_line is not None else None,
         "compact": summary,
+        "rig": rig_out["summary"] if output_format == "rig" else None,
     }
 
 

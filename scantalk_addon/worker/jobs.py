@@ -68,6 +68,7 @@ class Done:
     alignment: dict[str, Any] | None = None  # HeadFit.to_json() of an "auto" run: matrix, scale, confidence, warnings
     lip_line: list[int] | None = None  # vertex indices of a closed mouth's lip line (the mouth cannot open)
     compact: dict[str, Any] | None = None  # output_format "compact": compact.Compact.summary() (k, errors)
+    rig: dict[str, Any] | None = None  # output_format "rig" / task "solve": the solve's summary (worker/rig.py)
 
 
 @dataclass(frozen=True)
@@ -294,6 +295,7 @@ class WorkerJob:
                 alignment=msg.get("alignment"),
                 lip_line=[int(i) for i in msg["lip_line"]] if msg.get("lip_line") is not None else None,
                 compact=msg.get("compact"),
+                rig=msg.get("rig"),
             )
         elif kind == "cancelled":
             return Failed(CancelledError("cancelled; the object was left as it was"))

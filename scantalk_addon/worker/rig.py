@@ -1,0 +1,84 @@
+"""The worker's side of the rig solve (issue 19): Blender has no scipy, so the solve runs here.
+
+Two entries, both writing the job's "output" as solve/rigresult.py's .npz:
+* `write_rig_output`: after the network (job "output_format": "rig"), solve its frames onto the object's keys;
+* `run_solve_job`: job "task": "solve", no network: solve the frames of job "motion" (.npy/.pc2).
+Job keys: "rig_deltas" (.npy (K, V, 3), offsets from the rest shape), "rig_names" [K], "rig_mapping"
+{key: ARKit name or null} or null, "rig_keys" [names] or null (all), "keep_residual" (bool: also factor what
+the rig cannot express into compact corrective keys), "fps" (task "solve"), "align" (task "solve": for the
+residual in mm of the network's space).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from ..errors import AlignmentError, RigError
+from ..motion.compact import DEFAULT_MAX_ERROR_M, DEFAULT_MAX_K, compact_animation
+from ..solve.rigfile import load_motion
+from ..solve.rigresult import save_rig_result
+from ..solve.solver import Rig, residual_frames, solve
+
+
+def _rig(job: dict[str, Any], vertices: np.ndarray) -> Rig:
+    try:
+        deltas = np.load(job["rig_deltas"], allow_pickle=False)
+    except (KeyError, OSError, ValueError) as exc:
+        raise RigError(f"cannot read the shape keys staged for the solve: {exc}") from None
+    return Rig.from_arrays(vertices, deltas, list(job.get("rig_names") or []))
+
+
+def _solve_and_save(job: dict[str, Any], rig: Rig, frames: np.ndarray, fps: float, region, scale: float | None
+                    ) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    result = solve(rig, frames, fps, region=region, keys=job.get("rig_keys"), mapping=job.get("rig_mapping"),
+                   mm_per_unit=1000.0 * scale if scale else None)
+    corrective = None
+    if job.get("keep_residual"):
+        rest = rig.neutral
+        corrective = compact_animation(rest + residual_frames(rig, frames, result.weights), rest,
+                                       max_error=float(job.get("compact_max_error", DEFAULT_MAX_ERROR_M)),
+                                       max_k=int(job.get("compact_max_k", DEFAULT_MAX_K)), scale=scale or 1.0)
+    save_rig_result(job["output"], result, corrective)
+    summary = {"keys": len(result.names), "arkit": sum(a is not None for a in result.match.arkit),
+               "no_effect": list(result.no_effect), "residual_max": result.residual.max,
+               "residual_rms": result.residual.rms,
+               "residual_max_mm": result.residual_mm.max if result.residual_mm is not None else None,
+               "residual_rms_mm": result.residual_mm.rms if result.residual_mm is not None else None,
+               "corrective_keys": 0 if corrective is None else int(corrective.k + corrective.has_offset),
+               "solve_s": time.perf_counter() - t0}
+    return {"summary": summary, "warnings": list(result.warnings)}
+
+
+def write_rig_output(job: dict[str, Any], vertices: np.ndarray, region, frames: np.ndarray, fps: float,
+                     scale: float) -> dict[str, Any]:
+    """Solve the network's frames onto the staged keys; {"summary", "warnings"} for the "done" message."""
+    return _solve_and_save(job, _rig(job, vertices), frames, fps, region, scale)
+
+
+def run_solve_job(job: dict[str, Any], region, align) -> dict[str, Any]:
+    """Task "solve": the "done" message's fields (no network ran). `align`: child.job_alignment's."""
+    from ..align.alignment import resolve_alignment
+
+    vertices = np.load(job["vertices"], allow_pickle=False)
+    triangles = np.load(job["triangles"], allow_pickle=False)
+    rig = _rig(job, vertices)
+    frames = load_motion(job["motion"])
+    fps = float(job.get("fps") or 0)
+    if not fps > 0:
+        raise RigError(f"the solve job's fps must be positive, got {job.get('fps')!r}")
+    warnings: list[str] = []
+    scale = None
+    try:
+        transform, _fit = resolve_alignment(align, vertices, triangles, region)
+        scale = float(transform.scale)
+    except AlignmentError as exc:
+        warnings.append(f"the residual is in the object's units only ({exc})")
+    out = _solve_and_save(job, rig, frames, fps, region, scale)
+    return {"frames": int(frames.shape[0]), "vertices": int(frames.shape[1]), "fps": round(fps),
+            "output": str(job["output"]), "timings": {"solve": out["summary"]["solve_s"]},
+            "warnings": warnings + out["warnings"], "alignment": None, "lip_line": None, "compact": None,
+            "rig": out["summary"]}
