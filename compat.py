@@ -193,3 +193,25 @@ def operator_options(op: Any, wanted: dict[str, Any]) -> tuple[dict[str, Any], l
     props = op.get_rna_type().properties
     have = {k: v for k, v in wanted.items() if k in props}
     return have, sorted(set(wanted) - set(have))
+
+
+# --- NLA strips and action slots (issue 19: the rig solve's own track) ---
+
+
+def action_slot(anim_data: Any) -> Any | None:
+    """The slot the datablock's action plays (4.4+), None before slots existed or when none is assigned."""
+    return getattr(anim_data, "action_slot", None)
+
+
+def set_action(anim_data: Any, action: Any, slot: Any | None = None) -> None:
+    """Assign `action` (may be None) and, on 4.4+, the slot it played before (a re-assignment keeps the
+    artist's own slot: Blender would otherwise pick one by name)."""
+    anim_data.action = action
+    if slot is not None and action is not None and hasattr(anim_data, "action_slot"):
+        anim_data.action_slot = slot
+
+
+def set_strip_slot(strip: Any, slot: Any | None) -> None:
+    """An NLA strip of a slotted action plays one slot (4.4+); older lines have no slots."""
+    if slot is not None and hasattr(strip, "action_slot"):
+        strip.action_slot = slot

@@ -37,6 +37,8 @@ OUTPUT_ITEMS = [
     ("SHAPE_KEYS", "Shape Keys", "One relative shape key per output frame, values keyed: exact at every frame, but "
      "slow to play above a few hundred frames"),
     ("MESH_CACHE", "Mesh Cache", "A PC2 file next to the .blend read by a Mesh Cache modifier; small .blend, fast playback"),
+    ("RIG", "Character's Shape Keys", "Solve the motion onto the object's own shape keys (ARKit or any set): their "
+     "weights keyed in ScanTalk's own action on its own NLA track, so the artist's keys and drivers stay"),
 ]
 OUTPUT_DEFAULT = "COMPACT_KEYS"
 OUTPUT_LABELS = {identifier: name for identifier, name, _d in OUTPUT_ITEMS}
@@ -200,6 +202,17 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
     frame_start: IntProperty(name="Frame Start", description="Scene frame of the first output frame", default=1)
     add_sound_strip: BoolProperty(name="Add Sound Strip", description="Add the audio to the Sequencer at the start frame",
                                   default=True)
+
+    # --- Output: Character's Shape Keys (issue 19) ---
+    rig_keys: StringProperty(name="Solve Keys", description="Comma-separated names of the shape keys to solve onto "
+                             "(empty: every relative key but the Basis and ScanTalk's own)")
+    rig_mapping: StringProperty(name="Key Mapping", description='JSON {"key name": "ARKit name" or null}: overrides '
+                                "or completes what the key names say (for the Live Link / ARKit names)")
+    keep_residual: BoolProperty(name="Keep Residual", description="Also add what the rig cannot express as Compact "
+                                "corrective keys (ScanTalk_B00, ...), so nothing of the network's motion is lost",
+                                default=False)
+    result_rig: StringProperty(name="Rig Result", description="JSON summary of the last solve onto the object's "
+                               "keys: keys, ARKit names found, keys without effect, residual (mm and object units)")
 
     # --- the ScanTalk result on this object (written by the operators, read by Clear/re-run) ---
     result_output: StringProperty(name="Result Output", description="'COMPACT_KEYS', 'SHAPE_KEYS', 'MESH_CACHE' "

@@ -4,9 +4,9 @@
 import bpy
 
 from ..scantalk_addon.worker import jobs
-from . import alignment, animate, checkpoint, mouth, preview, request, results, warm
+from . import alignment, animate, checkpoint, mouth, preview, request, results, rig, warm
 
-CLASSES = animate.CLASSES + alignment.CLASSES + mouth.CLASSES + checkpoint.CLASSES + preview.CLASSES
+CLASSES = animate.CLASSES + alignment.CLASSES + mouth.CLASSES + checkpoint.CLASSES + preview.CLASSES + rig.CLASSES
 
 
 def register() -> None:
@@ -26,5 +26,5 @@ def unregister() -> None:
         bpy.utils.unregister_class(cls)
 
 
-__all__ = ["alignment", "animate", "checkpoint", "mouth", "preview", "request", "results", "warm", "register",
+__all__ = ["alignment", "animate", "checkpoint", "mouth", "preview", "request", "results", "rig", "warm", "register",
            "unregister"]

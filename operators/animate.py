@@ -29,7 +29,7 @@ from ..scantalk_addon.motion.controls import BLEND_MAX, OFFSET_MAX, SMOOTHING_MA
 from ..settings import (ALIGN_DEFAULT, ALIGN_ITEMS, BLEND_DESCRIPTION, OFFSET_DESCRIPTION, OUTPUT_DEFAULT,
                              OUTPUT_ITEMS, OUTPUT_LABELS, PROXY_DEFAULT, PROXY_DESCRIPTION, SMOOTHING_DESCRIPTION,
                              STRENGTH_MAX, STRENGTH_MIN, STYLE_ITEMS)
-from . import request, results, warm
+from . import request, results, rig, warm
 
 Report = Callable[[set, str], None]
 
@@ -68,6 +68,7 @@ class Run:
                 "threads": req.threads,
                 **({"output_format": "compact", "compact_max_k": req.compact_max_k}
                    if req.output == "COMPACT_KEYS" else {}),
+                **(rig.job_options(req.rig, req.compact_max_k) if req.output == "RIG" else {}),
             },
             python=req.engine.executable if req.engine is not None else None,
             isolated=req.engine is not None and req.engine.isolated,
@@ -75,7 +76,7 @@ class Run:
             warm=req.keep_loaded_s > 0,
             idle_timeout=req.keep_loaded_s,
         )
-        if req.output == "COMPACT_KEYS":
+        if req.output in ("COMPACT_KEYS", "RIG"):
             self.job.job["output"] = str(self.job.dir / "result.npz")
         self._last_printed = ("", -1)
         self.status: set[str] | None = None
@@ -85,6 +86,8 @@ class Run:
     def start(self, context: bpy.types.Context) -> None:
         try:
             self.job.stage_arrays(self.req.vertices, self.req.triangles, self.req.region)
+            if self.req.rig is not None:
+                rig.stage_keys(self.job, self.req.rig)
             if self.req.audio_samples is not None:  # decoded by aud (not a WAV file, or a sound strip)
                 self.job.stage_audio(self.req.audio_samples, self.req.audio_rate)
             self.job.start()
@@ -191,6 +194,8 @@ class Run:
             s.result_compact_rms_error = float(summary.get("rms_error", 0.0))
             s.result_compact_max_error_m = float(summary.get("max_error_m", 0.0))
             s.result_compact_capped = bool(summary.get("capped", False))
+        elif req.output == "RIG":  # the character's own keys (operators/rig.py)
+            warnings.extend(rig.apply_result(ob, done, req.rig, req.frame_start, sfps))
         else:
             frames, _start, _rate = read_pc2(done.output)
             kt = timing.shape_key_keyframes(done.frames, req.frame_start, sfps, done.fps)
@@ -229,6 +234,8 @@ class Run:
         for w in warnings:
             self.report({"WARNING"}, f"ScanTalk: {w}")
         what = OUTPUT_LABELS[req.output]
+        if req.output == "RIG":
+            what += f" ({rig.summary_line(ob)})"
         if req.output == "COMPACT_KEYS":
             what += (f" ({s.result_compact_k} keys, max error {s.result_compact_max_error_m * 1000:.3f} mm"
                      f"{', capped' if s.result_compact_capped else ''})")

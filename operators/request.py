@@ -8,6 +8,7 @@ absolute paths); every refusal is a ScanTalkError whose message names the proble
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass
 from typing import Any, Mapping
@@ -17,7 +18,7 @@ import numpy as np
 
 from ..scantalk_addon.align import placement
 from ..scantalk_addon.motion.compact import DEFAULT_MAX_K
-from ..scantalk_addon.errors import AlignmentError, CheckpointError, MeshError, RegionError, ScanTalkError
+from ..scantalk_addon.errors import AlignmentError, CheckpointError, MeshError, RegionError, RigError, ScanTalkError
 from ..scantalk_addon.motion.controls import MotionControls
 from .. import compat
 from ..scantalk_addon.worker import enginepy
@@ -72,6 +73,74 @@ class Request:
     motion: MotionControls = MotionControls()  # strength, smoothing, offset, blend_frames (checked)
     compact_max_k: int = DEFAULT_MAX_K  # cap on the basis keys of COMPACT_KEYS (the add-on preference)
     vertex_group: str = ""  # the vertex group animated ("" = the whole mesh)
+    rig: RigKeys | None = None  # Output: Character's Shape Keys (issue 19)
+
+
+@dataclass
+class RigKeys:
+    """The object's own relative shape keys the motion is solved onto (Output: Character's Shape Keys)."""
+
+    names: list[str]
+    deltas: np.ndarray  # (K, V, 3) float32: each key's offset from its relative key (vertex group applied)
+    mapping: dict | None  # {key: ARKit name or None} from the object's Key Mapping
+    keep_residual: bool
+    warnings: list[str]
+
+
+# ----------------------------------------------------------------------------- the character's keys (issue 19)
+
+
+def rig_keys(ob: bpy.types.Object, wanted: str = "", mapping_text: str = "", keep_residual: bool = False) -> RigKeys:
+    """The relative shape keys to solve onto: `wanted` (comma-separated names), else every key but the reference
+    and ScanTalk's own; muted and driven keys are left out (a driver would override the keyed weight)."""
+    key = ob.data.shape_keys
+    if key is None or len(key.key_blocks) < 2:
+        raise RigError(f"'{ob.name}' has no shape keys to solve onto: add the character's expression keys "
+                       "(or pick another output)")
+    if not key.use_relative:
+        raise RigError(f"'{ob.name}' uses absolute shape keys (Relative is off); the solve needs relative keys: "
+                       "turn Relative on")
+    driven = {fc.data_path for fc in key.animation_data.drivers} if key.animation_data is not None else set()
+    names = [n.strip() for n in wanted.split(",") if n.strip()] if wanted else None
+    blocks = {kb.name: kb for kb in key.key_blocks}
+    if names is not None:
+        unknown = [n for n in names if n not in blocks or blocks[n] == key.reference_key]
+        if unknown:
+            raise RigError(f"'{ob.name}' has no relative shape key {', '.join(repr(n) for n in unknown)} "
+                           "(Solve Keys); fix the names")
+    warnings = []
+    chosen = []
+    for kb in key.key_blocks:
+        if kb == key.reference_key or kb.name.startswith("ScanTalk_") or (names is not None and kb.name not in names):
+            continue
+        if kb.mute or f'key_blocks["{kb.name}"].value' in driven:
+            warnings.append(f"shape key '{kb.name}' is {'muted' if kb.mute else 'driven'}; it was not solved onto")
+            continue
+        chosen.append(kb)
+    if not chosen:
+        raise RigError(f"'{ob.name}' has no relative shape keys left to solve onto (all are the Basis, ScanTalk's, "
+                       "muted or driven)")
+    n = len(ob.data.vertices)
+    deltas = np.empty((len(chosen), n, 3), dtype=np.float32)
+    co = np.empty(n * 3, dtype=np.float32)
+    base = np.empty(n * 3, dtype=np.float32)
+    for i, kb in enumerate(chosen):
+        kb.data.foreach_get("co", co)
+        kb.relative_key.data.foreach_get("co", base)
+        deltas[i] = (co - base).reshape(n, 3)
+        if kb.vertex_group and kb.vertex_group in ob.vertex_groups:
+            deltas[i] *= vertex_group_weights(ob, kb.vertex_group)[:, None]
+    mapping = None
+    if mapping_text.strip():
+        try:
+            mapping = json.loads(mapping_text)
+        except ValueError as exc:
+            raise RigError(f"the Key Mapping of '{ob.name}' is not JSON ({exc}); write it as "
+                           '{"key name": "jawOpen", "other": null}') from None
+        if not isinstance(mapping, dict):
+            raise RigError(f"the Key Mapping of '{ob.name}' must be a JSON object of key name -> ARKit name or null")
+        mapping = {k: v for k, v in mapping.items() if k in {kb.name for kb in chosen}}
+    return RigKeys([kb.name for kb in chosen], deltas, mapping, keep_residual, warnings)
 
 
 # ----------------------------------------------------------------------------- reasons
@@ -292,6 +361,7 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
     vertices, triangles = mesh_arrays(ob)
     if len(triangles) == 0:
         raise MeshError(f"the mesh '{ob.name}' has no faces with area to triangulate")
+    rig = rig_keys(ob, s.rig_keys, s.rig_mapping, s.keep_residual) if output == "RIG" else None
     return Request(
         object_name=ob.name,
         audio_path=audio.path,
@@ -318,8 +388,9 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
         motion=motion,
         compact_max_k=int(prefs.compact_max_k) if prefs is not None else DEFAULT_MAX_K,
         vertex_group=group,
+        rig=rig,
     )
 
 
-__all__ = ["CheckpointError", "PUBLIC_PROPERTIES", "Request", "disabled_reason", "empty_reason", "gather",
-           "mesh_arrays", "object_reason", "region_of", "vertex_group_reason"]
+__all__ = ["CheckpointError", "PUBLIC_PROPERTIES", "Request", "RigKeys", "disabled_reason", "empty_reason", "gather",
+           "mesh_arrays", "object_reason", "region_of", "rig_keys", "vertex_group_reason"]

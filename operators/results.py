@@ -8,12 +8,17 @@ What ScanTalk owns on an object, and nothing else is ever changed or removed:
 * the F-curves `key_blocks["ScanTalk_…"].value` — in the Key's existing action if the artist has
   one (added alongside the artist's curves), else in an action ScanTalk creates and owns;
 * the modifier named `ScanTalk` (MESH_CACHE) and its PC2 file `//scantalk/<object>.pc2`;
-* one sound strip per object (its name is recorded in `Object.scantalk.result_strip`).
+* one sound strip per object (its name is recorded in `Object.scantalk.result_strip`);
+* Output Character's Shape Keys: the NLA track `ScanTalk` on the Key and its one action (tagged), which keys
+  the artist's own shape keys' values; the keys themselves, their static values, the artist's action and
+  drivers are never touched (the artist's action plays on top of the track). With Keep Residual, compact
+  corrective keys `ScanTalk_B00`... keyed in that same action.
 Frame timing comes from `scantalk_addon.motion.timing`.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
@@ -143,6 +148,9 @@ def clear_result(ob: bpy.types.Object, delete_cache_file: bool = False) -> list[
     """Remove everything ScanTalk put on `ob`; returns what was removed (for the report)."""
     s = ob.scantalk
     removed: list[str] = []
+    if _remove_rig_track(ob):
+        removed.append("the solved weights (NLA track ScanTalk)")
+    s.result_rig = ""
     n = _remove_shape_keys(ob)
     if n:
         removed.append(f"{n} shape keys")
@@ -339,3 +347,74 @@ def check_still_fits(ob: bpy.types.Object | None, name: str, n_vertices: int) ->
     if ob.mode == "EDIT":
         raise MeshError(f"'{name}' is in Edit Mode: leave Edit Mode and run again; nothing was changed")
     return ob
+
+
+# ----------------------------------------------------------------------------- the character's own keys (issue 19)
+
+RIG_TRACK = "ScanTalk"
+VALUES_TAG = "scantalk_values_before"  # on ScanTalk's rig action: the solved keys' values before it keyed them
+
+
+def _remove_rig_track(ob: bpy.types.Object) -> bool:
+    """Remove ScanTalk's NLA track (only a track of that name whose strips play ScanTalk's actions)."""
+    key = ob.data.shape_keys
+    ad = key.animation_data if key is not None else None
+    if ad is None:
+        return False
+    removed = False
+    for track in list(ad.nla_tracks):
+        actions = [st.action for st in track.strips]
+        if track.name != RIG_TRACK or not actions or not all(a is not None and a.get(OWNED_TAG) for a in actions):
+            continue
+        ad.nla_tracks.remove(track)
+        for action in actions:
+            _restore_values(key, action)
+            if action.users == 0:
+                bpy.data.actions.remove(action)
+        removed = True
+    return removed
+
+
+def _restore_values(key: bpy.types.Key, action: bpy.types.Action) -> None:
+    """Give the solved keys back the values they had before ScanTalk keyed them (playing the track wrote its
+    values into them), unless the artist's own action or a driver animates them."""
+    ad = key.animation_data
+    animated = set(compat.data_paths(ad.action, key)) if ad is not None and ad.action is not None else set()
+    animated |= {fc.data_path for fc in ad.drivers} if ad is not None else set()
+    for name, value in json.loads(action.get(VALUES_TAG, "{}")).items():
+        kb = key.key_blocks.get(name)
+        if kb is not None and f'key_blocks["{name}"].value' not in animated:
+            kb.value = value
+
+
+def write_rig(ob: bpy.types.Object, names: list[str], kt: timing.KeyframeTable,
+              corrective: tuple[list[str], np.ndarray, timing.KeyframeTable] | None = None) -> None:
+    """Key the weights of the artist's keys `names` (kt: key i -> names[i]) LINEAR in a new action of
+    ScanTalk's on its own NLA track; `corrective` = (names, shapes, kt) adds and keys compact corrective keys."""
+    s = ob.scantalk
+    if corrective is not None:
+        s.result_created_basis = _add_keys(ob, corrective[1], corrective[0], absolute=False)
+    key = ob.data.shape_keys
+    ad = key.animation_data or key.animation_data_create()
+    artist_action, artist_slot = ad.action, compat.action_slot(ad)
+    action = bpy.data.actions.new(f"ScanTalk_{ob.name}_rig")
+    action[OWNED_TAG] = True
+    action[VALUES_TAG] = json.dumps({n: key.key_blocks[n].value for n in names})
+    linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+    ad.action = action  # F-curves are made for the datablock's slot (compat.ensure_fcurve)
+    try:
+        for group, (curve_names, table) in (("ScanTalk", (names, kt)),
+                                            ("ScanTalk Residual", corrective[::2] if corrective else ([], None))):
+            for i, name in enumerate(curve_names):
+                fc = compat.ensure_fcurve(action, key, f'key_blocks["{name}"].value', group=group)
+                _set_linear_keys(fc, table.key(i), linear)
+        slot = compat.action_slot(ad)
+    finally:
+        compat.set_action(ad, artist_action, artist_slot)
+    track = ad.nla_tracks.new()
+    track.name = RIG_TRACK
+    strip = track.strips.new("ScanTalk", int(round(action.frame_range[0])), action)
+    compat.set_strip_slot(strip, slot)
+    s.result_action = action.name
+    s.result_action_owned = True
+    s.result_key_count = len(names) + (len(corrective[0]) if corrective else 0)

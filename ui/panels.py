@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import bpy
 
-from ..operators import audio_source, mouth, request, results, warm
+from ..operators import audio_source, mouth, request, results, rig, warm
 from ..scantalk_addon.worker.jobs import STAGE_LABELS
 from ..scantalk_addon.net.styles import style_fps
 from ..settings import OUTPUT_DEFAULT, OUTPUT_LABELS, SHAPE_KEYS_FRAME_LIMIT, preferences
@@ -43,6 +43,11 @@ class SCANTALK_PT_animate(bpy.types.Panel):
                 col.prop(s, "audio_path")
             col.prop(s, "style")
             col.prop(s, "output")
+            if _output(context, s) == "RIG":  # Character's Shape Keys (issue 19)
+                keys = col.column(align=True)
+                keys.prop(s, "rig_keys")
+                keys.prop(s, "rig_mapping")
+                keys.prop(s, "keep_residual")
             advice = _shape_keys_advice(context, s)
             if advice:
                 box = col.box()
@@ -117,6 +122,13 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             box.label(text=f"Engine {s.last_engine_s:.1f} s, Blender {s.last_write_s:.2f} s")
             if s.result_output == "MESH_CACHE":
                 box.label(text=s.result_cache_path)
+            if s.result_output == "RIG":
+                for line in _wrap(rig.summary_line(ob), 40):
+                    box.label(text=line)
+                no_effect = rig.no_effect(ob)
+                if no_effect:
+                    for line in _wrap(f"Without effect: {', '.join(no_effect)}", 40):
+                        box.label(text=line)
             if s.result_output == "COMPACT_KEYS":
                 box.label(text=f"{s.result_compact_k} keys, max error {s.result_compact_max_error_m * 1000:.3f} mm")
                 box.label(text=f"RMS error {s.result_compact_rms_error:.3g}, max {s.result_compact_max_error:.3g} "
@@ -126,6 +138,14 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             box.operator("scantalk.clear", icon="TRASH")
             if s.result_output:
                 _draw_preview(layout, context, ob, job)
+
+
+def _output(context: bpy.types.Context, s) -> str:
+    """The output a run would use: the object's setting, or the preferences' default."""
+    if s.output != "DEFAULT":
+        return s.output
+    prefs = preferences(context)
+    return prefs.default_output if prefs is not None else OUTPUT_DEFAULT
 
 
 def _shape_keys_advice(context: bpy.types.Context, s) -> str | None:

@@ -45,8 +45,10 @@ def main() -> int:
         import scenarios
         import scenarios_outputs
         import scenarios_platform
+        import scenarios_rig
 
         scenarios.enable_addon()
+        scenarios.SCENARIOS.update(scenarios_rig.SCENARIOS)
         scenarios.SCENARIOS.update(scenarios_platform.SCENARIOS)
         scenarios.SCENARIOS.update(scenarios_outputs.SCENARIOS)
         result = {**audio_scenarios.SCENARIOS, **scenarios.SCENARIOS}[name](params)
