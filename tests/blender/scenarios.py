@@ -311,7 +311,7 @@ def s_registered(p: dict) -> dict:
     mod = sys.modules[ADDON]
     ops = {}
     for op in ("animate_from_audio", "clear", "cancel", "check", "show_alignment", "select_lip_line", "render_preview",
-               "cancel_preview"):
+               "cancel_preview", "solve_to_shape_keys"):
         getattr(bpy.ops.scantalk, op).get_rna_type()
         ops[op] = True
     assert "SCANTALK_PT_animate" in dir(bpy.types)
@@ -325,7 +325,7 @@ def s_registered(p: dict) -> dict:
     assert set(addon_module("operators.request").PUBLIC_PROPERTIES) == public
     assert props["align"].default == "AUTO" and (props["strength"].hard_min, props["strength"].hard_max) == (0.0, 2.0)
     assert {e.identifier for e in props["style"].enum_items} == {"VOCASET", "MULTIFACE", "BIWI"}
-    assert {e.identifier for e in props["output"].enum_items} == {"COMPACT_KEYS", "SHAPE_KEYS", "MESH_CACHE"}
+    assert {e.identifier for e in props["output"].enum_items} == {"COMPACT_KEYS", "SHAPE_KEYS", "MESH_CACHE", "RIG"}
     assert {e.identifier for e in props["align"].enum_items} == {"AUTO", "NONE", "BLENDER", "EMPTY"}
     # poll messages (the sidebar variant also looks at the object's audio and the checkpoint)
     sc = fresh_scene()
