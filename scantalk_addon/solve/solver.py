@@ -275,16 +275,18 @@ def measure_residual(rig: Rig, motion: np.ndarray, weights: np.ndarray, region: 
     inside = _region(rig, region) > 0
     everything = bool(inside.all())
     cols = slice(None) if everything else np.flatnonzero(inside)
-    b = rig.deltas.reshape(len(rig.deltas), -1, 3)[:, cols].reshape(len(rig.deltas), -1)
-    neutral = rig.neutral[cols].reshape(-1)
+    k = len(rig.deltas)
+    # The rest shape rides along as one more key of weight 1, so a chunk's error is one product and one pass.
+    b = np.concatenate([rig.deltas.reshape(k, -1, 3)[:, cols].reshape(k, -1), rig.neutral[cols].reshape(1, -1)])
     frame_max = np.empty(len(motion))
     frame_sq = np.empty(len(motion))
     for start in range(0, len(motion), CHUNK_FRAMES):
         stop = min(start + CHUNK_FRAMES, len(motion))
         part = motion[start:stop] if everything else motion[start:stop][:, cols]
-        err = weights[start:stop].astype(np.float32) @ b
+        w = np.ones((stop - start, k + 1), dtype=np.float32)
+        w[:, :k] = weights[start:stop]
+        err = w @ b
         err -= part.reshape(stop - start, -1)
-        err += neutral
         np.square(err, out=err)
         err = err.reshape(stop - start, -1, 3)
         dist2 = err[..., 0] + err[..., 1] + err[..., 2]  # 10x faster than einsum or .sum(axis=2) here
