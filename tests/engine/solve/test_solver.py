@@ -96,8 +96,9 @@ def test_the_motion_of_symmetric_weights_gives_symmetric_weights(ict, symmetric_
 
 def test_a_mirror_symmetric_motion_gives_nearly_symmetric_weights(ict, symmetric_weights) -> None:
     """The motion mirrored across x = 0 and averaged with itself. The ICT rig's own left and right keys are not
-    exact mirrors (mouthLowerDown_L mirrored differs from _R), so the best fit differs by up to 0.025 on this
-    rig (the issue's target is 0.02: a miss, see docs/rig-solve.md); the bound guards against worse."""
+    exact mirrors (mouthLowerDown_L mirrored differs from _R), so the best fit is not symmetric either: 0.025 on
+    this 90-frame clip, 0.06-0.10 on bench_solve.py's 600 frames (the issue's target is 0.02: a miss, see
+    docs/rig-solve.md). The bound guards this clip against getting worse."""
     motion = motion_of(ict.neutral, ict.deltas, symmetric_weights)
     _, mirror = cKDTree(ict.neutral).query(ict.neutral * [-1.0, 1.0, 1.0])
     disp = motion - ict.neutral
