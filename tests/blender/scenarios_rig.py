@@ -176,6 +176,7 @@ def s_solve_to_shape_keys(p: dict) -> dict:
     bpy.ops.wm.save_as_mainfile(filepath=blend1)
     growth = os.path.getsize(blend1) - os.path.getsize(blend0)
     ob = bpy.data.objects["Face"]
+    gltf = _gltf_round_trip(p, ob)
     activate(ob)
     snap = snapshot(ob)
     np.save(os.path.join(tmp, "short.npy"), motion[:, :100])
@@ -187,7 +188,58 @@ def s_solve_to_shape_keys(p: dict) -> dict:
     nan = expect_refusal(lambda: bpy.ops.scantalk.solve_to_shape_keys(motion_path=os.path.join(tmp, "nan.npy")), "NaN")
     assert snapshot(ob) == snap
     return {"weight_err": err, "operator_s": op_s, "write_s": ob.scantalk.last_write_s, "step_300_s": step_s,
-            "blend_growth": growth, "refusals": [other, nan]}
+            "blend_growth": growth, "refusals": [other, nan], "gltf": gltf}
+
+
+def _gltf_round_trip(p: dict, ob) -> dict:
+    """Blender's own glTF exporter on the solved object (ScanTalk's NLA track), then its importer: the
+    re-imported key weights against the solved ones, frame by frame (glTF time t at scene frame 1 + t·fps)."""
+    import addon_utils
+
+    from scenarios import addon_module
+
+    compat = addon_module("compat")
+    addon_utils.enable("io_scene_gltf2", default_set=False)
+    path = os.path.join(p["tmp"], "rig.glb")
+    activate(ob)
+    sc = bpy.context.scene
+    sc.frame_start, sc.frame_end = 1, 300
+    modes = []
+    for mode in ("NLA_TRACKS", "SCENE"):
+        wanted = dict(filepath=path, export_format="GLB", use_selection=True, export_apply=False, export_morph=True,
+                      export_morph_normal=False, export_morph_animation=True, export_animations=True,
+                      export_animation_mode=mode, export_force_sampling=True, export_optimize_animation_size=False,
+                      export_materials="NONE", export_normals=False, export_texcoords=False,
+                      export_sampling_interpolation_fallback="LINEAR")
+        kw, _missing = compat.operator_options(bpy.ops.export_scene.gltf, wanted)
+        assert bpy.ops.export_scene.gltf(**kw) == {"FINISHED"}
+        before = set(bpy.data.objects)
+        ikw, _ = compat.operator_options(bpy.ops.import_scene.gltf, dict(filepath=path, merge_vertices=False))
+        assert bpy.ops.import_scene.gltf(**ikw) == {"FINISHED"}
+        imported = [o for o in bpy.data.objects if o not in before and o.type == "MESH"]
+        assert len(imported) == 1, imported
+        imp = imported[0]
+        ikey = imp.data.shape_keys
+        names = [n for n in NAMES[:-1]]
+        assert ikey is not None and all(n in ikey.key_blocks for n in names), [kb.name for kb in ikey.key_blocks]
+        iad = ikey.animation_data
+        if iad is not None and iad.action is None and len(iad.nla_tracks):  # the importer stashes actions in NLA
+            iad.action = iad.nla_tracks[0].strips[0].action
+        worst, seen = 0.0, []
+        for f in (1, 40, 113, 200, 299):
+            sc.frame_set(f)
+            ours = np.array([ob.data.shape_keys.key_blocks[n].value for n in names])
+            theirs = np.array([ikey.key_blocks[n].value for n in names])
+            worst = max(worst, float(np.abs(ours - theirs).max()))
+            seen.append(ours)
+        for o in [o for o in bpy.data.objects if o not in before]:
+            bpy.data.objects.remove(o)
+        bpy.context.view_layer.update()
+        modes.append({"mode": mode, "worst": worst, "range": float(np.ptp(np.array(seen)))})
+        if worst <= 1e-3:
+            break
+    activate(ob)
+    return {"modes": modes, "worst": modes[-1]["worst"], "mode": modes[-1]["mode"], "range": modes[-1]["range"]}
 
 
 SCENARIOS = {name[2:]: fn for name, fn in globals().items() if name.startswith("s_")}
