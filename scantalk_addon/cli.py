@@ -135,6 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "(see `solve`)")
     an.add_argument("--keys", metavar="NAME,NAME,...", default=None, help="with --rig: solve onto these keys only")
     an.add_argument("--map", metavar="MAP.json", default=None, help="with --rig: key name -> ARKit name (see `solve`)")
+    an.add_argument("--solve-smoothing", type=float, default=None, metavar="L", help="with --rig: see `solve`")
+    an.add_argument("--solve-symmetry", type=float, default=None, metavar="L", help="with --rig: see `solve`")
     an.add_argument("--audio", required=True, metavar="AUDIO", help="speech audio: .wav, or .flac/.ogg/.mp3 when the optional soundfile package is installed "
                     "(pip install soundfile)")
     an.add_argument("--checkpoint", metavar="CKPT", default=None,
@@ -430,17 +432,25 @@ def _add_rig_options(parser: argparse.ArgumentParser) -> None:
                         help="solve onto these keys only (default: every key)")
     parser.add_argument("--map", metavar="MAP.json", default=None,
                         help='key name -> ARKit name (or null), overriding what the names say: {"Jaw_Down": "jawOpen"}')
+    parser.add_argument("--solve-smoothing", type=float, default=None, metavar="L",
+                        help="temporal smoothing of the weights (second differences, unit-free; default 0.6, "
+                             "0 = off: the exact fit of every frame; docs/rig-solve.md)")
+    parser.add_argument("--solve-symmetry", type=float, default=None, metavar="L",
+                        help="tie left/right key pairs together (unit-free; default 0.001)")
 
 
 def _rig_solve_and_write(args: argparse.Namespace, rig_file, frames, fps: float, mm_per_unit: float | None,
                          region) -> str:
     from .solve.exports import write_weights
     from .solve.names import load_mapping
-    from .solve.solver import solve
+    from .solve.solver import SolveSettings, solve
 
     keys = [k.strip() for k in args.keys.split(",") if k.strip()] if getattr(args, "keys", None) else None
     mapping = load_mapping(args.map) if getattr(args, "map", None) else None
-    result = solve(rig_file.rig, frames, fps, region=region, keys=keys, mapping=mapping, mm_per_unit=mm_per_unit)
+    chosen = {name: value for name, value in (("smooth_acceleration", getattr(args, "solve_smoothing", None)),
+                                              ("symmetry", getattr(args, "solve_symmetry", None))) if value is not None}
+    result = solve(rig_file.rig, frames, fps, settings=SolveSettings(**chosen), region=region, keys=keys,
+                   mapping=mapping, mm_per_unit=mm_per_unit)
     written, warnings = write_weights(args.output, result, rig_file)
     for warning in [*rig_file.warnings, *result.warnings, *warnings]:
         _say(f"warning: {_one_line(warning)}")

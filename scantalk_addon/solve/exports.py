@@ -2,7 +2,8 @@
 
 - `.json`: {"fps", "names" (the rig's own, rig order), "arkit" (ARKit name or null per key), "weights"
   ([K floats] × T), "residual_mm" ({"max", "rms"}, or null when the network's scale is unknown),
-  "residual_units" (the same in the rig's units), "no_effect" (keys left out)}.
+  "residual_units" (the same in the rig's units), "residual_frames" ({"units", "max": [T], "rms": [T]}),
+  "no_effect" (keys left out)}.
 - `.csv`: Live Link Face's layout (Epic's iPhone app, read by Unreal and the Blender/Maya/MotionBuilder
   importers): `Timecode`, `BlendShapeCount`, the 52 ARKit columns in ARKit's order (Live Link's spelling),
   then the 9 head and eye columns (0 here). A channel two keys feed (browInnerUp_L/_R) gets their mean;
@@ -63,9 +64,17 @@ def weights_json(result: RigSolve) -> str:
         "weights": [[round(float(w), 6) for w in row] for row in result.weights],
         "residual_mm": result.residual_mm.summary() if result.residual_mm is not None else None,
         "residual_units": result.residual.summary(),
+        "residual_frames": _frames(result),
         "no_effect": list(result.no_effect),
     }
     return json.dumps(doc, indent=None, separators=(",", ":")) + "\n"
+
+
+def _frames(result: RigSolve) -> dict:
+    """The residual of each frame, in mm of the network's space when known, else in the rig's units."""
+    res, units = (result.residual_mm, "mm") if result.residual_mm is not None else (result.residual, "rig units")
+    return {"units": units, "max": [round(float(v), 6) for v in res.frame_max],
+            "rms": [round(float(v), 6) for v in res.frame_rms]}
 
 
 def arkit_columns(result: RigSolve) -> np.ndarray:

@@ -63,6 +63,9 @@ def test_json_holds_fps_names_arkit_weights_and_the_residual(face_rig, tmp_path)
     assert doc["arkit"][doc["names"].index("eyeBlink_L")] == "eyeBlinkLeft"
     assert np.allclose(np.array(doc["weights"]), result.weights, atol=1e-6)
     assert doc["residual_mm"]["max"] == pytest.approx(result.residual_mm.max, rel=1e-6) and warnings == []
+    frames = doc["residual_frames"]
+    assert frames["units"] == "mm" and len(frames["max"]) == len(result.weights)
+    assert max(frames["max"]) == pytest.approx(doc["residual_mm"]["max"], rel=1e-5)
 
 
 def test_the_live_link_csv_has_61_columns_in_order_and_one_row_per_frame(face_rig, tmp_path) -> None:

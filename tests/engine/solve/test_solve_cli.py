@@ -11,6 +11,7 @@ from rig_motion import known_weights, load_ict, motion_of
 
 from scantalk_addon import cli
 from scantalk_addon.mesh.meshio import load_mesh
+from scantalk_addon.solve.names import match_rig
 
 FACE = 9409
 
@@ -23,7 +24,7 @@ def files(tmp_path_factory):
     keep = (tris < FACE).all(axis=1)
     np.savez(tmp / "face.npz", neutral=neutral[:FACE], deltas=deltas[:, :FACE], names=np.array(names),
              triangles=tris[keep])
-    weights = known_weights(30, names, (), seed=4, lengths=(15, 30))
+    weights = known_weights(30, names, match_rig(names).exclusive, seed=4, lengths=(15, 30))
     np.save(tmp / "motion.npy", motion_of(neutral[:FACE], deltas[:, :FACE], weights))
     return tmp, weights, names
 
@@ -38,6 +39,16 @@ def test_solve_writes_json_with_the_weights_back(files, capsys) -> None:
     assert np.abs(np.array(doc["weights"]) - weights).max() < 0.1
     err = capsys.readouterr().err
     assert "solve: 53 keys (53 with ARKit names" in err and "wrote 30 frames" in err
+
+
+def test_solve_smoothing_off_fits_every_frame_exactly(files, capsys) -> None:
+    tmp, weights, _ = files
+    status = cli.main(["solve", "--rig", str(tmp / "face.npz"), "--motion", str(tmp / "motion.npy"),
+                       "--output", str(tmp / "exact.json"), "--solve-smoothing", "0", "--solve-symmetry", "0"])
+    assert status == 0, capsys.readouterr().err
+    exact = json.loads((tmp / "exact.json").read_text())
+    assert np.abs(np.array(exact["weights"]) - weights).max() < 0.01
+    assert exact["residual_units"]["max"] < 0.01  # cm: the 0.1 mm
 
 
 def test_solve_writes_live_link_csv_and_narrows_keys_and_maps_names(files, capsys) -> None:
