@@ -49,7 +49,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--motion", type=Path, help="the network's output on the ICT rig (.npy, T×V×3, cm)")
     args = ap.parse_args()
-    neutral, deltas, names, _ = load_ict()
+    neutral, deltas, names, _ = load_ict(REPO.parent / "shared" / "testdata")
     rig = Rig.from_arrays(neutral, deltas, names)
     match = match_rig(names)
     print(f"rig: {len(names)} keys x {len(neutral)} vertices; load {os.getloadavg()[0]:.2f}")

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
-ICT = Path(__file__).resolve().parents[3].parent / "shared" / "testdata" / "ict_facekit" / "ict_face_arkit.npz"
+ICT = Path("ict_facekit") / "ict_face_arkit.npz"  # under the shared testdata folder (conftest's testdata_dir)
 
 
-def load_ict(path: Path = ICT) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
+def load_ict(testdata: Path) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
     """(neutral (V, 3), deltas (K, V, 3), names, triangles (F, 3)) of the ICT Face Model rig (centimetres, Y up)."""
-    z = np.load(path, allow_pickle=False)
+    z = np.load(Path(testdata) / ICT, allow_pickle=False)
     counts, flat = z["poly_counts"], z["poly_indices"]
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     tris = [np.stack([flat[s] * np.ones(c - 2, int), flat[s + 1:s + c - 1], flat[s + 2:s + c]], axis=1)

@@ -35,9 +35,9 @@ def validate(path: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def face_rig(tmp_path_factory):
+def face_rig(tmp_path_factory, testdata_dir):
     """The ICT rig's face shell as an .npz rig with faces, and a solve of known weights on it."""
-    neutral, deltas, names, tris = load_ict()
+    neutral, deltas, names, tris = load_ict(testdata_dir)
     keep = (tris < FACE).all(axis=1)
     path = tmp_path_factory.mktemp("rig") / "face.npz"
     np.savez(path, neutral=neutral[:FACE], deltas=deltas[:, :FACE], names=np.array(names), triangles=tris[keep])

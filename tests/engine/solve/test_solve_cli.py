@@ -17,10 +17,10 @@ FACE = 9409
 
 
 @pytest.fixture(scope="module")
-def files(tmp_path_factory):
+def files(tmp_path_factory, testdata_dir):
     """The ICT face shell as an .npz rig, known weights and their motion as .npy."""
     tmp = tmp_path_factory.mktemp("cli")
-    neutral, deltas, names, tris = load_ict()
+    neutral, deltas, names, tris = load_ict(testdata_dir)
     keep = (tris < FACE).all(axis=1)
     np.savez(tmp / "face.npz", neutral=neutral[:FACE], deltas=deltas[:, :FACE], names=np.array(names),
              triangles=tris[keep])

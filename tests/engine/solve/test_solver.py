@@ -20,8 +20,8 @@ FRAMES = 150
 
 
 @pytest.fixture(scope="module")
-def ict():
-    neutral, deltas, names, _ = load_ict()
+def ict(testdata_dir):
+    neutral, deltas, names, _ = load_ict(testdata_dir)
     return Rig.from_arrays(neutral, deltas, names)
 
 

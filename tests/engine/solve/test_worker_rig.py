@@ -26,8 +26,8 @@ def _run(job: dict, tmp: Path) -> list[dict]:
     return lines
 
 
-def _stage(tmp: Path) -> tuple[dict, np.ndarray, list[str]]:
-    neutral, deltas, names, tris = load_ict()
+def _stage(tmp: Path, testdata: Path) -> tuple[dict, np.ndarray, list[str]]:
+    neutral, deltas, names, tris = load_ict(testdata)
     keep = (tris < FACE).all(axis=1)
     np.save(tmp / "vertices.npy", neutral[:FACE])
     np.save(tmp / "triangles.npy", tris[keep])
@@ -40,8 +40,8 @@ def _stage(tmp: Path) -> tuple[dict, np.ndarray, list[str]]:
     return job, weights, names
 
 
-def test_a_solve_task_runs_without_the_network_and_hands_back_the_weights(tmp_path) -> None:
-    job, weights, names = _stage(tmp_path)
+def test_a_solve_task_runs_without_the_network_and_hands_back_the_weights(tmp_path, testdata_dir) -> None:
+    job, weights, names = _stage(tmp_path, testdata_dir)
     *_, done = _run(job, tmp_path)
     assert done["type"] == "done", done
     assert done["rig"]["keys"] == 53 and done["rig"]["arkit"] == 53 and done["fps"] == 24
@@ -50,8 +50,8 @@ def test_a_solve_task_runs_without_the_network_and_hands_back_the_weights(tmp_pa
     assert result.corrective_basis is None and np.isfinite(result.residual_max_mm)
 
 
-def test_keep_residual_factors_what_the_keys_cannot_express(tmp_path) -> None:
-    job, _, names = _stage(tmp_path)
+def test_keep_residual_factors_what_the_keys_cannot_express(tmp_path, testdata_dir) -> None:
+    job, _, names = _stage(tmp_path, testdata_dir)
     job |= {"rig_keys": ["jawOpen", "mouthClose"], "keep_residual": True}  # two keys cannot say it all
     *_, done = _run(job, tmp_path)
     assert done["type"] == "done", done
@@ -66,8 +66,8 @@ def test_keep_residual_factors_what_the_keys_cannot_express(tmp_path) -> None:
     assert np.abs(rebuilt - motion).max() < np.abs(motion - rest).max() * 0.05
 
 
-def test_a_solve_task_with_a_bad_motion_is_a_user_error(tmp_path) -> None:
-    job, _, _ = _stage(tmp_path)
+def test_a_solve_task_with_a_bad_motion_is_a_user_error(tmp_path, testdata_dir) -> None:
+    job, _, _ = _stage(tmp_path, testdata_dir)
     np.save(tmp_path / "motion.npy", np.zeros((3, 7, 3), np.float32))
     *_, last = _run(job, tmp_path)
     assert last["type"] == "error" and last["kind"] == "RigError" and "moves 7 vertices" in last["message"]
