@@ -208,6 +208,11 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
                              "(empty: every relative key but the Basis and ScanTalk's own)")
     rig_mapping: StringProperty(name="Key Mapping", description='JSON {"key name": "ARKit name" or null}: overrides '
                                 "or completes what the key names say (for the Live Link / ARKit names)")
+    rig_smoothing: FloatProperty(name="Solve Smoothing", description="Temporal smoothing of the solved weights "
+                                 "(second differences, unit-free); 0 = the exact fit of every frame", default=0.6,
+                                 min=0.0, soft_max=5.0)
+    rig_symmetry: FloatProperty(name="Solve Symmetry", description="How strongly left/right key pairs move together "
+                                "(unit-free); 0 = independent", default=0.001, min=0.0, soft_max=1.0, precision=4)
     keep_residual: BoolProperty(name="Keep Residual", description="Also add what the rig cannot express as Compact "
                                 "corrective keys (ScanTalk_B00, ...), so nothing of the network's motion is lost",
                                 default=False)

@@ -85,12 +85,14 @@ class RigKeys:
     mapping: dict | None  # {key: ARKit name or None} from the object's Key Mapping
     keep_residual: bool
     warnings: list[str]
+    settings: dict | None = None  # solver.SolveSettings fields: smooth_acceleration, symmetry
 
 
 # ----------------------------------------------------------------------------- the character's keys (issue 19)
 
 
-def rig_keys(ob: bpy.types.Object, wanted: str = "", mapping_text: str = "", keep_residual: bool = False) -> RigKeys:
+def rig_keys(ob: bpy.types.Object, wanted: str = "", mapping_text: str = "", keep_residual: bool = False,
+             settings: dict | None = None) -> RigKeys:
     """The relative shape keys to solve onto: `wanted` (comma-separated names), else every key but the reference
     and ScanTalk's own; muted and driven keys are left out (a driver would override the keyed weight)."""
     key = ob.data.shape_keys
@@ -140,7 +142,12 @@ def rig_keys(ob: bpy.types.Object, wanted: str = "", mapping_text: str = "", kee
         if not isinstance(mapping, dict):
             raise RigError(f"the Key Mapping of '{ob.name}' must be a JSON object of key name -> ARKit name or null")
         mapping = {k: v for k, v in mapping.items() if k in {kb.name for kb in chosen}}
-    return RigKeys([kb.name for kb in chosen], deltas, mapping, keep_residual, warnings)
+    return RigKeys([kb.name for kb in chosen], deltas, mapping, keep_residual, warnings, settings)
+
+
+def rig_settings(s) -> dict:
+    """The object's solve strengths as solver.SolveSettings fields."""
+    return {"smooth_acceleration": float(s.rig_smoothing), "symmetry": float(s.rig_symmetry)}
 
 
 # ----------------------------------------------------------------------------- reasons
@@ -361,7 +368,7 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
     vertices, triangles = mesh_arrays(ob)
     if len(triangles) == 0:
         raise MeshError(f"the mesh '{ob.name}' has no faces with area to triangulate")
-    rig = rig_keys(ob, s.rig_keys, s.rig_mapping, s.keep_residual) if output == "RIG" else None
+    rig = rig_keys(ob, s.rig_keys, s.rig_mapping, s.keep_residual, rig_settings(s)) if output == "RIG" else None
     return Request(
         object_name=ob.name,
         audio_path=audio.path,

@@ -26,7 +26,7 @@ from . import request, results
 def job_options(keys: request.RigKeys, compact_max_k: int) -> dict:
     """The worker job's rig options (worker/rig.py); the staged arrays come from stage_keys()."""
     return {"output_format": "rig", "rig_names": keys.names, "rig_mapping": keys.mapping,
-            "keep_residual": keys.keep_residual, "compact_max_k": compact_max_k}
+            "keep_residual": keys.keep_residual, "compact_max_k": compact_max_k, "rig_settings": keys.settings}
 
 
 def stage_keys(job: jobs.WorkerJob, keys: request.RigKeys) -> None:
@@ -112,7 +112,7 @@ class SCANTALK_OT_solve_to_shape_keys(bpy.types.Operator):
             path = bpy.path.abspath(self.motion_path)
             if not self.motion_path or not os.path.isfile(path):
                 raise RigError(f"motion file not found: {path or '(none given)'}; give a .pc2 or .npy of positions")
-            keys = request.rig_keys(ob, s.rig_keys, s.rig_mapping, s.keep_residual)
+            keys = request.rig_keys(ob, s.rig_keys, s.rig_mapping, s.keep_residual, request.rig_settings(s))
             vertices, triangles = request.mesh_arrays(ob)
             region = request.region_of(ob, s.vertex_group)
             sfps = timing.scene_rate(scene.render.fps, scene.render.fps_base)

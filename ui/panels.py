@@ -47,6 +47,8 @@ class SCANTALK_PT_animate(bpy.types.Panel):
                 keys = col.column(align=True)
                 keys.prop(s, "rig_keys")
                 keys.prop(s, "rig_mapping")
+                keys.prop(s, "rig_smoothing")
+                keys.prop(s, "rig_symmetry")
                 keys.prop(s, "keep_residual")
             advice = _shape_keys_advice(context, s)
             if advice:

@@ -4,9 +4,9 @@ Two entries, both writing the job's "output" as solve/rigresult.py's .npz:
 * `write_rig_output`: after the network (job "output_format": "rig"), solve its frames onto the object's keys;
 * `run_solve_job`: job "task": "solve", no network: solve the frames of job "motion" (.npy/.pc2).
 Job keys: "rig_deltas" (.npy (K, V, 3), offsets from the rest shape), "rig_names" [K], "rig_mapping"
-{key: ARKit name or null} or null, "rig_keys" [names] or null (all), "keep_residual" (bool: also factor what
-the rig cannot express into compact corrective keys), "fps" (task "solve"), "align" (task "solve": for the
-residual in mm of the network's space).
+{key: ARKit name or null} or null, "rig_keys" [names] or null (all), "rig_settings" (solver.SolveSettings
+fields, or null), "keep_residual" (bool: also factor what the rig cannot express into compact corrective
+keys), "fps" (task "solve"), "align" (task "solve": for the residual in mm of the network's space).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from ..errors import AlignmentError, RigError
 from ..motion.compact import DEFAULT_MAX_ERROR_M, DEFAULT_MAX_K, compact_animation
 from ..solve.rigfile import load_motion
 from ..solve.rigresult import save_rig_result
-from ..solve.solver import Rig, residual_frames, solve
+from ..solve.solver import Rig, SolveSettings, residual_frames, solve
 
 
 def _rig(job: dict[str, Any], vertices: np.ndarray) -> Rig:
@@ -34,7 +34,11 @@ def _rig(job: dict[str, Any], vertices: np.ndarray) -> Rig:
 def _solve_and_save(job: dict[str, Any], rig: Rig, frames: np.ndarray, fps: float, region, scale: float | None
                     ) -> dict[str, Any]:
     t0 = time.perf_counter()
-    result = solve(rig, frames, fps, region=region, keys=job.get("rig_keys"), mapping=job.get("rig_mapping"),
+    chosen = dict(job.get("rig_settings") or {})
+    unknown = sorted(set(chosen) - {"smooth_acceleration", "symmetry", "sparsity", "ridge", "smooth_velocity"})
+    if unknown:
+        raise RigError(f"the solve job names unknown settings: {', '.join(unknown)}")
+    result = solve(rig, frames, fps, settings=SolveSettings(**chosen), region=region, keys=job.get("rig_keys"), mapping=job.get("rig_mapping"),
                    mm_per_unit=1000.0 * scale if scale else None)
     corrective = None
     if job.get("keep_residual"):

@@ -71,3 +71,15 @@ def test_a_solve_task_with_a_bad_motion_is_a_user_error(tmp_path, testdata_dir) 
     np.save(tmp_path / "motion.npy", np.zeros((3, 7, 3), np.float32))
     *_, last = _run(job, tmp_path)
     assert last["type"] == "error" and last["kind"] == "RigError" and "moves 7 vertices" in last["message"]
+
+
+def test_the_jobs_solve_settings_reach_the_solver(tmp_path, testdata_dir) -> None:
+    job, weights, _ = _stage(tmp_path, testdata_dir)
+    *_, smooth = _run(job, tmp_path)
+    job |= {"rig_settings": {"smooth_acceleration": 0.0, "symmetry": 0.0}}
+    *_, exact = _run(job, tmp_path)
+    assert exact["type"] == "done" and exact["rig"]["residual_max"] < smooth["rig"]["residual_max"]
+    assert exact["rig"]["residual_max"] < 0.01  # cm: under the 0.1 mm
+    job |= {"rig_settings": {"smoothness": 1.0}}
+    *_, bad = _run(job, tmp_path)
+    assert bad["type"] == "error" and "unknown settings: smoothness" in bad["message"]
