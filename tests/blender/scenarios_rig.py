@@ -239,7 +239,8 @@ def _gltf_round_trip(p: dict, ob) -> dict:
         if worst <= 1e-3:
             break
     activate(ob)
-    return {"modes": modes, "worst": modes[-1]["worst"], "mode": modes[-1]["mode"], "range": modes[-1]["range"]}
+    return {"modes": modes, "worst": modes[-1]["worst"], "mode": modes[-1]["mode"], "range": modes[-1]["range"],
+            "path": path}
 
 
 SCENARIOS = {name[2:]: fn for name, fn in globals().items() if name.startswith("s_")}

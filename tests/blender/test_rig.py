@@ -1,5 +1,11 @@
 """Issue 19 in Blender: Output Character's Shape Keys and scantalk.solve_to_shape_keys (scenarios_rig.py)."""
 
+import numpy as np
+import pytest
+
+from scantalk_addon.solve.rigfile import load_rig
+from scantalk_addon.solve.solver import solve
+
 
 def test_rig_output_keeps_the_artists_animation_and_clears_only_its_own(blender, params):
     info = blender.run("rig_output", **params)
@@ -18,8 +24,14 @@ def test_rig_output_keeps_the_artists_animation_and_clears_only_its_own(blender,
           f"{info['exact_motion_m'] * 1000:.2f} mm")
 
 
-def test_solve_to_shape_keys_recovers_keyed_weights_and_refuses_bad_motions(blender, params):
-    info = blender.run("solve_to_shape_keys", **params)
+@pytest.fixture(scope="module")
+def solved(blender, oracle, short_audio):
+    """One run of the solve_to_shape_keys scenario for the tests below (a bpy process is slow to start)."""
+    return blender.run("solve_to_shape_keys", **dict(oracle, short_audio=short_audio))
+
+
+def test_solve_to_shape_keys_recovers_keyed_weights_and_refuses_bad_motions(solved):
+    info = solved
     assert info["weight_err"] <= 0.02, info
     assert info["gltf"]["worst"] <= 1e-3, info["gltf"]  # Blender's glTF exporter carries the solved animation
     assert info["gltf"]["range"] > 0.5, "the sampled weights do not move: the round trip protects nothing"
@@ -29,3 +41,15 @@ def test_solve_to_shape_keys_recovers_keyed_weights_and_refuses_bad_motions(blen
           f"{info['write_s']:.3f} s, stepping 300 frames {info['step_300_s']:.3f} s, .blend +"
           f"{info['blend_growth'] / 2**20:.2f} MiB; glTF round trip ({info['gltf']['mode']}) worst "
           f"{info['gltf']['worst']:.2e}")
+
+
+def test_the_engine_reads_a_rig_from_blenders_own_gltf_exporter(solved):
+    """The .glb Blender's exporter wrote (vertices split at seams, targetNames in mesh.extras) as a `solve` rig."""
+    rig_file = load_rig(solved["gltf"]["path"])
+    names = list(rig_file.rig.names)
+    assert names == ["jawOpen", "mouthSmile_L", "mouthSmile_R", "eyeBlink_L", "eyeBlink_R", "Custom"], names
+    assert rig_file.triangles is not None and np.abs(rig_file.rig.deltas).max(axis=(1, 2)).min() > 0
+    weights = np.linspace(0.0, 1.0, 12)[:, None] * np.array([1.0, 0.5, 0.5, 0.2, 0.2, 0.0])
+    motion = rig_file.rig.neutral + np.einsum("tk,kvc->tvc", weights, rig_file.rig.deltas)
+    got = solve(rig_file.rig, motion.astype(np.float32), fps=30)
+    assert np.abs(got.weights - weights).max() < 0.05
