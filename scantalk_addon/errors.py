@@ -63,5 +63,10 @@ class MotionError(ScanTalkError):
     """A motion control (smoothing, offset, blend frames) or a compact-output setting is unusable."""
 
 
+class RigError(ScanTalkError):
+    """The character's shape keys cannot be solved onto as they are (no keys, absolute keys, a key set that
+    cannot move the region, a motion on another vertex count, a bad mapping)."""
+
+
 class DataError(ScanTalkError):
     """Training or evaluation data is missing, malformed or inconsistent (the file is named)."""
