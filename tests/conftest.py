@@ -63,3 +63,23 @@ def cut_wav(tmp_path_factory: pytest.TempPathFactory):
         return str(out)
 
     return cut
+
+
+# --- the ICT Face Model head (issue 20: shells, liveliness) -----------------------------------------------
+
+
+@pytest.fixture(scope="session")
+def ict_head(testdata_dir: Path) -> dict:
+    """The ICT head as triangles: neutral (V, 3) float64, triangles (F, 3), names, deltas (K, V, 3) float64 and
+    parts {name: (start, end)} (the kit's part ranges: ground truth for tests, never read by the engine)."""
+    import numpy as np
+
+    data = np.load(testdata_dir / "ict_facekit" / "ict_face_arkit.npz")
+    counts, corners = data["poly_counts"].astype(np.int64), data["poly_indices"].astype(np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    fans = [np.stack([corners[starts[counts == n]], corners[starts[counts == n] + j],
+                      corners[starts[counts == n] + j + 1]], axis=1)
+            for n in np.unique(counts) for j in range(1, n - 1)]
+    return {"neutral": data["neutral"].astype(np.float64), "triangles": np.concatenate(fans),
+            "names": [str(n) for n in data["names"]], "deltas": data["deltas"].astype(np.float64),
+            "parts": {str(n): (int(a), int(b)) for n, (a, b) in zip(data["part_names"], data["part_ranges"])}}

@@ -1,0 +1,265 @@
+"""Which parts of a character an outside viewer never sees: the inner shells left out of the fit and the network.
+
+A production head is several shells: the skin, and inside it teeth, tongue and gums, a mouth bag and eye
+sockets (often joined to the skin at the lips and eyelids), eyeballs, eyelashes, tear and occlusion strips.
+The AUTO fit measured on the ICT head as a whole pitched it 16 degrees at confidence 0.36, its skin alone
+sat upright at 0.63; and the network, trained on FLAME's skin and eyeballs, moves teeth and tongue with
+its own guess. So they are found here, from the geometry alone (no part names):
+
+* **hidden**: the head is rendered into depth buffers from `N_VIEWS` directions around it (triangles
+  splatted as points finer than a pixel, the buffer closed by a 3x3 minimum so no gap lets a view
+  through the skin); a face is seen when it is the nearest at its pixel, on the side that shell shows the
+  outside (each shell's winding is read from which side is seen more). A separate shell seen on less than
+  `HIDDEN_SHELL_SEEN` of its area is inner (teeth 0.00, gums and tongue 0.02 on ICT). On the largest shell
+  (the skin) connected patches of unseen faces of at least `HIDDEN_PATCH_AREA` of its area are inner: the
+  mouth bag with the lips' inner sides, the eye sockets; a small unseen pocket (a nostril) stays.
+* **strip**: an open shell whose mean width (2 area / boundary length) is under `STRIP_WIDTH` of the
+  head's diagonal: lashes, tear lines, occlusion and blend strips (ICT: 0.004 to 0.017; a skin: > 1).
+* **eyeball**: a closed shell close to a sphere (its mean distance off its best-fitting sphere under
+  `EYEBALL_SPREAD` of the radius) stays in even where the eyelids hide most of it, as FLAME has eyeballs.
+
+The network's region (`network_weights`) is 1 on what is kept, 0 on inner shells, and on an inner patch of
+the skin it falls off over `FALLOFF` of the head's diagonal from the kept skin, so the lips' inner sides
+follow the lips instead of tearing from them; the fit (`fit_mask`) uses the kept part only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy import ndimage
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+from ..errors import MeshError
+
+#: view directions (a Fibonacci sphere) and depth-buffer pixels across the head's bounding sphere
+N_VIEWS = 64
+RESOLUTION = 160
+#: a separate shell seen on less than this share of its area is inner (ICT: teeth 0.00, gums 0.02,
+#: eyelids' occlusion strip 0.6 is caught as a strip instead)
+HIDDEN_SHELL_SEEN = 0.1
+#: an unseen patch of the skin counts as inner from this share of the skin's area (ICT mouth bag 9 %,
+#: eye sockets 1 % each)
+HIDDEN_PATCH_AREA = 0.003
+#: an open shell narrower than this share of the head's diagonal is a strip (ICT lashes 0.011-0.017)
+STRIP_WIDTH = 0.025
+#: a closed shell off its best-fitting sphere by less than this share of the radius on average is an eyeball
+#: (ICT eyeballs 0.034, a tooth 0.22, gums and tongue 0.20)
+EYEBALL_SPREAD = 0.08
+#: the network's weight on an inner patch of the skin falls to 0 over this share of the head's diagonal
+FALLOFF = 0.04
+
+KINDS = ("skin", "visible", "eyeball", "hidden", "strip")
+
+
+@dataclass(frozen=True)
+class Shells:
+    """The shells of a mesh and which are inner (see the module docstring)."""
+
+    shell_of_vertex: np.ndarray  # (V,) int64: shell index per vertex, -1 for a vertex in no face
+    kinds: tuple[str, ...]  # per shell: "skin" (the largest), "visible", "eyeball", "hidden" or "strip"
+    shell_sizes: tuple[int, ...]  # vertices per shell
+    inner: np.ndarray  # (V,) bool: left out of the fit (inner shells and inner patches of the skin)
+    network_weights: np.ndarray  # (V,) float64 in [0, 1]: the network's region (see FALLOFF)
+
+    @property
+    def fit_mask(self) -> np.ndarray:
+        """(V,) bool: the vertices the AUTO fit uses."""
+        return ~self.inner & (self.shell_of_vertex >= 0)
+
+    def summary(self) -> dict[str, int]:
+        """How many shells of each inner kind were left out, and the skin's inner vertices (for the panel)."""
+        out = {kind: sum(1 for k in self.kinds if k == kind) for kind in ("hidden", "strip")}
+        skin = [i for i, k in enumerate(self.kinds) if k == "skin"]
+        out["skin_inner_vertices"] = int((self.inner & np.isin(self.shell_of_vertex, skin)).sum())
+        out["inner_vertices"] = int(self.inner.sum())
+        return out
+
+    def describe(self) -> str:
+        """One line for a report: what was left out."""
+        s = self.summary()
+        if not s["inner_vertices"]:
+            return "no inner shells found"
+        return (f"left out of the fit and the network: {s['hidden']} hidden shells (teeth, tongue, gums...), "
+                f"{s['strip']} thin strips (lashes, tear lines...), {s['skin_inner_vertices']} hidden vertices of "
+                f"the skin (mouth bag, eye sockets); {s['inner_vertices']} vertices in all")
+
+
+def _triangles(vertices: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(triangles, dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise MeshError(f"finding inner shells needs (V, 3) vertices and (F, 3) triangles, got {v.shape} and {f.shape}")
+    if len(f) == 0:
+        raise MeshError("the mesh has no faces, so it has no shells to tell apart; give a surface mesh")
+    if f.min() < 0 or f.max() >= len(v):
+        raise MeshError(f"triangle indices must be in 0..{len(v) - 1}; the faces belong to another mesh")
+    if not np.isfinite(v).all():
+        raise MeshError("the mesh has NaN or infinite coordinates; fix or delete those vertices")
+    return v, f
+
+
+def _view_directions(n: int) -> np.ndarray:
+    k = np.arange(n) + 0.5
+    polar = np.arccos(1.0 - 2.0 * k / n)
+    azimuth = np.pi * (1.0 + 5.0 ** 0.5) * k
+    return np.stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)], axis=1)
+
+
+def _surface_samples(v: np.ndarray, f: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points on every triangle no further apart than `spacing`, and the triangle each belongs to."""
+    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    longest = np.max([np.linalg.norm(p1 - p0, axis=1), np.linalg.norm(p2 - p1, axis=1),
+                      np.linalg.norm(p0 - p2, axis=1)], axis=0)
+    steps = np.clip(np.ceil(longest / spacing), 1, 64).astype(np.int64)
+    points, owners = [], []
+    for n in np.unique(steps):
+        which = np.flatnonzero(steps == n)
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        a, b = i[keep] / n, j[keep] / n
+        q = p0[which, None] + a[None, :, None] * (p1 - p0)[which, None] + b[None, :, None] * (p2 - p0)[which, None]
+        points.append(q.reshape(-1, 3))
+        owners.append(np.repeat(which, len(a)))
+    return np.concatenate(points), np.concatenate(owners)
+
+
+def seen_counts(vertices: np.ndarray, triangles: np.ndarray, n_views: int = N_VIEWS,
+                resolution: int = RESOLUTION) -> tuple[np.ndarray, np.ndarray]:
+    """(front, back): per triangle, from how many of `n_views` directions it is seen on its front (the side its
+    winding's normal points to) and on its back. Orthographic depth buffers; deterministic."""
+    v, f = _triangles(vertices, triangles)
+    centre = 0.5 * (v.min(axis=0) + v.max(axis=0))
+    radius = float(np.linalg.norm(v - centre, axis=1).max()) or 1.0
+    pixel = 2.0 * radius / resolution
+    points, owner = _surface_samples(v - centre, f, 0.5 * pixel)
+    normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    front = np.zeros(len(f), dtype=np.int64)
+    back = np.zeros(len(f), dtype=np.int64)
+    for d in _view_directions(n_views):
+        u = np.cross(d, [0.3, 0.5, 0.7])  # any vector not along d: the view's image axes
+        u /= np.linalg.norm(u)
+        w = np.cross(d, u)
+        col = np.clip(((points @ u + radius) / pixel).astype(np.int64), 0, resolution - 1)
+        row = np.clip(((points @ w + radius) / pixel).astype(np.int64), 0, resolution - 1)
+        depth = -(points @ d)  # the viewer sits far along +d: smaller is nearer
+        cell = col * resolution + row
+        buffer = np.full(resolution * resolution, np.inf)
+        np.minimum.at(buffer, cell, depth)
+        buffer = ndimage.minimum_filter(buffer.reshape(resolution, resolution), size=3).ravel()
+        seen = np.zeros(len(f), dtype=bool)
+        seen[owner[depth <= buffer[cell] + 2.0 * pixel]] = True
+        facing = normals @ d > 0
+        front += seen & facing
+        back += seen & ~facing
+    return front, back
+
+
+def find_shells(vertices: np.ndarray, triangles: np.ndarray) -> Shells:
+    """Split a mesh into connected shells and mark the inner ones (module docstring); MeshError for bad arrays."""
+    v, f = _triangles(vertices, triangles)
+    n_v = len(v)
+    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_v, n_v)).tocsr()
+    _, labels = connected_components(graph, directed=False)
+    used = np.zeros(n_v, dtype=bool)
+    used[f.ravel()] = True
+    # renumber the shells that hold faces 0..S-1; a vertex in no face belongs to none
+    shell_ids, shell_of_vertex = np.unique(np.where(used, labels, -1), return_inverse=True)
+    if shell_ids[0] == -1:
+        shell_of_vertex = shell_of_vertex - 1
+    n_shells = int(shell_of_vertex.max()) + 1
+    face_shell = shell_of_vertex[f[:, 0]]
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    shell_area = np.bincount(face_shell, weights=area, minlength=n_shells)
+    diagonal = float(np.linalg.norm(v[used].max(axis=0) - v[used].min(axis=0))) or 1.0
+    # boundary edges (used by one face) per shell: their length measures how open and how thin a shell is
+    key = np.sort(edges, axis=1)
+    key = key[:, 0] * n_v + key[:, 1]
+    uniq, counts = np.unique(key, return_counts=True)
+    border = uniq[counts == 1]
+    border_len = np.bincount(shell_of_vertex[border // n_v], minlength=n_shells,
+                             weights=np.linalg.norm(v[border // n_v] - v[border % n_v], axis=1))
+    front, back = seen_counts(v, f)
+    flip = np.bincount(face_shell, weights=area * (back > 0), minlength=n_shells) > \
+        np.bincount(face_shell, weights=area * (front > 0), minlength=n_shells)
+    seen = np.where(flip[face_shell], back, front) > 0  # seen on the side the shell shows the outside
+    seen_share = np.bincount(face_shell, weights=area * seen, minlength=n_shells) / np.maximum(shell_area, 1e-300)
+    skin = int(np.argmax(shell_area))
+    kinds: list[str] = []
+    for s in range(n_shells):
+        width = 2.0 * shell_area[s] / border_len[s] if border_len[s] > 0 else np.inf
+        if s == skin:
+            kinds.append("skin")
+        elif width < STRIP_WIDTH * diagonal:
+            kinds.append("strip")
+        elif border_len[s] == 0 and _is_sphere(v[shell_of_vertex == s]):
+            kinds.append("eyeball")
+        elif seen_share[s] < HIDDEN_SHELL_SEEN:
+            kinds.append("hidden")
+        else:
+            kinds.append("visible")
+    inner_shell = np.array([k in ("hidden", "strip") for k in kinds])
+    inner = np.zeros(n_v, dtype=bool)
+    inner[used] = inner_shell[shell_of_vertex[used]]
+    patch = _hidden_patches(f, face_shell == skin, ~seen, area, shell_area[skin], n_v)
+    inner |= patch
+    weights = np.where(inner | ~used, 0.0, 1.0)
+    if patch.any():
+        weights[patch] = _falloff(v, f, keep=~inner & used & (shell_of_vertex == skin), patch=patch,
+                                  reach=FALLOFF * diagonal)
+    return Shells(shell_of_vertex=shell_of_vertex.astype(np.int64), kinds=tuple(kinds),
+                  shell_sizes=tuple(int(n) for n in np.bincount(shell_of_vertex[used], minlength=n_shells)),
+                  inner=inner, network_weights=weights)
+
+
+def _is_sphere(points: np.ndarray) -> bool:
+    """A least-squares sphere (|p|^2 = 2 c.p + k) fits within EYEBALL_SPREAD of its radius on average; the vertex
+    mean is no centre, as an eye's vertices crowd at the iris."""
+    if len(points) < 20:
+        return False
+    design = np.c_[2.0 * points, np.ones(len(points))]
+    sol = np.linalg.lstsq(design, (points ** 2).sum(axis=1), rcond=None)[0]
+    centre = sol[:3]
+    radius_sq = sol[3] + centre @ centre
+    if not radius_sq > 0:
+        return False
+    radius = float(np.sqrt(radius_sq))
+    return bool(np.abs(np.linalg.norm(points - centre, axis=1) - radius).mean() < EYEBALL_SPREAD * radius)
+
+
+def _hidden_patches(f: np.ndarray, on_skin: np.ndarray, unseen: np.ndarray, area: np.ndarray,
+                    skin_area: float, n_v: int) -> np.ndarray:
+    """(V,) bool: vertices of the skin whose every face is unseen, in face-connected patches big enough to count."""
+    hidden_face = on_skin & unseen
+    seen_vertex = np.zeros(n_v, dtype=bool)
+    seen_vertex[f[on_skin & ~unseen].ravel()] = True
+    faces = np.flatnonzero(hidden_face)
+    if not len(faces):
+        return np.zeros(n_v, dtype=bool)
+    # patches: hidden faces joined through shared vertices
+    rows = np.repeat(np.arange(len(faces)), 3)
+    incidence = sp.coo_matrix((np.ones(len(rows)), (rows, f[faces].ravel())), shape=(len(faces), n_v)).tocsr()
+    _, patch_of = connected_components(incidence @ incidence.T, directed=False)
+    patch_area = np.bincount(patch_of, weights=area[faces])
+    big = faces[patch_area[patch_of] >= HIDDEN_PATCH_AREA * skin_area]
+    out = np.zeros(n_v, dtype=bool)
+    out[f[big].ravel()] = True
+    return out & ~seen_vertex
+
+
+def _falloff(v: np.ndarray, f: np.ndarray, keep: np.ndarray, patch: np.ndarray, reach: float) -> np.ndarray:
+    """Weight 1 - d / reach (at least 0) on the patch's vertices, d the distance along edges from the kept skin."""
+    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    edges = edges[(patch | keep)[edges].all(axis=1)]
+    n_v = len(v)
+    source = n_v  # one extra node joined to every kept vertex at distance 0
+    kept = np.flatnonzero(keep)
+    a = np.concatenate([edges[:, 0], np.full(len(kept), source)])
+    b = np.concatenate([edges[:, 1], kept])
+    length = np.concatenate([np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1), np.full(len(kept), 1e-12)])
+    graph = sp.coo_matrix((length, (a, b)), shape=(n_v + 1, n_v + 1)).tocsr()
+    dist = dijkstra(graph, directed=False, indices=source, limit=reach)[:n_v]
+    return np.clip(1.0 - dist[patch] / reach, 0.0, 1.0)

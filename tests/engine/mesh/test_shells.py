@@ -1,0 +1,122 @@
+"""Inner shells found from geometry alone: teeth, tongue, sockets, lashes and strips out; skin and eyeballs in.
+
+The ICT head's part ranges are the ground truth here; `find_shells` never sees them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from scantalk_addon.errors import MeshError
+from scantalk_addon.headfit import fit_head
+from scantalk_addon.mesh.shells import find_shells
+
+INNER_PARTS = ("mouth_socket", "eye_socket_left", "eye_socket_right", "gums_and_tongue", "teeth",
+               "lacrimal_fluid_left", "lacrimal_fluid_right", "eye_blend_left", "eye_blend_right",
+               "eye_occlusion_left", "eye_occlusion_right", "eyelashes_left", "eyelashes_right")
+
+
+@pytest.fixture(scope="module")
+def ict_shells(ict_head):
+    return find_shells(ict_head["neutral"], ict_head["triangles"])
+
+
+def _share(mask: np.ndarray, part: tuple[int, int]) -> float:
+    return float(mask[part[0]:part[1]].mean())
+
+
+def test_every_inner_part_of_the_ict_head_is_left_out(ict_head, ict_shells):
+    shares = {name: _share(ict_shells.inner, ict_head["parts"][name]) for name in INNER_PARTS}
+    assert min(shares.values()) >= 0.98, shares
+
+
+def test_skin_and_eyeballs_of_the_ict_head_stay_in(ict_head, ict_shells):
+    parts = ict_head["parts"]
+    for name in ("head_and_neck", "eyeball_left", "eyeball_right"):
+        assert _share(ict_shells.inner, parts[name]) == 0.0, name
+    # the face part holds the lips' inner sides (hidden where the lips meet): a small share only
+    assert _share(ict_shells.inner, parts["face"]) <= 0.2
+    assert "eyeball" in ict_shells.kinds and ict_shells.kinds.count("skin") == 1
+
+
+def test_network_weights_are_zero_on_inner_shells_one_on_the_skin_and_fall_off_into_the_mouth_bag(ict_head, ict_shells):
+    w, parts = ict_shells.network_weights, ict_head["parts"]
+    for name in ("teeth", "gums_and_tongue", "eyelashes_left", "eye_occlusion_right"):
+        assert w[slice(*parts[name])].max() == 0.0, name
+    assert w[slice(*parts["head_and_neck"])].min() == 1.0
+    socket = w[slice(*parts["mouth_socket"])]
+    assert (socket == 0).mean() > 0.5  # deep inside: still
+    assert ((socket > 0) & (socket < 1)).mean() > 0.1 and (socket == 1).mean() < 0.05  # near the lips: follows them
+
+
+def test_the_whole_ict_head_is_placed_like_its_skin_alone_once_inner_shells_are_left_out(ict_head, ict_shells):
+    v, f = ict_head["neutral"], ict_head["triangles"]
+    skin = np.zeros(len(v))
+    skin[:ict_head["parts"]["head_and_neck"][1]] = 1.0
+    alone = fit_head(v, f, skin)
+    found = fit_head(v, f, ict_shells.fit_mask.astype(np.float64))
+    a, b = alone.transform.matrix, found.transform.matrix
+    pts = v[skin > 0]
+    offset_mm = 1000 * np.linalg.norm((pts @ a[:3, :3].T + a[:3, 3]) - (pts @ b[:3, :3].T + b[:3, 3]), axis=1).mean()
+    ra, rb = a[:3, :3] / alone.transform.scale, b[:3, :3] / found.transform.scale
+    angle = np.degrees(np.arccos(np.clip((np.trace(ra.T @ rb) - 1) / 2, -1, 1)))
+    assert offset_mm <= 1.0 and angle <= 0.5
+    assert abs(found.confidence - alone.confidence) <= 0.05
+
+
+def _sphere(n: int, radius: float, centre=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """A UV sphere (closed): vertices and triangles."""
+    th, ph = np.meshgrid(np.linspace(0, np.pi, n)[1:-1], np.linspace(0, 2 * np.pi, 2 * n, endpoint=False), indexing="ij")
+    ring = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1).reshape(-1, 3)
+    v = np.concatenate([[[0, 0, 1.0]], ring, [[0, 0, -1.0]]]) * radius + centre
+    m = 2 * n
+    idx = 1 + np.arange((n - 2) * m).reshape(n - 2, m)
+    quads = [(idx[i, j], idx[i, (j + 1) % m], idx[i + 1, (j + 1) % m], idx[i + 1, j]) for i in range(n - 3) for j in range(m)]
+    tris = [(a, b, c) for a, b, c, d in quads] + [(a, c, d) for a, b, c, d in quads]
+    tris += [(0, idx[0, (j + 1) % m], idx[0, j]) for j in range(m)]
+    tris += [(len(v) - 1, idx[-1, j], idx[-1, (j + 1) % m]) for j in range(m)]
+    return v, np.array(tris, dtype=np.int64)
+
+
+def _box(lo, hi) -> tuple[np.ndarray, np.ndarray]:
+    v = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])], dtype=float)
+    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    return v, f
+
+
+def test_a_box_inside_a_closed_skin_is_hidden_and_a_thin_strip_outside_is_a_strip():
+    parts = [_sphere(24, 1.0), _box((-0.3, -0.2, -0.1), (0.3, 0.2, 0.1))]
+    strip_v = np.array([[x, 1.2, z] for x in np.linspace(-0.5, 0.5, 11) for z in (0.0, 0.02)])
+    strip_f = np.array([[2 * i, 2 * i + 2, 2 * i + 1] for i in range(10)] + [[2 * i + 1, 2 * i + 2, 2 * i + 3] for i in range(10)])
+    parts.append((strip_v, strip_f))
+    v = np.concatenate([p[0] for p in parts])
+    offsets = np.cumsum([0] + [len(p[0]) for p in parts])
+    f = np.concatenate([p[1] + o for p, o in zip(parts, offsets)])
+    shells = find_shells(v, f)
+    assert shells.kinds == ("skin", "hidden", "strip")
+    assert not shells.inner[:offsets[1]].any() and shells.inner[offsets[1]:].all()
+    assert "1 hidden shells" in shells.describe() and "1 thin strips" in shells.describe()
+
+
+def test_a_single_skin_has_nothing_inner():
+    v, f = _sphere(16, 0.1)
+    shells = find_shells(v, f)
+    assert not shells.inner.any() and shells.describe() == "no inner shells found"
+    assert (shells.network_weights == 1.0).all()
+
+
+@pytest.mark.parametrize("bad", ["no faces", "out of range", "nan"])
+def test_bad_meshes_are_refused_with_a_mesh_error(bad):
+    v, f = _sphere(8, 1.0)
+    if bad == "no faces":
+        f = np.zeros((0, 3), dtype=np.int64)
+    elif bad == "out of range":
+        f = f.copy()
+        f[0, 0] = len(v)
+    else:
+        v = v.copy()
+        v[3] = np.nan
+    with pytest.raises(MeshError):
+        find_shells(v, f)
