@@ -66,3 +66,7 @@ class MotionError(ScanTalkError):
 class RigError(ScanTalkError):
     """The character's shape keys cannot be solved onto as they are (no keys, absolute keys, a key set that
     cannot move the region, a motion on another vertex count, a bad mapping)."""
+
+
+class LivelinessError(ScanTalkError):
+    """A liveliness setting (blinks, gaze, head motion, jaw follow) is unusable, or the object has no keys for it."""

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from scantalk_addon.errors import MeshError
-from scantalk_addon.headfit import fit_head
+from scantalk_addon.align.headfit import fit_head
 from scantalk_addon.mesh.shells import find_shells
 
 INNER_PARTS = ("mouth_socket", "eye_socket_left", "eye_socket_right", "gums_and_tongue", "teeth",
