@@ -134,6 +134,11 @@ ROOMS_MAY_IMPORT: dict[str, set[str]] = {
     "worker": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline"},
     "cli": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline", "batch", "worker"},
 }
+# issue 20's room (and issue 19's, which it builds on), in a block of their own for the merge
+ROOMS_MAY_IMPORT.setdefault("solve", {"errors", "mesh", "motion", "formats"})
+ROOMS_MAY_IMPORT["live"] = {"errors", "audio", "mesh", "align", "motion", "solve"}
+for _room in ("pipeline", "batch", "worker", "cli"):
+    ROOMS_MAY_IMPORT[_room] |= {"solve", "live"}
 
 
 def engine_imports(module: str) -> set[str]:
