@@ -120,3 +120,14 @@ def test_bad_meshes_are_refused_with_a_mesh_error(bad):
         v[3] = np.nan
     with pytest.raises(MeshError):
         find_shells(v, f)
+
+
+@pytest.mark.parametrize("name", ["oracle/FLAME_sample.ply", "testdata/vocaset_FaceTalk_170725_00137_TA.ply",
+                                  "testdata/thanos.ply", "testdata/biwi_F1.obj"])
+def test_the_networks_own_kind_of_heads_keep_every_vertex(shared_dir, name):
+    """FLAME's eyeballs are spheres and its mouth corners' folds are small: nothing of them is left out."""
+    from scantalk_addon.mesh.meshio import load_mesh
+
+    mesh = load_mesh(shared_dir / name)
+    shells = find_shells(mesh.vertices, mesh.triangles)
+    assert not shells.inner.any() and (shells.network_weights[mesh.referenced] == 1.0).all()
