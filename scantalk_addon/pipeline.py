@@ -32,6 +32,7 @@ from .mesh.opcache import load_or_compute
 from .mesh.proxy import Proxy, proxy_size, small_pages
 from .mesh.proxy import load_or_build as load_or_build_proxy
 from .mesh.region import check_strength, region_weights, submesh
+from .mesh.shells import find_inner_shells
 from .net.styles import canonical_style, style_fps
 
 ProgressFn = Callable[[str, float], None]
@@ -70,6 +71,8 @@ class Animation:
     scale: float = 1.0  # network metres per caller unit (the alignment's scale): caller error * scale = metres
     n_frames: int = 0  # T, whether the frames are held or went to a sink
     n_vertices: int = 0  # V
+    left_out: str | None = None  # the inner shells left out of the fit and the network (mesh/shells.py)
+    transform: Similarity | None = None  # the alignment applied (mesh -> network): jaw follow reads it
 
 
 @contextlib.contextmanager
@@ -129,7 +132,7 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
             cache_dir: str | Path | None = None, threads: int | None = None,
             region: np.ndarray | None = None, strength: float = 1.0,
             proxy: str | int | None = "auto", motion: MotionControls | None = None,
-            sink: FrameSink | None = None) -> Animation:
+            sink: FrameSink | None = None, inner_shells: bool = True) -> Animation:
     """Animate a mesh from speech.
 
     vertices (V, 3) and triangles (F, 3) in the caller's space (`align` says which); returns
@@ -149,6 +152,10 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     values are bit for bit those of the returned array; smoothing, offset and blending included
     (motion.MotionStream). An exception (cancel, out of memory) stops it midway: the caller
     discards what the sink got.
+
+    `inner_shells` (mesh/shells.py): on a mesh of several shells, the ones an outside viewer never sees
+    (teeth, tongue, sockets, lashes, tear strips) are found and left out of the AUTO fit and of the network
+    (multiplied into the region); `Animation.left_out` says what was.
     """
     report = _Reporter(progress, should_cancel)
     timings: dict[str, float] = {}
@@ -156,6 +163,15 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     mesh = validate_mesh(vertices, triangles)
     vertices, triangles = mesh.vertices, mesh.triangles
     weights = None if region is None else region_weights(region, len(vertices))
+    fit_weights, left_out = weights, None
+    if inner_shells:  # issue 20: inner shells out of the fit and the network
+        t0 = time.perf_counter()
+        shells = find_inner_shells(vertices, triangles)
+        if shells is not None and shells.inner.any():
+            fit_weights = shells.fit_mask * (1.0 if weights is None else weights)
+            weights = shells.network_weights * (1.0 if weights is None else weights)
+            left_out = shells.describe()
+        timings["shells"] = time.perf_counter() - t0
     if motion is None:
         motion = MotionControls(strength=check_strength(strength))
     elif check_strength(strength) != 1.0 and strength != motion.strength:
@@ -164,7 +180,7 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     sub = submesh(triangles, len(vertices), weights)
     n_proxy = proxy_size(proxy, int(sub.moving.sum()))
     # "auto" fits the region only; a mesh it cannot place raises AlignmentError before any compute
-    transform, fit = resolve_alignment(align, vertices, triangles, weights)
+    transform, fit = resolve_alignment(align, vertices, triangles, fit_weights)
     if fit is not None:
         warnings.extend(fit.warnings)
     style = canonical_style(style)
@@ -246,7 +262,8 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     # operators + network is the wall time of the two stages together.
     timings["network"] = time.perf_counter() - t0 - timings["operators"]
     info = dict(timings=timings, warnings=warnings, alignment=fit, lip_line=lip_line, scale=float(transform.scale),
-                proxy_vertices=None if px is None else len(px.vertices), n_vertices=len(vertices))
+                proxy_vertices=None if px is None else len(px.vertices), n_vertices=len(vertices), left_out=left_out,
+                transform=transform)
     if sink is not None:  # (with a proxy, "network" includes carrying the motion to every vertex)
         return Animation(frames=None, fps=fps, n_frames=n_frames, **info)
     if px is not None:

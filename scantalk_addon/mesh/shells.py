@@ -158,6 +158,22 @@ def seen_counts(vertices: np.ndarray, triangles: np.ndarray, n_views: int = N_VI
     return front, back
 
 
+def shell_count(triangles: np.ndarray, n_vertices: int) -> int:
+    """How many connected shells hold the faces (cheap: no visibility)."""
+    f = np.asarray(triangles, dtype=np.int64)
+    if len(f) == 0:
+        return 0
+    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]]])
+    graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_vertices, n_vertices))
+    _, labels = connected_components(graph, directed=False)
+    return len(np.unique(labels[f[:, 0]]))
+
+
+def find_inner_shells(vertices: np.ndarray, triangles: np.ndarray) -> Shells | None:
+    """`find_shells` for a mesh of several shells; None for a single one (a scan, a FLAME mask: all skin)."""
+    return find_shells(vertices, triangles) if shell_count(triangles, len(vertices)) > 1 else None
+
+
 def find_shells(vertices: np.ndarray, triangles: np.ndarray) -> Shells:
     """Split a mesh into connected shells and mark the inner ones (module docstring); MeshError for bad arrays."""
     v, f = _triangles(vertices, triangles)
