@@ -168,6 +168,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="print the stage timings as a JSON object on the last line of stderr")
     an.add_argument("--no-cache", action="store_true",
                     help="recompute the geometry operators instead of using the on-disk cache")
+    from .live.options import add_arguments as add_liveliness_arguments  # issue 20: argparse only
+
+    add_liveliness_arguments(an)
 
     al = sub.add_parser(
         "align", help="estimate where a head mesh sits relative to the network's space; write T.json",
@@ -258,6 +261,11 @@ def _animate(args: argparse.Namespace) -> int:
     if output is None:
         output = f"{Path(args.mesh).stem}_{Path(args.audio).stem}.npy"
     check_output_path(output)  # fail before minutes of compute, not after
+    # liveliness (issue 20), checked before any compute: blinks, gaze, head motion need a rig output
+    from .live import options as live_options
+
+    live_options.settings_from(args, rig_output=getattr(args, "rig", None) is not None)
+    followed = None if args.jaw_follow is None else live_options.load_followed(args.jaw_follow, len(mesh.vertices))
     audio = Path(args.audio)
     if not audio.is_file():
         from .errors import AudioError
@@ -275,7 +283,7 @@ def _animate(args: argparse.Namespace) -> int:
             _say(f"warning: {warning}")
     # .npy and .pc2 are written as the decoder goes (a 60-minute clip on FLAME is 6.5 GB of frames);
     # leaving this block without commit() — an error, Ctrl-C, out of memory — removes the temporary file
-    stream = stream_output(output)
+    stream = stream_output(output) if followed is None else None  # the jaw is fitted over the whole clip
     with stream if stream is not None else contextlib.nullcontext():
         anim = animate(
             mesh.vertices,
@@ -290,7 +298,13 @@ def _animate(args: argparse.Namespace) -> int:
             motion=motion,
             proxy=args.proxy,
             sink=stream,
+            inner_shells=not args.keep_inner_shells,
         )
+        if anim.left_out:
+            _say(f"shells: {anim.left_out} (--keep-inner-shells to animate them too)")
+        if followed is not None:
+            anim.frames = live_options.jaw_followed(anim.frames, mesh.vertices, followed, anim.transform)
+            _say(f"jaw follow: {len(followed)} vertices follow the jaw fitted from the chin")
         if anim.proxy_vertices is not None:
             _say(f"proxy: the network ran on {anim.proxy_vertices} vertices; their motion was carried to all "
                  f"{len(mesh.vertices)} (--proxy off for the whole mesh)")

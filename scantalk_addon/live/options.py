@@ -1,0 +1,103 @@
+"""The liveliness options of the command line (`animate --blinks --gaze --head-motion --jaw-follow FILE --seed N`).
+
+Kept here, beside what they drive, so cli.py only hooks them in. All are off by default. Blinks and gaze
+drive a rig's own keys and head motion is the head's rotation, not its vertices, so they need a rig
+output (`--rig RIG` with a .json/.csv/.glb output, issue 19's solve): there they become more weights and
+the Live Link head and eye columns. On a vertex output (.npy, .pc2, a folder, compact) there are no keys
+to drive and baking a rotation into the vertices would move the lips, so they are refused with a line
+saying so, before any compute. `--jaw-follow FILE` (a .npy of vertex indices: lower teeth, tongue) works
+on every output: those vertices follow the jaw fitted from the result's chin (live/jaw_follow.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+import numpy as np
+
+from ..errors import LivelinessError
+from .blinks import BlinkSettings
+from .jaw_follow import fit_jaw, follow
+from .layer import Liveliness, LivelinessSettings, keys_for, make_liveliness
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The liveliness flags, in their own group of `animate`'s help."""
+    g = parser.add_argument_group("liveliness (off by default; blinks, gaze and head motion need --rig)")
+    g.add_argument("--blinks", action="store_true",
+                   help="blink on the rig's eyeBlink keys, seeded, placed in the speech pauses")
+    g.add_argument("--blink-interval", type=float, default=BlinkSettings().interval_s, metavar="S",
+                   help=f"mean seconds between blinks (default: {BlinkSettings().interval_s:g})")
+    g.add_argument("--gaze", action="store_true", help="small eye saccades on the rig's eyeLook keys")
+    g.add_argument("--head-motion", action="store_true",
+                   help="head pitch, yaw and roll that follow the voice (the Live Link head columns)")
+    g.add_argument("--jaw-follow", metavar="FILE", default=None,
+                   help="a .npy of vertex indices (lower teeth, tongue) that follow the jaw, rigidly")
+    g.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="seed of the blinks, gaze and head motion: the same seed, the same curves (default: 0)")
+    parser.add_argument("--keep-inner-shells", action="store_true",
+                        help="animate every shell: by default the ones an outside viewer never sees (teeth, tongue, "
+                             "sockets, lashes, tear strips) are left out of --align auto and of the network")
+
+
+def settings_from(args: argparse.Namespace, rig_output: bool) -> LivelinessSettings:
+    """The settings the flags ask for, checked; LivelinessError when they need a rig output and there is none."""
+    settings = LivelinessSettings(blinks=args.blinks, gaze=args.gaze, head_motion=args.head_motion, seed=args.seed,
+                                  blink=BlinkSettings(interval_s=args.blink_interval))
+    if settings.blinks:
+        settings.blink.checked()
+    if args.seed < 0:
+        raise LivelinessError(f"--seed must be 0 or more, got {args.seed}")
+    asked = [flag for flag, on in (("--blinks", args.blinks), ("--gaze", args.gaze),
+                                   ("--head-motion", args.head_motion)) if on]
+    if asked and not rig_output:
+        raise LivelinessError(f"{', '.join(asked)} drive a rig's own keys and the head's rotation, not vertices: "
+                              "animate with --rig RIG (shape keys named eyeBlink..., eyeLook...) and a .json, .csv "
+                              "or .glb output; for a vertex cache, key them in Blender (the Liveliness box)")
+    return settings
+
+
+def for_rig(settings: LivelinessSettings, key_names: list[str] | tuple[str, ...], n_frames: int, fps: float,
+            samples: np.ndarray | None) -> Liveliness | None:
+    """The curves for a rig output, or None when nothing is asked; LivelinessError when the rig lacks the keys."""
+    if not settings.anything:
+        return None
+    found = keys_for(key_names)
+    if settings.blinks and not found["blinks"]:
+        raise LivelinessError("--blinks: the rig has no eyeBlink keys for both eyes (eyeBlinkLeft/Right, "
+                              "eyeBlink_L/_R, ...); name them so or give a --map, or leave --blinks out")
+    if settings.gaze and not found["gaze"]:
+        raise LivelinessError("--gaze: the rig has no eyeLook keys (eyeLookInLeft, eyeLookUp_L, ...); "
+                              "name them so or give a --map, or leave --gaze out")
+    return make_liveliness(settings, n_frames, fps, samples)
+
+
+def load_followed(path: str | os.PathLike[str], n_vertices: int) -> np.ndarray:
+    """The --jaw-follow file as vertex indices (a .npy of indices or a per-vertex bool mask)."""
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise LivelinessError(f"--jaw-follow file not found: {path}; check the path") from None
+    except (OSError, ValueError) as exc:
+        raise LivelinessError(f"cannot read the --jaw-follow file {path} ({exc}); save a 1-D array of vertex "
+                              "indices with numpy.save") from exc
+    if not isinstance(arr, np.ndarray) or arr.ndim != 1 or len(arr) == 0:
+        raise LivelinessError(f"--jaw-follow {path}: give one 1-D array of vertex indices (the lower teeth and tongue)")
+    if arr.dtype == bool:
+        if len(arr) != n_vertices:
+            raise LivelinessError(f"--jaw-follow {path}: a mask needs one entry per vertex ({n_vertices}), got {len(arr)}")
+        arr = np.flatnonzero(arr)
+    if not np.issubdtype(arr.dtype, np.integer):
+        raise LivelinessError(f"--jaw-follow {path}: vertex indices must be integers, not {arr.dtype}")
+    if arr.min() < 0 or arr.max() >= n_vertices:
+        raise LivelinessError(f"--jaw-follow {path}: indices must be 0..{n_vertices - 1}; the file was made for "
+                              "another mesh")
+    return np.unique(arr.astype(np.int64))
+
+
+def jaw_followed(frames: np.ndarray, rest: np.ndarray, followed: np.ndarray, to_network) -> np.ndarray:
+    """`frames` with the followed vertices carried by the jaw fitted from the rest of the result."""
+    candidates = np.ones(len(rest), dtype=bool)
+    candidates[followed] = False
+    return follow(frames, rest, followed, fit_jaw(rest, frames, to_network, candidates=candidates))
