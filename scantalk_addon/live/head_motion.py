@@ -59,3 +59,39 @@ def head_rotation(energy: np.ndarray, fps: float, settings: HeadSettings, rng: n
     angle = e[:, None] * (noise - (e[:, None] * noise).sum(axis=0) / total)
     peak = np.abs(angle).max(axis=0)
     return angle * np.where(peak > 0, caps / np.where(peak > 0, peak, 1.0), 0.0)
+
+
+#: the head turns about this point in the network's space (metres): the top of the spine, below and behind
+#: the jaw's hinge (live/jaw_follow.JAW_PIVOT_M), where FLAME's neck meets the skull
+HEAD_PIVOT_M = np.array([0.0, -0.07, -0.045])
+
+
+def _axis_rotations(angles_deg: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) rotations in the network's space: pitch about x, then yaw about y, then roll about z."""
+    a = np.radians(np.asarray(angles_deg, dtype=np.float64))
+    c, s = np.cos(a), np.sin(a)
+    one, zero = np.ones(len(a)), np.zeros(len(a))
+    rx = np.stack([one, zero, zero, zero, c[:, 0], -s[:, 0], zero, s[:, 0], c[:, 0]], axis=1).reshape(-1, 3, 3)
+    ry = np.stack([c[:, 1], zero, s[:, 1], zero, one, zero, -s[:, 1], zero, c[:, 1]], axis=1).reshape(-1, 3, 3)
+    rz = np.stack([c[:, 2], -s[:, 2], zero, s[:, 2], c[:, 2], zero, zero, zero, one], axis=1).reshape(-1, 3, 3)
+    return rz @ ry @ rx
+
+
+def object_deltas(angles_deg: np.ndarray, network_matrix: np.ndarray, rotation: np.ndarray,
+                  scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame (T, 3) XYZ Euler angles (radians) and (T, 3) offsets for an object's delta rotation and
+    delta location that turn its head by `angles_deg` (pitch, yaw, roll about the network's axes) about
+    HEAD_PIVOT_M. `network_matrix` (4, 4): the object's local coordinates -> the network's space (the
+    run's alignment); `rotation` (3, 3) and uniform `scale`: the object's own (Blender applies the delta
+    rotation after its rotation, in the parent's frame, and adds the delta location to its location)."""
+    m = np.asarray(network_matrix, dtype=np.float64)
+    s_net = np.cbrt(np.linalg.det(m[:3, :3]))
+    r_net = m[:3, :3] / s_net  # local -> network rotation
+    pivot_local = np.linalg.solve(m[:3, :3], HEAD_PIVOT_M - m[:3, 3])
+    rot = np.asarray(rotation, dtype=np.float64)
+    frame = rot @ r_net.T  # network axes -> the parent's frame
+    d = frame[None] @ _axis_rotations(angles_deg) @ frame.T[None]
+    euler = np.stack([np.arctan2(d[:, 2, 1], d[:, 2, 2]), np.arcsin(np.clip(-d[:, 2, 0], -1.0, 1.0)),
+                      np.arctan2(d[:, 1, 0], d[:, 0, 0])], axis=1)
+    pivot = rot @ (float(scale) * pivot_local)
+    return euler, pivot[None] - d @ pivot

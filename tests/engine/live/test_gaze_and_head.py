@@ -67,3 +67,36 @@ def test_head_rotation_is_reproducible_by_seed_and_still_without_speech():
 def test_unusable_settings_are_refused_with_a_liveliness_error(make):
     with pytest.raises(LivelinessError):
         make()
+
+
+def test_object_deltas_turn_the_head_about_its_pivot_by_the_angles_in_the_networks_axes():
+    """Blender: world = (loc + dloc) + D @ R @ (s x), D the delta rotation (XYZ Euler); the head pivot stays put
+    and the mesh, seen in the network's space, turns by the asked pitch / yaw / roll."""
+    from scantalk_addon.align.similarity import Similarity
+    from scantalk_addon.live.head_motion import HEAD_PIVOT_M, _axis_rotations, object_deltas
+
+    rng = np.random.default_rng(0)
+    q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    r_net = q * np.sign(np.linalg.det(q))
+    to_net = Similarity.from_parts(0.01, r_net, [0.01, -0.02, 0.03])  # mesh in cm, turned
+    q2, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    rot = q2 * np.sign(np.linalg.det(q2))  # the object's own rotation
+    scale = 2.0
+    angles = np.array([[3.0, -4.0, 1.5], [0.0, 0.0, 0.0]])
+    euler, dloc = object_deltas(angles, to_net.matrix, rot, scale)
+
+    def euler_xyz(e):
+        return _axis_rotations(np.degrees(e)[None])[0]
+
+    pivot = to_net.from_network(HEAD_PIVOT_M[None])[0]
+    for t in range(len(angles)):
+        d = euler_xyz(euler[t])
+        world = lambda x: dloc[t] + d @ rot @ (scale * x)  # noqa: E731
+        base = lambda x: rot @ (scale * x)  # noqa: E731
+        np.testing.assert_allclose(world(pivot), base(pivot), atol=1e-9)
+        x = pivot + rng.standard_normal(3)
+        # back in the mesh's frame, the turn is the network-axes rotation
+        moved_local = np.linalg.solve(scale * rot, world(x))
+        expected = to_net.from_network((_axis_rotations(angles[t:t + 1])[0] @ (to_net.to_network(x[None])[0]
+                                        - HEAD_PIVOT_M) + HEAD_PIVOT_M)[None])[0]
+        np.testing.assert_allclose(moved_local, expected, atol=1e-9)
