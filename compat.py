@@ -85,8 +85,9 @@ def _slotted(action: bpy.types.Action) -> bool:
     return hasattr(action, "fcurve_ensure_for_datablock")
 
 
-def ensure_fcurve(action: bpy.types.Action, id_data: bpy.types.ID, data_path: str, group: str = "") -> bpy.types.FCurve:
-    """An F-curve for `data_path` in `action`, which must be assigned to `id_data` already.
+def ensure_fcurve(action: bpy.types.Action, id_data: bpy.types.ID, data_path: str, group: str = "",
+                  index: int = 0) -> bpy.types.FCurve:
+    """An F-curve for `data_path` (array element `index`) in `action`, which must be assigned to `id_data` already.
 
     `fcurve_ensure_for_datablock` takes `group_name` from 5.0 on; on 4.4/4.5 the group is made in
     the slot's channelbag and assigned afterwards."""
@@ -94,15 +95,16 @@ def ensure_fcurve(action: bpy.types.Action, id_data: bpy.types.ID, data_path: st
         params = bpy.types.Action.bl_rna.functions["fcurve_ensure_for_datablock"].parameters
         if "group_name" in params or not group:
             kw = {"group_name": group} if group else {}
-            return action.fcurve_ensure_for_datablock(id_data, data_path, index=0, **kw)
-        fc = action.fcurve_ensure_for_datablock(id_data, data_path, index=0)
+            return action.fcurve_ensure_for_datablock(id_data, data_path, index=index, **kw)
+        fc = action.fcurve_ensure_for_datablock(id_data, data_path, index=index)
         bag = _channelbag(action, id_data)
         if bag is not None and (fc.group is None or fc.group.name != group):
             fc.group = bag.groups.get(group) or bag.groups.new(group)
         return fc
-    fc = action.fcurves.find(data_path, index=0)
+    fc = action.fcurves.find(data_path, index=index)
     if fc is None:
-        fc = action.fcurves.new(data_path, index=0, action_group=group) if group else action.fcurves.new(data_path, index=0)
+        fc = action.fcurves.new(data_path, index=index, action_group=group) if group else \
+            action.fcurves.new(data_path, index=index)
     return fc
 
 

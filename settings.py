@@ -71,6 +71,21 @@ PREVIEW_ENGINE_ITEMS = [
 ]
 PREVIEW_CAMERA_NAME = "ScanTalk Preview Camera"
 
+# --- liveliness (issue 20): blinks, gaze, head motion, jaw follow ---
+LIVELINESS_PROPERTIES = ("blinks", "blink_interval", "gaze", "head_motion", "jaw_follow", "jaw_follow_group",
+                         "liveliness_seed")
+JAW_FOLLOW_ITEMS = [
+    ("NONE", "None", "Teeth and tongue move as the rest of the result (or stay, when left out as inner shells)"),
+    ("GROUP", "Vertex Group", "The vertex group (lower teeth, tongue) follows the jaw fitted from the chin, rigidly"),
+]
+BLINK_INTERVAL_DEFAULT = 3.5  # seconds (scantalk_addon.live.blinks.BlinkSettings)
+BLINKS_DESCRIPTION = ("Blink on the object's own eyeBlink keys (found by name), seeded, placed in the speech pauses; "
+                      "keyed in ScanTalk's own NLA track")
+GAZE_DESCRIPTION = "Small eye saccades on the object's own eyeLook keys, mostly looking ahead"
+HEAD_MOTION_DESCRIPTION = ("Turn the head a few degrees with the voice (the object's delta rotation, about the top "
+                           "of the neck; at rest in silence)")
+SEED_DESCRIPTION = "Seed of the blinks, gaze and head motion: the same seed gives the same curves"
+
 _PATH_OPTIONS = compat.PATH_OPTIONS  # `//`-relative paths, where the running Blender knows the option
 
 AUDIO_SOURCE_ITEMS = [
@@ -249,6 +264,20 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
     preview_engine: EnumProperty(name="Render Engine", items=PREVIEW_ENGINE_ITEMS, default="WORKBENCH")
     alignment_empty: StringProperty(name="Alignment Empty", description="The Empty that Show Alignment made "
                                     "(updated, not duplicated, on the next Show Alignment)")
+
+    # --- liveliness (issue 20); blinks and gaze act only where the keys exist (the panel says so) ---
+    show_liveliness: BoolProperty(name="Liveliness", description="Show the liveliness settings", default=False)
+    blinks: BoolProperty(name="Blinks", description=BLINKS_DESCRIPTION, default=True)
+    blink_interval: FloatProperty(name="Blink Interval", description="Mean seconds between blinks",
+                                  default=BLINK_INTERVAL_DEFAULT, min=1.0, max=20.0, unit="TIME_ABSOLUTE")
+    gaze: BoolProperty(name="Gaze", description=GAZE_DESCRIPTION, default=True)
+    head_motion: BoolProperty(name="Head Motion", description=HEAD_MOTION_DESCRIPTION, default=False)
+    jaw_follow: EnumProperty(name="Jaw Follow", items=JAW_FOLLOW_ITEMS, default="NONE")
+    jaw_follow_group: StringProperty(name="Jaw Group", description="Vertex group that follows the jaw "
+                                     "(lower teeth, tongue)")
+    liveliness_seed: IntProperty(name="Seed", description=SEED_DESCRIPTION, default=0, min=0)
+    last_left_out: StringProperty(name="Left Out", description="The inner shells the last run left out of the "
+                                  "fit and the network")
 
 
 class ScanTalkJobState(bpy.types.PropertyGroup):

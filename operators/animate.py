@@ -29,7 +29,9 @@ from ..scantalk_addon.motion.controls import BLEND_MAX, OFFSET_MAX, SMOOTHING_MA
 from ..settings import (ALIGN_DEFAULT, ALIGN_ITEMS, BLEND_DESCRIPTION, OFFSET_DESCRIPTION, OUTPUT_DEFAULT,
                              OUTPUT_ITEMS, OUTPUT_LABELS, PROXY_DEFAULT, PROXY_DESCRIPTION, SMOOTHING_DESCRIPTION,
                              STRENGTH_MAX, STRENGTH_MIN, STYLE_ITEMS)
-from . import request, results, warm
+from ..settings import (BLINK_INTERVAL_DEFAULT, BLINKS_DESCRIPTION, GAZE_DESCRIPTION, HEAD_MOTION_DESCRIPTION,
+                        JAW_FOLLOW_ITEMS, SEED_DESCRIPTION)
+from . import liveliness, request, results, warm
 
 Report = Callable[[set, str], None]
 
@@ -49,9 +51,10 @@ def _redraw(context: bpy.types.Context) -> None:
 class Run:
     """One animate request in flight: worker process + job state + applying the result."""
 
-    def __init__(self, req: request.Request, report: Report) -> None:
+    def __init__(self, req: request.Request, report: Report, live: liveliness.LiveRequest | None = None) -> None:
         self.req = req
         self.report = report
+        self.live = live or liveliness.LiveRequest()
         self.t_click = time.perf_counter()
         self.job = jobs.WorkerJob(
             {
@@ -68,6 +71,7 @@ class Run:
                 "threads": req.threads,
                 **({"output_format": "compact", "compact_max_k": req.compact_max_k}
                    if req.output == "COMPACT_KEYS" else {}),
+                **(live.job() if live is not None else {}),
             },
             python=req.engine.executable if req.engine is not None else None,
             isolated=req.engine is not None and req.engine.isolated,
@@ -85,6 +89,9 @@ class Run:
     def start(self, context: bpy.types.Context) -> None:
         try:
             self.job.stage_arrays(self.req.vertices, self.req.triangles, self.req.region)
+            if self.live.followed is not None:  # issue 20: the jaw-follow vertices, for the worker
+                np.save(self.job.dir / "jaw_follow.npy", self.live.followed)
+                self.job.job["jaw_follow"] = str(self.job.dir / "jaw_follow.npy")
             if self.req.audio_samples is not None:  # decoded by aud (not a WAV file, or a sound strip)
                 self.job.stage_audio(self.req.audio_samples, self.req.audio_rate)
             self.job.start()
@@ -202,6 +209,11 @@ class Run:
         s.last_network_matrix = json.dumps(network_matrix(req, done))
         s.last_vertex_group = req.vertex_group
         s.lip_line = json.dumps({"vertices": done.vertices, "indices": done.lip_line}) if done.lip_line else ""
+        # issue 20: what the shells left out; the liveliness curves on ScanTalk's own NLA tracks
+        s.last_left_out = done.left_out or ""
+        warnings.extend(self.live.notes)
+        lively = liveliness.write(ob, done.liveliness, req.frame_start, sfps, network_matrix(req, done)) \
+            if done.liveliness else []
 
         end = timing.extended_frame_end(scene.frame_end, done.frames, req.frame_start, sfps, done.fps)
         if end != scene.frame_end:
@@ -232,6 +244,8 @@ class Run:
         if req.output == "COMPACT_KEYS":
             what += (f" ({s.result_compact_k} keys, max error {s.result_compact_max_error_m * 1000:.3f} mm"
                      f"{', capped' if s.result_compact_capped else ''})")
+        if lively:
+            what += f" with {', '.join(lively)}"
         placed = f"alignment {req.align_mode.capitalize()}"
         if done.alignment is not None:
             placed += f" (confidence {float(done.alignment.get('confidence', 0.0)):.2f})"
@@ -317,6 +331,15 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
     frame_start: IntProperty(name="Frame Start", description="Scene frame of the first output frame "
                              "(not set: the object's setting, by default the scene start)", default=1)
     add_sound_strip: BoolProperty(name="Add Sound Strip", default=True)
+    # liveliness (issue 20); not given: the object's settings
+    blinks: BoolProperty(name="Blinks", description=BLINKS_DESCRIPTION, default=True)
+    blink_interval: FloatProperty(name="Blink Interval", description="Mean seconds between blinks",
+                                  default=BLINK_INTERVAL_DEFAULT, min=1.0, max=20.0)
+    gaze: BoolProperty(name="Gaze", description=GAZE_DESCRIPTION, default=True)
+    head_motion: BoolProperty(name="Head Motion", description=HEAD_MOTION_DESCRIPTION, default=False)
+    jaw_follow: EnumProperty(name="Jaw Follow", items=JAW_FOLLOW_ITEMS, default="NONE")
+    jaw_follow_group: StringProperty(name="Jaw Group", description="Vertex group that follows the jaw")
+    liveliness_seed: IntProperty(name="Seed", description=SEED_DESCRIPTION, default=0, min=0)
 
     _run = None  # the Run of this modal invocation (plain attribute: annotations are properties)
     _timer = None
@@ -331,12 +354,14 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
 
     def _given(self) -> dict[str, Any]:
         props = self.properties
-        return {name: getattr(self, name) for name in request.PUBLIC_PROPERTIES if props.is_property_set(name)}
+        return {name: getattr(self, name) for name in request.PUBLIC_PROPERTIES + liveliness.PROPERTIES
+                if props.is_property_set(name)}
 
     def _prepare(self, context: bpy.types.Context) -> Run | None:
         try:
-            req = request.gather(context, self._given())
-            run = Run(req, self.report)
+            given = self._given()
+            req = request.gather(context, given)
+            run = Run(req, self.report, liveliness.gather(context.active_object, given, req.output))
             run.start(context)
         except ScanTalkError as exc:
             self.report({"ERROR"}, f"ScanTalk: {exc}")

@@ -24,6 +24,7 @@ import numpy as np
 from ..scantalk_addon.motion import timing
 from ..scantalk_addon.errors import MeshError, OutputError
 from .. import compat
+from . import liveliness
 
 KEY_PREFIX = "ScanTalk_"
 MODIFIER_NAME = "ScanTalk"
@@ -160,6 +161,7 @@ def clear_result(ob: bpy.types.Object, delete_cache_file: bool = False) -> list[
             pass
     if _remove_strip(ob):
         removed.append("the sound strip")
+    removed.extend(liveliness.clear(ob))  # issue 20: ScanTalk's liveliness NLA tracks
     s.result_output = ""
     s.result_key_count = 0
     s.result_cache_path = ""

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import bpy
 
-from ..operators import audio_source, mouth, request, results, warm
+from ..operators import audio_source, liveliness, mouth, request, results, warm
 from ..scantalk_addon.worker.jobs import STAGE_LABELS
 from ..scantalk_addon.net.styles import style_fps
 from ..settings import OUTPUT_DEFAULT, OUTPUT_LABELS, SHAPE_KEYS_FRAME_LIMIT, preferences
@@ -67,6 +67,7 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             sub.prop(s, "frame_start", text="Start")
             if not from_strip:
                 col.prop(s, "add_sound_strip")
+            _draw_liveliness(col, ob)
 
             if mouth.lip_line(ob) is not None:
                 box = layout.box()
@@ -115,6 +116,9 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             box.label(text=f"{s.last_frames} frames, {s.last_seconds:.2f} s at {s.last_fps} fps")
             box.label(text=f"Frames {s.last_frame_start}-{s.last_frame_end}, output: {out}")
             box.label(text=f"Engine {s.last_engine_s:.1f} s, Blender {s.last_write_s:.2f} s")
+            if s.last_left_out:
+                for i, line in enumerate(_wrap(s.last_left_out[0].upper() + s.last_left_out[1:], 40)):
+                    box.label(text=line, icon="HIDE_ON" if i == 0 else "NONE")
             if s.result_output == "MESH_CACHE":
                 box.label(text=s.result_cache_path)
             if s.result_output == "COMPACT_KEYS":
@@ -126,6 +130,31 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             box.operator("scantalk.clear", icon="TRASH")
             if s.result_output:
                 _draw_preview(layout, context, ob, job)
+
+
+def _draw_liveliness(layout: bpy.types.UILayout, ob) -> None:
+    """The collapsible Liveliness box (issue 20): blinks and gaze greyed out, saying why, where the keys lack."""
+    s = ob.scantalk
+    box = layout.box()
+    box.prop(s, "show_liveliness", icon="TRIA_DOWN" if s.show_liveliness else "TRIA_RIGHT", emboss=False)
+    if not s.show_liveliness:
+        return
+    for part, extra in (("blinks", "blink_interval"), ("gaze", None)):
+        reason = liveliness.missing_reason(ob, part)
+        row = box.row()
+        row.enabled = reason is None
+        row.prop(s, part)
+        if extra is not None:
+            sub = row.row()
+            sub.enabled = reason is None and s.blinks
+            sub.prop(s, extra, text="Every")
+        if reason is not None:
+            box.label(text=f"No {'eyeBlink' if part == 'blinks' else 'eyeLook'} keys on this mesh", icon="INFO")
+    box.prop(s, "head_motion")
+    box.prop(s, "jaw_follow")
+    if s.jaw_follow == "GROUP":
+        box.prop_search(s, "jaw_follow_group", ob, "vertex_groups")
+    box.prop(s, "liveliness_seed")
 
 
 def _shape_keys_advice(context: bpy.types.Context, s) -> str | None:

@@ -28,9 +28,10 @@ def settings_of(spec: dict[str, Any]) -> LivelinessSettings:
         raise LivelinessError(f"the job's liveliness settings are unusable: {exc}") from None
 
 
-def curves_for_job(spec: dict[str, Any], n_frames: int, fps: float, samples: np.ndarray | None) -> dict[str, Any]:
+def curves_for_job(spec: dict[str, Any], n_frames: int, fps: float, samples: np.ndarray | None,
+                   rate: int = 16_000) -> dict[str, Any]:
     """{"fps", "channels": {ARKit name: [T floats]}, "head": [[pitch, yaw, roll] degrees x T] or None,
     "blinks": number of blinks}: JSON-able."""
-    live = make_liveliness(settings_of(spec), n_frames, fps, samples)
+    live = make_liveliness(settings_of(spec), n_frames, fps, samples, rate)
     return {"fps": float(fps), "channels": {k: [float(x) for x in v] for k, v in live.channels.items()},
             "head": None if live.head is None else live.head.tolist(), "blinks": int(len(live.blink_starts))}

@@ -211,6 +211,7 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
     )
     if should_cancel():
         raise CancelledError("cancelled; nothing was written")
+    liveliness = _liveliness(job, anim, vertices, audio)  # issue 20: jaw follow and the curves
     t0 = time.perf_counter()
     summary = None
     if output_format == "compact":
@@ -238,7 +239,30 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
         "alignment": anim.alignment.to_json() if anim.alignment is not None else None,
         "lip_line": [int(i) for i in anim.lip_line] if anim.lip_line is not None else None,
         "compact": summary,
+        "liveliness": liveliness,
+        "left_out": anim.left_out,
     }
+
+
+def _liveliness(job: dict[str, Any], anim: Any, vertices: Any, audio: Any) -> dict[str, Any] | None:
+    """Issue 20: the job's "jaw_follow" (.npy of vertex indices) carried by the jaw fitted from the result's chin,
+    in place; the blink, gaze and head curves for the job's "liveliness" settings (None when none is asked)."""
+    import numpy as np
+
+    from ..live.job import curves_for_job, jaw_followed
+
+    if job.get("jaw_follow"):
+        try:
+            followed = np.load(job["jaw_follow"], allow_pickle=False).astype(np.int64)
+        except (OSError, ValueError) as exc:
+            raise JobFileError(f"cannot read the jaw-follow vertices of the job: {exc}") from exc
+        anim.frames = jaw_followed(anim.frames, vertices, followed, anim.transform)
+    spec = job.get("liveliness")
+    if not spec:
+        return None
+    from ..audio.waveform import MODEL_RATE, load_audio
+
+    return curves_for_job(spec, int(anim.frames.shape[0]), float(anim.fps), load_audio(audio), MODEL_RATE)
 
 
 def _run_one(job_file: str, emit: Emitter, t_start: float, **started: Any) -> int:

@@ -68,6 +68,8 @@ class Done:
     alignment: dict[str, Any] | None = None  # HeadFit.to_json() of an "auto" run: matrix, scale, confidence, warnings
     lip_line: list[int] | None = None  # vertex indices of a closed mouth's lip line (the mouth cannot open)
     compact: dict[str, Any] | None = None  # output_format "compact": compact.Compact.summary() (k, errors)
+    liveliness: dict[str, Any] | None = None  # the job's "liveliness": live/job.curves_for_job (channels, head)
+    left_out: str | None = None  # the inner shells left out of the fit and the network (mesh/shells.py)
 
 
 @dataclass(frozen=True)
@@ -294,6 +296,8 @@ class WorkerJob:
                 alignment=msg.get("alignment"),
                 lip_line=[int(i) for i in msg["lip_line"]] if msg.get("lip_line") is not None else None,
                 compact=msg.get("compact"),
+                liveliness=msg.get("liveliness"),
+                left_out=msg.get("left_out"),
             )
         elif kind == "cancelled":
             return Failed(CancelledError("cancelled; the object was left as it was"))

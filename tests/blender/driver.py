@@ -44,11 +44,13 @@ def main() -> int:
         import audio_scenarios
         import scenarios
         import scenarios_outputs
+        import scenarios_liveliness
         import scenarios_platform
 
         scenarios.enable_addon()
         scenarios.SCENARIOS.update(scenarios_platform.SCENARIOS)
         scenarios.SCENARIOS.update(scenarios_outputs.SCENARIOS)
+        scenarios.SCENARIOS.update(scenarios_liveliness.SCENARIOS)
         result = {**audio_scenarios.SCENARIOS, **scenarios.SCENARIOS}[name](params)
     print("SCANTALK_RESULT " + json.dumps(result), flush=True)
     return 0

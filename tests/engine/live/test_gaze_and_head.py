@@ -91,9 +91,10 @@ def test_object_deltas_turn_the_head_about_its_pivot_by_the_angles_in_the_networ
     pivot = to_net.from_network(HEAD_PIVOT_M[None])[0]
     for t in range(len(angles)):
         d = euler_xyz(euler[t])
-        world = lambda x: dloc[t] + d @ rot @ (scale * x)  # noqa: E731
-        base = lambda x: rot @ (scale * x)  # noqa: E731
-        np.testing.assert_allclose(world(pivot), base(pivot), atol=1e-9)
+        def world(x, t=t, d=d):
+            return dloc[t] + d @ rot @ (scale * x)
+
+        np.testing.assert_allclose(world(pivot), rot @ (scale * pivot), atol=1e-9)
         x = pivot + rng.standard_normal(3)
         # back in the mesh's frame, the turn is the network-axes rotation
         moved_local = np.linalg.solve(scale * rot, world(x))

@@ -1,0 +1,217 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Liveliness on an object (main thread only; the curves come from the worker, scantalk_addon/live/job.py).
+
+What ScanTalk owns here, and nothing else is changed or removed:
+* an NLA track named `ScanTalk Liveliness` on the object's Key, whose one strip (blend Add, so a blink lays
+  over a rig solve's weights on a track below) plays an action
+  ScanTalk made (tagged `scantalk_liveliness`) with LINEAR F-curves on the object's own eyeBlink and eyeLook
+  keys: the artist's action, keyframes and drivers stay untouched and keep playing on top;
+* the same track on the object, whose action keys its delta rotation and delta location (head motion about
+  the top of the neck): the artist's rotation and location keep their own values and curves.
+Blinks and gaze only act where the keys exist; with none the option is off (the panel says why), and no
+geometry is ever added. Clear and a re-run remove exactly these.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import bpy
+import numpy as np
+
+from .. import compat
+from ..scantalk_addon.errors import LivelinessError
+from ..scantalk_addon.live.blinks import BlinkSettings
+from ..scantalk_addon.live.head_motion import object_deltas
+from ..scantalk_addon.live.layer import keys_for
+from ..scantalk_addon.motion import timing
+from ..scantalk_addon.solve.names import match_rig
+from ..settings import LIVELINESS_PROPERTIES
+from . import request
+
+TRACK_NAME = "ScanTalk Liveliness"
+OWNED_TAG = "scantalk_liveliness"
+KEY_PREFIX = "ScanTalk_"  # ScanTalk's own result keys (results.KEY_PREFIX) are never blink keys
+
+PROPERTIES = LIVELINESS_PROPERTIES
+
+
+@dataclass
+class LiveRequest:
+    """What to add after the result is written."""
+
+    blinks: bool = False
+    gaze: bool = False
+    head_motion: bool = False
+    blink_interval: float = 3.5
+    seed: int = 0
+    followed: np.ndarray | None = None  # vertex indices that follow the jaw
+    notes: list[str] = field(default_factory=list)  # what was skipped and why (reported as warnings)
+
+    def job(self) -> dict[str, Any]:
+        """The worker job's liveliness entries (the jaw-follow file is staged by the caller)."""
+        if not (self.blinks or self.gaze or self.head_motion):
+            return {}
+        return {"liveliness": {"blinks": self.blinks, "gaze": self.gaze, "head_motion": self.head_motion,
+                               "blink_interval": self.blink_interval, "seed": self.seed}}
+
+
+def key_names(ob: bpy.types.Object) -> list[str]:
+    """The object's own relative shape keys (not the Basis, not ScanTalk's)."""
+    key = ob.data.shape_keys if ob is not None and ob.type == "MESH" else None
+    if key is None or not key.use_relative:
+        return []
+    return [kb.name for kb in key.key_blocks[1:] if not kb.name.startswith(KEY_PREFIX)]
+
+
+def available(ob: bpy.types.Object) -> dict[str, bool]:
+    """{"blinks": the object has eyeBlink keys for both eyes, "gaze": it has eyeLook keys} (by name)."""
+    return keys_for(key_names(ob))
+
+
+def missing_reason(ob: bpy.types.Object, part: str) -> str | None:
+    """Why blinks or gaze cannot act on `ob` (the panel's and poll's message), or None."""
+    if available(ob)[part]:
+        return None
+    keys = "eyeBlink keys for both eyes (eyeBlinkLeft/Right, eyeBlink_L/_R, ...)" if part == "blinks" \
+        else "eyeLook keys (eyeLookInLeft, eyeLookUp_L, ...)"
+    return f"'{ob.name}' has no {keys}: ScanTalk never adds geometry, it drives the object's own keys"
+
+
+def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str) -> LiveRequest:
+    """The liveliness of a run from the operator's given properties and the object's settings. Blinks or gaze
+    asked for explicitly (a script) on an object without the keys is an error; from the settings they are
+    skipped (the panel shows them disabled). Raises LivelinessError / RegionError, changing nothing."""
+    s = ob.scantalk
+
+    def value(name: str) -> Any:
+        return given[name] if name in given else getattr(s, name)
+
+    found = available(ob)
+    live = LiveRequest(head_motion=bool(value("head_motion")), blink_interval=float(value("blink_interval")),
+                       seed=int(value("liveliness_seed")))
+    for part in ("blinks", "gaze"):
+        wanted = bool(value(part))
+        if wanted and not found[part]:
+            if part in given:
+                raise LivelinessError(missing_reason(ob, part))
+            wanted = False
+        if wanted and output == "MESH_CACHE":
+            live.notes.append(f"{part} skipped: the Mesh Cache output overwrites the shape keys they drive; use "
+                              "Shape Keys or Compact Shape Keys")
+            wanted = False
+        setattr(live, part, wanted)
+    if live.blinks:
+        BlinkSettings(interval_s=live.blink_interval).checked()
+    if live.seed < 0:
+        raise LivelinessError(f"the liveliness seed must be 0 or more, got {live.seed}")
+    if live.head_motion and ob.rotation_mode != "XYZ":
+        raise LivelinessError(f"head motion keys the delta rotation as XYZ Euler, but '{ob.name}' uses "
+                              f"{ob.rotation_mode}: set its rotation mode to XYZ Euler or turn Head Motion off")
+    if live.head_motion and not np.allclose(ob.scale, ob.scale[0], rtol=1e-4):
+        raise LivelinessError(f"head motion needs a uniform scale, but '{ob.name}' is scaled {tuple(ob.scale)}: "
+                              "apply the scale (Ctrl A) or turn Head Motion off")
+    if value("jaw_follow") == "GROUP":
+        group = str(value("jaw_follow_group"))
+        if not group:
+            raise LivelinessError("Jaw Follow 'Vertex Group' needs a group: pick the lower teeth and tongue's group")
+        reason = request.vertex_group_reason(ob, group)
+        if reason:
+            raise LivelinessError(reason)
+        followed = np.flatnonzero(request.vertex_group_weights(ob, group) > 0)
+        if len(followed) == 0:
+            raise LivelinessError(f"vertex group '{group}' of '{ob.name}' holds no vertex; assign the lower teeth "
+                                  "and tongue to it")
+        live.followed = followed
+    return live
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def _track_action(id_data: bpy.types.ID, name: str, curves: list[tuple[str, int, np.ndarray]],
+                  frame_start: int, blend: str) -> bpy.types.Action:
+    """An owned action with LINEAR F-curves (data path, index, (N, 2) keyframes), played by a new strip
+    (blend `blend`) on a new `ScanTalk Liveliness` track of `id_data`. The F-curves are made while the action is
+    assigned (action slots on 4.4+), then the artist's action and slot are put back as they were."""
+    ad = id_data.animation_data or id_data.animation_data_create()
+    action = bpy.data.actions.new(name)
+    action[OWNED_TAG] = True
+    old_action = ad.action
+    old_slot = getattr(ad, "action_slot", None) if old_action is not None else None
+    linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+    try:
+        ad.action = action
+        for path, index, co in curves:
+            fc = compat.ensure_fcurve(action, id_data, path, group="ScanTalk Liveliness", index=index)
+            pts = fc.keyframe_points
+            pts.add(len(co))
+            flat = np.ascontiguousarray(co, dtype=np.float32).ravel()
+            pts.foreach_set("co", flat)
+            pts.foreach_set("handle_left", flat)
+            pts.foreach_set("handle_right", flat)
+            pts.foreach_set("interpolation", [linear] * len(co))
+            fc.update()
+    finally:
+        ad.action = old_action
+        if old_slot is not None and getattr(ad, "action_slot", None) != old_slot:
+            ad.action_slot = old_slot
+    track = ad.nla_tracks.new()
+    track.name = TRACK_NAME
+    strip = track.strips.new(TRACK_NAME, int(frame_start), action)
+    strip.blend_type = blend
+    if hasattr(strip, "action_slot") and strip.action_slot is None and len(action.slots):
+        strip.action_slot = action.slots[0]
+    return action
+
+
+def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, scene_fps: float,
+          network_matrix: list) -> list[str]:
+    """Key the worker's curves (live/job.curves_for_job) on `ob`; returns what was added, for the report."""
+    clear(ob)
+    added: list[str] = []
+    fps = float(curves["fps"])
+    channels = {k: np.asarray(v, dtype=np.float64) for k, v in dict(curves.get("channels") or {}).items()}
+    if channels:
+        names = key_names(ob)
+        by_channel = match_rig(names).channel_keys()
+        rows = [(names[k], channels[c]) for c, keys in by_channel.items() if c in channels for k in keys]
+        if rows:
+            kt = timing.weight_keyframes(np.stack([w for _, w in rows], axis=1), frame_start, scene_fps, fps)
+            _track_action(ob.data.shape_keys, f"ScanTalk_Live_{ob.name}",
+                          [(f'key_blocks["{name}"].value', 0, kt.key(i)) for i, (name, _) in enumerate(rows)],
+                          frame_start, "ADD")  # over a rig solve's weights on the track below
+            added.append(f"{curves.get('blinks', 0)} blinks" if "eyeBlinkLeft" in channels else "")
+            added.append("gaze" if "eyeLookInLeft" in channels else "")
+    if curves.get("head") is not None:
+        angles = np.asarray(curves["head"], dtype=np.float64)
+        rotation = np.array(ob.rotation_euler.to_matrix())
+        euler, dloc = object_deltas(angles, np.asarray(network_matrix), rotation, float(ob.scale[0]))
+        base_rot, base_loc = np.array(ob.delta_rotation_euler), np.array(ob.delta_location)
+        kt = timing.weight_keyframes(np.concatenate([euler + base_rot, dloc + base_loc], axis=1), frame_start,
+                                     scene_fps, fps)
+        _track_action(ob, f"ScanTalk_Head_{ob.name}",
+                      [("delta_rotation_euler", i, kt.key(i)) for i in range(3)]
+                      + [("delta_location", i, kt.key(3 + i)) for i in range(3)], frame_start,
+                      "REPLACE")  # the whole delta: its resting value plus the turn
+        added.append("head motion")
+    return [a for a in added if a]
+
+
+def clear(ob: bpy.types.Object) -> list[str]:
+    """Remove ScanTalk's liveliness tracks and their owned actions from the object and its Key."""
+    removed = 0
+    key = ob.data.shape_keys if ob.type == "MESH" else None
+    for id_data in (ob, key):
+        ad = getattr(id_data, "animation_data", None) if id_data is not None else None
+        if ad is None:
+            continue
+        for track in [t for t in ad.nla_tracks if t.name == TRACK_NAME]:
+            actions = [st.action for st in track.strips if st.action is not None and st.action.get(OWNED_TAG)]
+            ad.nla_tracks.remove(track)
+            removed += 1
+            for action in actions:
+                if action.users == 0:
+                    bpy.data.actions.remove(action)
+    return ["the liveliness tracks"] if removed else []

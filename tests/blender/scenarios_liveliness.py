@@ -1,0 +1,135 @@
+"""Issue 20 in Blender: blinks, gaze and head motion keyed on ScanTalk's own NLA tracks; jaw follow by group.
+
+One scenario ("liveliness") runs everything in one Blender process, to keep the suite short.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import bpy
+from scenarios import action_fcurves, activate, animate, draw_panel, expect_refusal, flame, fresh_scene, snapshot
+
+TRACK = "ScanTalk Liveliness"
+
+
+def _keyed_face(p: dict) -> tuple[bpy.types.Object, str]:
+    """FLAME with the artist's own keys: blink and look keys (ARKit names, ICT spelling), a keyed Smile."""
+    ob = flame(p)
+    ob.shape_key_add(name="Basis", from_mix=False)
+    for i, name in enumerate(("eyeBlink_L", "eyeBlink_R", "eyeLookIn_L", "eyeLookOut_L", "eyeLookUp_L",
+                              "eyeLookDown_L", "Smile")):
+        kb = ob.shape_key_add(name=name, from_mix=False)
+        co = np.empty(len(kb.data) * 3, np.float32)
+        kb.data.foreach_get("co", co)
+        co = co.reshape(-1, 3)
+        co[i * 10:(i + 1) * 10, 1] += 0.002  # ten vertices each: any offset will do for keying
+        kb.data.foreach_set("co", co.ravel())
+    smile = ob.data.shape_keys.key_blocks["Smile"]
+    smile.keyframe_insert("value", frame=1)
+    smile.value = 0.5
+    smile.keyframe_insert("value", frame=30)
+    return ob, ob.data.shape_keys.animation_data.action.name
+
+
+def _tracks(id_data) -> list:
+    ad = id_data.animation_data if id_data is not None else None
+    return [t for t in ad.nla_tracks if t.name == TRACK] if ad is not None else []
+
+
+def _strip_curves(track) -> dict:
+    """{data path[index]: keyframes} of the track's one strip's action."""
+    strip = track.strips[0]
+    act = strip.action
+    if hasattr(act, "layers") and len(act.layers):
+        coll = [fc for layer in act.layers for st in layer.strips for bag in st.channelbags for fc in bag.fcurves]
+    else:
+        coll = act.fcurves
+    out = {}
+    for fc in coll:
+        co = np.empty(len(fc.keyframe_points) * 2, np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        out[f"{fc.data_path}[{fc.array_index}]"] = co.reshape(-1, 2)
+    return out
+
+
+def s_liveliness(p: dict) -> dict:
+    sc = fresh_scene(30)
+    sc.frame_end = 200
+    ob, artist_action = _keyed_face(p)
+    artist_curves = action_fcurves(ob.data.shape_keys)
+    out: dict = {}
+
+    # the panel's Liveliness box names real properties and offers blinks here
+    ob.scantalk.show_liveliness = True
+    log = draw_panel()
+    out["panel_props"] = sorted({n for kind, n in log if kind == "prop"} & {
+        "blinks", "blink_interval", "gaze", "head_motion", "jaw_follow", "liveliness_seed"})
+
+    ob.vertex_groups.new(name="Lower").add(list(range(3000, 3060)), 1.0, "REPLACE")
+    kw = dict(audio_path=p["long_audio"], blinks=True, blink_interval=1.2, gaze=True, head_motion=True,
+              liveliness_seed=3, jaw_follow="GROUP", jaw_follow_group="Lower")
+    animate(p, **kw)
+    key_tracks, ob_tracks = _tracks(ob.data.shape_keys), _tracks(ob)
+    out["tracks"] = [len(key_tracks), len(ob_tracks)]
+    out["key_blend"] = key_tracks[0].strips[0].blend_type
+    curves = _strip_curves(key_tracks[0])
+    out["key_paths"] = sorted(curves)
+    blink = curves['key_blocks["eyeBlink_L"].value[0]']
+    out["blink_max"] = float(blink[:, 1].max())
+    out["artist_action_kept"] = ob.data.shape_keys.animation_data.action.name == artist_action or \
+        artist_action in bpy.data.actions
+    out["artist_smile_curve_same"] = action_fcurves(ob.data.shape_keys).get('key_blocks["Smile"].value') == \
+        artist_curves['key_blocks["Smile"].value']
+    # evaluated: the blink key closes when the curve says so
+    peak = float(blink[int(np.argmax(blink[:, 1])), 0])
+    sc.frame_set(int(round(peak)))
+    out["blink_value_at_peak"] = float(ob.data.shape_keys.key_blocks["eyeBlink_L"].value)
+    # head motion: the delta rotation is animated, small, and the artist's rotation untouched
+    head = _strip_curves(ob_tracks[0])
+    rot = np.stack([head[f"delta_rotation_euler[{i}]"][:, 1] for i in range(3)], axis=1)
+    out["head_max_deg"] = float(np.degrees(np.abs(rot)).max())
+    out["head_moves"] = bool(np.abs(rot).max() > 1e-4)
+    out["rotation_euler"] = list(ob.rotation_euler)
+    # jaw follow: the group moves rigidly (distances inside it kept) at a frame where it moved
+    from scenarios import evaluated
+
+    rest = np.array([v.co for v in ob.data.vertices])[3000:3060]
+    rigid, moved = 0.0, 0.0
+    for f in (5, 15, 25):
+        pos = evaluated(ob, f)[3000:3060]
+        moved = max(moved, float(np.abs(pos - rest).max()))
+        d0 = np.linalg.norm(rest[:, None] - rest[None], axis=2)
+        d1 = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+        rigid = max(rigid, float(np.abs(d1 - d0).max()))
+    out["jaw_moved_m"], out["jaw_rigid_err_m"] = moved, rigid
+
+    # re-run with the same seed: replaced (one track each), the same curves
+    animate(p, **kw)
+    again = _strip_curves(_tracks(ob.data.shape_keys)[0])
+    out["rerun_tracks"] = [len(_tracks(ob.data.shape_keys)), len(_tracks(ob))]
+    out["rerun_same"] = all(np.array_equal(again[k], curves[k]) for k in curves)
+    kw2 = dict(kw, liveliness_seed=4)
+    animate(p, **kw2)
+    other = _strip_curves(_tracks(ob.data.shape_keys)[0])
+    out["other_seed_differs"] = any(not np.array_equal(other[k], curves[k]) for k in curves)
+
+    # Clear removes ScanTalk's tracks and actions, not the artist's
+    n_actions = len(bpy.data.actions)
+    bpy.ops.scantalk.clear()
+    out["after_clear_tracks"] = [len(_tracks(ob.data.shape_keys)), len(_tracks(ob))]
+    out["actions_removed"] = n_actions - len(bpy.data.actions)
+    out["artist_action_after_clear"] = artist_action in bpy.data.actions
+
+    # a mesh without blink keys: blinks asked for by a script are refused, nothing changed; from the panel it is off
+    plain = flame(p, "Plain")
+    activate(plain)
+    before = snapshot(plain)
+    out["no_keys_refusal"] = expect_refusal(lambda: animate(p, blinks=True), "eyeBlink")
+    out["no_keys_unchanged"] = snapshot(plain) == before
+    plain.scantalk.show_liveliness = True
+    out["no_keys_panel"] = [text for kind, text in draw_panel() if kind == "label" and "No eyeBlink" in text]
+    return out
+
+
+SCENARIOS = {"liveliness": s_liveliness}

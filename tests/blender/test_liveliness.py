@@ -1,0 +1,25 @@
+"""Issue 20 in Blender: the Liveliness box, blinks / gaze / head motion on ScanTalk's own NLA tracks, jaw
+follow of a vertex group, re-run and Clear replacing only ScanTalk's, and no blink keys -> refused."""
+
+from __future__ import annotations
+
+
+def test_liveliness_keys_on_scantalks_own_tracks_and_clear_removes_only_them(blender, params, oracle):
+    info = blender.run("liveliness", long_audio=oracle["audio"], **params)
+    print(f"\n[scantalk] liveliness: blink peak {info['blink_max']:.3f} (evaluated {info['blink_value_at_peak']:.3f}), "
+          f"head max {info['head_max_deg']:.2f} deg, jaw group moved {info['jaw_moved_m'] * 1000:.3f} mm "
+          f"(rigid to {info['jaw_rigid_err_m'] * 1000:.2e} mm)")
+    assert info["panel_props"] == ["blink_interval", "blinks", "gaze", "head_motion", "jaw_follow", "liveliness_seed"]
+    assert info["tracks"] == [1, 1] and info["key_blend"] == "ADD"
+    assert 'key_blocks["eyeBlink_L"].value[0]' in info["key_paths"]
+    assert 'key_blocks["eyeLookIn_L"].value[0]' in info["key_paths"]
+    assert not any("Smile" in k for k in info["key_paths"])
+    assert info["blink_max"] > 0.99 and info["blink_value_at_peak"] > 0.5
+    assert info["artist_action_kept"] and info["artist_smile_curve_same"]
+    assert info["head_moves"] and info["head_max_deg"] <= 6.0
+    assert info["rotation_euler"] == [0.0, 0.0, 0.0]
+    assert info["jaw_moved_m"] > 0 and info["jaw_rigid_err_m"] <= 1e-5
+    assert info["rerun_tracks"] == [1, 1] and info["rerun_same"] and info["other_seed_differs"]
+    assert info["after_clear_tracks"] == [0, 0] and info["actions_removed"] >= 2 and info["artist_action_after_clear"]
+    assert "eyeBlink" in info["no_keys_refusal"] and info["no_keys_unchanged"]
+    assert info["no_keys_panel"]
