@@ -158,20 +158,44 @@ def seen_counts(vertices: np.ndarray, triangles: np.ndarray, n_views: int = N_VI
     return front, back
 
 
-def shell_count(triangles: np.ndarray, n_vertices: int) -> int:
-    """How many connected shells hold the faces (cheap: no visibility)."""
+def _labels(triangles: np.ndarray, n_vertices: int) -> np.ndarray:
+    """(F,) shell label of each face (connected components over the edges)."""
     f = np.asarray(triangles, dtype=np.int64)
-    if len(f) == 0:
-        return 0
     edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]]])
     graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_vertices, n_vertices))
     _, labels = connected_components(graph, directed=False)
-    return len(np.unique(labels[f[:, 0]]))
+    return labels[f[:, 0]]
+
+
+def shell_count(triangles: np.ndarray, n_vertices: int) -> int:
+    """How many connected shells hold the faces (cheap: no visibility)."""
+    if len(triangles) == 0:
+        return 0
+    return len(np.unique(_labels(triangles, n_vertices)))
 
 
 def find_inner_shells(vertices: np.ndarray, triangles: np.ndarray) -> Shells | None:
-    """`find_shells` for a mesh of several shells; None for a single one (a scan, a FLAME mask: all skin)."""
-    return find_shells(vertices, triangles) if shell_count(triangles, len(vertices)) > 1 else None
+    """`find_shells` where there can be something to find, else None: a single shell (a scan, a mask) or a skin
+    whose other shells are all eyeballs (FLAME, VOCASET) is taken as it is, in milliseconds, without the
+    visibility pass (1 s on FLAME)."""
+    v, f = _triangles(vertices, triangles)
+    face_label = _labels(f, len(v))
+    shells = np.unique(face_label)
+    if len(shells) <= 1:
+        return None
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    skin = shells[np.argmax([area[face_label == s].sum() for s in shells])]
+    others = [s for s in shells if s != skin]
+    if all(_is_closed(f[face_label == s]) and _is_sphere(v[np.unique(f[face_label == s])]) for s in others):
+        return None
+    return find_shells(v, f)
+
+
+def _is_closed(faces: np.ndarray) -> bool:
+    """Every edge of the faces is used twice or more (no boundary)."""
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(e[:, 0] * (int(e.max()) + 1) + e[:, 1], return_counts=True)
+    return bool((counts >= 2).all())
 
 
 def find_shells(vertices: np.ndarray, triangles: np.ndarray) -> Shells:

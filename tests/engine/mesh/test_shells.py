@@ -131,3 +131,17 @@ def test_the_networks_own_kind_of_heads_keep_every_vertex(shared_dir, name):
     mesh = load_mesh(shared_dir / name)
     shells = find_shells(mesh.vertices, mesh.triangles)
     assert not shells.inner.any() and (shells.network_weights[mesh.referenced] == 1.0).all()
+
+
+def test_the_pipelines_quick_check_skips_a_skin_with_eyeballs_and_looks_into_a_production_head(shared_dir, ict_head):
+    """find_inner_shells: FLAME (skin + two eyeballs) and a one-shell scan need no visibility pass; ICT does."""
+    from scantalk_addon.mesh.meshio import load_mesh
+    from scantalk_addon.mesh.shells import find_inner_shells, shell_count
+
+    flame = load_mesh(shared_dir / "oracle" / "FLAME_sample.ply")
+    assert shell_count(flame.triangles, len(flame.vertices)) == 3
+    assert find_inner_shells(flame.vertices, flame.triangles) is None
+    scan = load_mesh(shared_dir / "testdata" / "igl_face.obj")
+    assert find_inner_shells(scan.vertices, scan.triangles) is None
+    found = find_inner_shells(ict_head["neutral"], ict_head["triangles"])
+    assert found is not None and found.inner.any()
