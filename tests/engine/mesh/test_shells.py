@@ -145,3 +145,14 @@ def test_the_pipelines_quick_check_skips_a_skin_with_eyeballs_and_looks_into_a_p
     assert find_inner_shells(scan.vertices, scan.triangles) is None
     found = find_inner_shells(ict_head["neutral"], ict_head["triangles"])
     assert found is not None and found.inner.any()
+
+
+def test_the_same_shells_are_found_with_the_head_in_millimetres_turned_and_moved(ict_head):
+    """The views and buffers follow the mesh's own extent: unit, pose and position do not matter."""
+    rng = np.random.default_rng(1)
+    q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    moved = ict_head["neutral"] @ (q * np.sign(np.linalg.det(q))).T * 10.0 + [100.0, -50.0, 3.0]
+    shells = find_shells(moved, ict_head["triangles"])
+    parts = ict_head["parts"]
+    assert min(_share(shells.inner, parts[n]) for n in INNER_PARTS) >= 0.98
+    assert max(_share(shells.inner, parts[n]) for n in ("head_and_neck", "eyeball_left", "eyeball_right")) == 0.0
