@@ -118,12 +118,9 @@ def _surface_samples(v: np.ndarray, f: np.ndarray, spacing: float) -> tuple[np.n
     points, owners = [], []
     for n in np.unique(steps):
         which = np.flatnonzero(steps == n)
-        if n == 1:  # smaller than the spacing: its centre is enough (a dense mesh's cost stays one point a face)
-            a, b = np.array([1 / 3]), np.array([1 / 3])
-        else:
-            i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-            keep = i + j <= n
-            a, b = i[keep] / n, j[keep] / n
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        a, b = i[keep] / n, j[keep] / n
         q = p0[which, None] + a[None, :, None] * (p1 - p0)[which, None] + b[None, :, None] * (p2 - p0)[which, None]
         points.append(q.reshape(-1, 3))
         owners.append(np.repeat(which, len(a)))
