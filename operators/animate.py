@@ -31,7 +31,7 @@ from ..settings import (ALIGN_DEFAULT, ALIGN_ITEMS, BLEND_DESCRIPTION, OFFSET_DE
                              STRENGTH_MAX, STRENGTH_MIN, STYLE_ITEMS)
 from ..settings import (BLINK_INTERVAL_DEFAULT, BLINKS_DESCRIPTION, GAZE_DESCRIPTION, HEAD_MOTION_DESCRIPTION,
                         JAW_FOLLOW_ITEMS, SEED_DESCRIPTION)
-from . import liveliness, request, results, warm
+from . import liveliness, request, results, rig, warm
 
 Report = Callable[[set, str], None]
 
@@ -72,6 +72,7 @@ class Run:
                 **({"output_format": "compact", "compact_max_k": req.compact_max_k}
                    if req.output == "COMPACT_KEYS" else {}),
                 **(live.job() if live is not None else {}),
+                **(rig.job_options(req.rig, req.compact_max_k) if req.output == "RIG" else {}),
             },
             python=req.engine.executable if req.engine is not None else None,
             isolated=req.engine is not None and req.engine.isolated,
@@ -79,7 +80,7 @@ class Run:
             warm=req.keep_loaded_s > 0,
             idle_timeout=req.keep_loaded_s,
         )
-        if req.output == "COMPACT_KEYS":
+        if req.output in ("COMPACT_KEYS", "RIG"):
             self.job.job["output"] = str(self.job.dir / "result.npz")
         self._last_printed = ("", -1)
         self.status: set[str] | None = None
@@ -92,6 +93,8 @@ class Run:
             if self.live.followed is not None:  # issue 20: the jaw-follow vertices, for the worker
                 np.save(self.job.dir / "jaw_follow.npy", self.live.followed)
                 self.job.job["jaw_follow"] = str(self.job.dir / "jaw_follow.npy")
+            if self.req.rig is not None:
+                rig.stage_keys(self.job, self.req.rig)
             if self.req.audio_samples is not None:  # decoded by aud (not a WAV file, or a sound strip)
                 self.job.stage_audio(self.req.audio_samples, self.req.audio_rate)
             self.job.start()
@@ -198,6 +201,8 @@ class Run:
             s.result_compact_rms_error = float(summary.get("rms_error", 0.0))
             s.result_compact_max_error_m = float(summary.get("max_error_m", 0.0))
             s.result_compact_capped = bool(summary.get("capped", False))
+        elif req.output == "RIG":  # the character's own keys (operators/rig.py)
+            warnings.extend(rig.apply_result(ob, done, req.rig, req.frame_start, sfps))
         else:
             frames, _start, _rate = read_pc2(done.output)
             kt = timing.shape_key_keyframes(done.frames, req.frame_start, sfps, done.fps)
@@ -241,6 +246,8 @@ class Run:
         for w in warnings:
             self.report({"WARNING"}, f"ScanTalk: {w}")
         what = OUTPUT_LABELS[req.output]
+        if req.output == "RIG":
+            what += f" ({rig.summary_line(ob)})"
         if req.output == "COMPACT_KEYS":
             what += (f" ({s.result_compact_k} keys, max error {s.result_compact_max_error_m * 1000:.3f} mm"
                      f"{', capped' if s.result_compact_capped else ''})")

@@ -70,6 +70,7 @@ class Done:
     compact: dict[str, Any] | None = None  # output_format "compact": compact.Compact.summary() (k, errors)
     liveliness: dict[str, Any] | None = None  # the job's "liveliness": live/job.curves_for_job (channels, head)
     left_out: str | None = None  # the inner shells left out of the fit and the network (mesh/shells.py)
+    rig: dict[str, Any] | None = None  # output_format "rig" / task "solve": the solve's summary (worker/rig.py)
 
 
 @dataclass(frozen=True)
@@ -298,6 +299,7 @@ class WorkerJob:
                 compact=msg.get("compact"),
                 liveliness=msg.get("liveliness"),
                 left_out=msg.get("left_out"),
+                rig=msg.get("rig"),
             )
         elif kind == "cancelled":
             return Failed(CancelledError("cancelled; the object was left as it was"))

@@ -46,8 +46,10 @@ def main() -> int:
         import scenarios_outputs
         import scenarios_liveliness
         import scenarios_platform
+        import scenarios_rig
 
         scenarios.enable_addon()
+        scenarios.SCENARIOS.update(scenarios_rig.SCENARIOS)
         scenarios.SCENARIOS.update(scenarios_platform.SCENARIOS)
         scenarios.SCENARIOS.update(scenarios_outputs.SCENARIOS)
         scenarios.SCENARIOS.update(scenarios_liveliness.SCENARIOS)
