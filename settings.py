@@ -282,7 +282,7 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
     show_liveliness: BoolProperty(name="Liveliness", description="Show the liveliness settings", default=False)
     blinks: BoolProperty(name="Blinks", description=BLINKS_DESCRIPTION, default=True)
     blink_interval: FloatProperty(name="Blink Interval", description="Mean seconds between blinks",
-                                  default=BLINK_INTERVAL_DEFAULT, min=1.0, max=20.0, unit="TIME_ABSOLUTE")
+                                  default=BLINK_INTERVAL_DEFAULT, min=1.2, max=20.0, unit="TIME_ABSOLUTE")
     gaze: BoolProperty(name="Gaze", description=GAZE_DESCRIPTION, default=True)
     head_motion: BoolProperty(name="Head Motion", description=HEAD_MOTION_DESCRIPTION, default=False)
     jaw_follow: EnumProperty(name="Jaw Follow", items=JAW_FOLLOW_ITEMS, default="NONE")

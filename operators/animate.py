@@ -341,7 +341,7 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
     # liveliness (issue 20); not given: the object's settings
     blinks: BoolProperty(name="Blinks", description=BLINKS_DESCRIPTION, default=True)
     blink_interval: FloatProperty(name="Blink Interval", description="Mean seconds between blinks",
-                                  default=BLINK_INTERVAL_DEFAULT, min=1.0, max=20.0)
+                                  default=BLINK_INTERVAL_DEFAULT, min=1.2, max=20.0)
     gaze: BoolProperty(name="Gaze", description=GAZE_DESCRIPTION, default=True)
     head_motion: BoolProperty(name="Head Motion", description=HEAD_MOTION_DESCRIPTION, default=False)
     jaw_follow: EnumProperty(name="Jaw Follow", items=JAW_FOLLOW_ITEMS, default="NONE")

@@ -447,7 +447,7 @@ def _add_rig_options(parser: argparse.ArgumentParser) -> None:
 
 
 def _rig_solve_and_write(args: argparse.Namespace, rig_file, frames, fps: float, mm_per_unit: float | None,
-                         region) -> str:
+                         region, lively=None) -> str:
     from .solve.exports import write_weights
     from .solve.names import load_mapping
     from .solve.solver import solve
@@ -455,7 +455,18 @@ def _rig_solve_and_write(args: argparse.Namespace, rig_file, frames, fps: float,
     keys = [k.strip() for k in args.keys.split(",") if k.strip()] if getattr(args, "keys", None) else None
     mapping = load_mapping(args.map) if getattr(args, "map", None) else None
     result = solve(rig_file.rig, frames, fps, region=region, keys=keys, mapping=mapping, mm_per_unit=mm_per_unit)
-    written, warnings = write_weights(args.output, result, rig_file)
+    head_and_eyes = None
+    if lively is not None:  # issue 20: blinks and gaze laid over the solved weights, head and eye columns
+        live = lively(len(result.weights), fps, result.names, mapping)
+        if live is not None:
+            import dataclasses
+
+            result = dataclasses.replace(result, weights=live.onto_weights(result.weights, result.names, mapping)
+                                         .astype(result.weights.dtype))
+            head_and_eyes = live.live_link_columns()
+            _say(f"liveliness: {len(live.blink_starts)} blinks, gaze {'on' if live.gaze is not None else 'off'}, "
+                 f"head motion {'on' if live.head is not None else 'off'} (seed {args.seed})")
+    written, warnings = write_weights(args.output, result, rig_file, head_and_eyes)
     for warning in [*rig_file.warnings, *result.warnings, *warnings]:
         _say(f"warning: {_one_line(warning)}")
     found = sum(a is not None for a in result.match.arkit)
@@ -510,18 +521,38 @@ def _animate_rig(args: argparse.Namespace, motion) -> int:
         raise RigError(f"the rig {args.rig} has no faces, and the network needs a mesh; give a rig with its faces")
     region = None if args.region is None else load_region(args.region, len(rig_file.rig.neutral))
     checkpoint = find_checkpoint(args.checkpoint)
+    # liveliness (issue 20), checked before any compute
+    from .live import options as live_options
+    from .solve.names import load_mapping
+
+    live_settings = live_options.settings_from(args, rig_output=True)
+    if args.jaw_follow is not None:
+        raise RigError("--jaw-follow is for vertex outputs: with --rig the rig's own jawOpen moves the teeth")
+    live_options.check_rig_keys(live_settings, rig_file.rig.names, load_mapping(args.map) if args.map else None)
+
+    def lively(n_frames, fps, names, mapping):
+        from .audio.waveform import load_audio
+
+        return live_options.for_rig(live_settings, names, n_frames, fps, load_audio(str(args.audio)) if
+                                    live_settings.anything else None, mapping)
+
     from .pipeline import animate  # lazy: imports torch
 
     _say(f"rig {args.rig}: {len(rig_file.rig.neutral)} vertices, {len(rig_file.rig.names)} shape keys; "
          f"checkpoint {checkpoint}")
     anim = animate(rig_file.rig.neutral, rig_file.triangles, str(args.audio), str(checkpoint), style=args.style,
                    align=args.align, progress=_Progress(), use_cache=not args.no_cache, region=region,
-                   motion=motion, proxy=args.proxy)
+                   motion=motion, proxy=args.proxy, inner_shells=not args.keep_inner_shells)
+    if anim.left_out:
+        _say(f"shells: {anim.left_out} (--keep-inner-shells to animate them too)")
     if anim.alignment is not None:
         _say(_fit_summary(anim.alignment))
     for warning in anim.warnings:
         _say(f"warning: {_one_line(warning)}")
-    _say(_rig_solve_and_write(args, rig_file, anim.frames, float(anim.fps), 1000.0 * anim.scale, region))
+    # the solve reads the network's own region: inner shells it left still are no data for the keys
+    solve_region = anim.network_region if anim.network_region is not None else region
+    _say(_rig_solve_and_write(args, rig_file, anim.frames, float(anim.fps), 1000.0 * anim.scale, solve_region,
+                              lively))
     return 0
 
 # --- end of the rig solve block ----------------------------------------------------------------------------------

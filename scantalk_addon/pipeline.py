@@ -73,6 +73,7 @@ class Animation:
     n_vertices: int = 0  # V
     left_out: str | None = None  # the inner shells left out of the fit and the network (mesh/shells.py)
     transform: Similarity | None = None  # the alignment applied (mesh -> network): jaw follow reads it
+    network_region: np.ndarray | None = None  # (V,) the region the network ran on (inner shells out), None: all
 
 
 @contextlib.contextmanager
@@ -263,7 +264,7 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     timings["network"] = time.perf_counter() - t0 - timings["operators"]
     info = dict(timings=timings, warnings=warnings, alignment=fit, lip_line=lip_line, scale=float(transform.scale),
                 proxy_vertices=None if px is None else len(px.vertices), n_vertices=len(vertices), left_out=left_out,
-                transform=transform)
+                transform=transform, network_region=weights)
     if sink is not None:  # (with a proxy, "network" includes carrying the motion to every vertex)
         return Animation(frames=None, fps=fps, n_frames=n_frames, **info)
     if px is not None:

@@ -58,18 +58,24 @@ def settings_from(args: argparse.Namespace, rig_output: bool) -> LivelinessSetti
     return settings
 
 
-def for_rig(settings: LivelinessSettings, key_names: list[str] | tuple[str, ...], n_frames: int, fps: float,
-            samples: np.ndarray | None) -> Liveliness | None:
-    """The curves for a rig output, or None when nothing is asked; LivelinessError when the rig lacks the keys."""
-    if not settings.anything:
-        return None
-    found = keys_for(key_names)
+def check_rig_keys(settings: LivelinessSettings, key_names: list[str] | tuple[str, ...],
+                   mapping: dict[str, str | None] | None = None) -> None:
+    """LivelinessError when blinks or gaze are asked for and the rig lacks their keys (before any compute)."""
+    found = keys_for(key_names, mapping)
     if settings.blinks and not found["blinks"]:
         raise LivelinessError("--blinks: the rig has no eyeBlink keys for both eyes (eyeBlinkLeft/Right, "
                               "eyeBlink_L/_R, ...); name them so or give a --map, or leave --blinks out")
     if settings.gaze and not found["gaze"]:
         raise LivelinessError("--gaze: the rig has no eyeLook keys (eyeLookInLeft, eyeLookUp_L, ...); "
                               "name them so or give a --map, or leave --gaze out")
+
+
+def for_rig(settings: LivelinessSettings, key_names: list[str] | tuple[str, ...], n_frames: int, fps: float,
+            samples: np.ndarray | None, mapping: dict[str, str | None] | None = None) -> Liveliness | None:
+    """The curves for a rig output, or None when nothing is asked; LivelinessError when the rig lacks the keys."""
+    if not settings.anything:
+        return None
+    check_rig_keys(settings, key_names, mapping)
     return make_liveliness(settings, n_frames, fps, samples)
 
 

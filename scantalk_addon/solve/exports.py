@@ -40,14 +40,16 @@ def check_weights_output(path: str | Path) -> Path:
     return path
 
 
-def write_weights(path: str | Path, result: RigSolve, rig_file: RigFile | None = None) -> tuple[Path, list[str]]:
-    """Write `result` by the suffix of `path`; returns (path, warnings)."""
+def write_weights(path: str | Path, result: RigSolve, rig_file: RigFile | None = None,
+                  head_and_eyes: dict[str, np.ndarray] | None = None) -> tuple[Path, list[str]]:
+    """Write `result` by the suffix of `path`; returns (path, warnings). `head_and_eyes`: Live Link head and eye
+    columns (name -> (T,) radians, issue 20's head motion and gaze) for the .csv; the others stay 0."""
     path = check_weights_output(path)
     suffix = path.suffix.lower()
     if suffix == ".json":
         return atomic_write(path, lambda fh: fh.write(weights_json(result).encode("utf-8"))), []
     if suffix == ".csv":
-        text, warnings = live_link_csv(result)
+        text, warnings = live_link_csv(result, head_and_eyes)
         return atomic_write(path, lambda fh: fh.write(text.encode("utf-8"))), warnings
     if rig_file is None:
         raise OutputError("a .glb output needs the rig's mesh; write .json or .csv instead")
@@ -87,16 +89,21 @@ def timecode(frame: int, fps: float) -> str:
     return f"{h:02d}:{m:02d}:{s:02d}:{ff:02d}.{int(round((within - ff) * 1000)) % 1000:03d}"
 
 
-def live_link_csv(result: RigSolve) -> tuple[str, list[str]]:
-    """(CSV text, warnings): 61 columns after Timecode and BlendShapeCount, one row per frame."""
+def live_link_csv(result: RigSolve, head_and_eyes: dict[str, np.ndarray] | None = None) -> tuple[str, list[str]]:
+    """(CSV text, warnings): 61 columns after Timecode and BlendShapeCount, one row per frame; the head and eye
+    columns from `head_and_eyes` (name -> (T,) radians) where given, else 0."""
     columns = arkit_columns(result)
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(["Timecode", "BlendShapeCount", *LIVE_LINK_NAMES, *HEAD_AND_EYE_COLUMNS])
     count = len(LIVE_LINK_NAMES) + len(HEAD_AND_EYE_COLUMNS)
-    zeros = ["0"] * len(HEAD_AND_EYE_COLUMNS)
+    extra = head_and_eyes or {}
+    head = np.zeros((len(columns), len(HEAD_AND_EYE_COLUMNS)))
+    for j, name in enumerate(HEAD_AND_EYE_COLUMNS):
+        if name in extra:
+            head[:, j] = np.asarray(extra[name], dtype=np.float64)
     for i, row in enumerate(columns):
-        writer.writerow([timecode(i, result.fps), count, *(f"{v:.6g}" for v in row), *zeros])
+        writer.writerow([timecode(i, result.fps), count, *(f"{v:.6g}" for v in row), *(f"{v:.6g}" for v in head[i])])
     warnings = []
     if result.match.without_arkit:
         warnings.append(f"{len(result.match.without_arkit)} keys have no ARKit name and no column in the CSV: "

@@ -72,3 +72,50 @@ def test_jaw_follow_moves_the_ict_heads_lower_teeth_and_tongue_with_the_chin(ict
     upper = np.flatnonzero(inner & ~np.isin(np.arange(len(v)), followed))
     assert (frames[:, upper] == frames[:1, upper]).all()  # the upper teeth stay with the head: still
     np.testing.assert_allclose(frames[0, upper], v[upper], atol=1e-5)
+
+
+def test_animate_rig_lays_blinks_and_gaze_over_the_solve_and_fills_the_live_link_head_columns(testdata_dir, oracle_dir,
+                                                                                             tmp_path, cut_wav):
+    """`animate --rig ICT.npz --blinks --gaze --head-motion`: the CSV's blink columns close the eyes, its
+    head columns move within the caps; the JSON's weights carry the same blinks on the rig's own keys."""
+    import csv
+    import json
+
+    audio = cut_wav(oracle_dir / "speech_b_16k.wav", 2.5, out=tmp_path / "speech.wav")
+    rig = str(testdata_dir / "ict_facekit" / "ict_face_arkit.npz")
+    common = ["--rig", rig, "--audio", audio, "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"),
+              "--align", "auto", "--blinks", "--blink-interval", "1.2", "--gaze", "--head-motion", "--seed", "2"]
+    proc = _cli([*common, "--output", str(tmp_path / "out.csv")], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "shells: left out" in proc.stderr and "liveliness:" in proc.stderr
+    with open(tmp_path / "out.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    blink = np.array([float(r["EyeBlinkLeft"]) for r in rows])
+    yaw = np.array([float(r["HeadYaw"]) for r in rows])
+    pitch = np.array([float(r["HeadPitch"]) for r in rows])
+    right = np.array([float(r["EyeBlinkRight"]) for r in rows])
+    assert blink.max() > 0.99 and right[np.argmax(blink)] > 0.99  # both eyes close together
+    assert 0 < np.abs(yaw).max() <= np.radians(4.0) + 1e-6 and np.abs(pitch).max() <= np.radians(3.0) + 1e-6
+    assert abs(yaw.mean()) <= np.radians(0.2)
+    assert any(float(r["EyeLookInLeft"]) > 0 or float(r["EyeLookOutLeft"]) > 0 for r in rows)
+    proc = _cli([*common, "--output", str(tmp_path / "out.json")], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((tmp_path / "out.json").read_text())
+    w = np.array(doc["weights"])
+    np.testing.assert_allclose(w[:, doc["names"].index("eyeBlink_L")], blink, atol=1e-5)
+
+
+def test_animate_rig_refuses_jaw_follow_and_blinks_on_a_rig_without_blink_keys(testdata_dir, oracle_dir, tmp_path,
+                                                                             short_audio):
+    data = np.load(testdata_dir / "ict_facekit" / "ict_face_arkit.npz")
+    keep = [i for i, n in enumerate(data["names"]) if not str(n).startswith("eyeBlink")]
+    np.savez(tmp_path / "noblink.npz", neutral=data["neutral"], names=data["names"][keep], deltas=data["deltas"][keep],
+             poly_counts=data["poly_counts"], poly_indices=data["poly_indices"])
+    base = ["--audio", short_audio, "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"),
+            "--output", str(tmp_path / "o.json")]
+    for extra, fragment in ((["--rig", str(tmp_path / "noblink.npz"), "--blinks"], "no eyeBlink keys"),
+                            (["--rig", str(tmp_path / "noblink.npz"), "--jaw-follow", "x.npy"], "--jaw-follow is for")):
+        proc = _cli([*base, *extra], tmp_path)
+        lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
+        assert proc.returncode == 2 and len(lines) == 1 and fragment in lines[0], proc.stderr
+        assert not (tmp_path / "o.json").exists()
