@@ -232,7 +232,8 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
     elif output_format == "rig":  # solved onto the object's own shape keys (worker/rig.py)
         from .rig import write_rig_output
 
-        rig_out = write_rig_output(job, vertices, region, anim.frames, anim.fps, anim.scale)
+        solve_region = anim.network_region if anim.network_region is not None else region  # inner shells out (issue 20)
+        rig_out = write_rig_output(job, vertices, solve_region, anim.frames, anim.fps, anim.scale)
         anim.warnings.extend(rig_out["warnings"])
     else:
         write_pc2(job["output"], anim.frames)
