@@ -114,6 +114,16 @@ def s_liveliness(p: dict) -> dict:
     other = _strip_curves(_tracks(ob.data.shape_keys)[0])
     out["other_seed_differs"] = any(not np.array_equal(other[k], curves[k]) for k in curves)
 
+    # over the rig solve (Output: Character's Shape Keys): the blink track lies above the solve's and adds to it
+    animate(p, **dict(kw, output="RIG", jaw_follow="NONE"))
+    names = [t.name for t in ob.data.shape_keys.animation_data.nla_tracks]
+    out["rig_track_order"] = names
+    rig_curves = _strip_curves(_tracks(ob.data.shape_keys)[0])
+    rb = rig_curves['key_blocks["eyeBlink_L"].value[0]']
+    peak = float(rb[int(np.argmax(rb[:, 1])), 0])
+    sc.frame_set(int(round(peak)))
+    out["rig_blink_at_peak"] = float(ob.data.shape_keys.key_blocks["eyeBlink_L"].value)
+
     # Clear removes ScanTalk's tracks and actions, not the artist's
     n_actions = len(bpy.data.actions)
     bpy.ops.scantalk.clear()

@@ -20,6 +20,9 @@ def test_liveliness_keys_on_scantalks_own_tracks_and_clear_removes_only_them(ble
     assert info["rotation_euler"] == [0.0, 0.0, 0.0]
     assert info["jaw_moved_m"] > 0 and info["jaw_rigid_err_m"] <= 1e-5
     assert info["rerun_tracks"] == [1, 1] and info["rerun_same"] and info["other_seed_differs"]
+    order = info["rig_track_order"]
+    assert order.index("ScanTalk Liveliness") > order.index("ScanTalk"), order  # above the rig solve's track
+    assert info["rig_blink_at_peak"] > 0.99
     assert info["after_clear_tracks"] == [0, 0] and info["actions_removed"] >= 2 and info["artist_action_after_clear"]
     assert "eyeBlink" in info["no_keys_refusal"] and info["no_keys_unchanged"]
     assert info["no_keys_panel"]
