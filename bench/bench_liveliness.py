@@ -11,6 +11,8 @@ silences of 0.6-1.6 s and a little noise in them, so the clip has phrases and pa
   box every training head's mouth lies in) when blinks and gaze are laid over the solved weights (here: zero weights, then jawOpen 0.5);
 * head: the largest angle per axis against its cap, the clip's mean, the RMS in the pauses over that in speech;
 * shells: the ICT head placed whole with its inner shells found and left out, against its skin alone;
+* jaw follow through the rig: the same skin motion solved onto ICT's keys (issue 19's solve), the teeth
+  placed by the solved weights times the rig's offsets, against where the rig's jawOpen puts them;
 * jaw follow by fit: ICT with teeth and tongue removed from every key, jawOpen 0 -> 1 -> 0 over 60
   frames on the skin; the followed lower teeth and tongue against where the rig's jawOpen puts them
   (per-frame mean error over their mean motion), the rigidity, the angle reached; the plain rigid chin
@@ -190,6 +192,20 @@ def bench_jaw(head: dict, fit_mask: np.ndarray) -> None:
         & (net[:, 2] > jaw_follow.CHIN_FRONT_Z_M)
     rot, trans = jaw_follow.chin_rigid(v, frames, np.flatnonzero(box))
     report("plain rigid fit of the chin box", np.einsum("tij,nj->tni", rot, v[followed]) + trans[:, None])
+    # through the rig: the skin (the network's region) solved onto ICT's own keys, the teeth by their offsets
+    from scantalk_addon.solve.solver import Rig, solve
+
+    weights = np.zeros((len(w), len(names)))
+    weights[:, names.index("jawOpen")] = w
+    skin = find_shells(v, f).network_weights
+    t = time.perf_counter()
+    solved = solve(Rig.from_arrays(v, d, names), frames, 30.0, region=skin)
+    took = time.perf_counter() - t
+    by_rig = jaw_follow.rig_positions(v, d, solved.weights, followed)
+    err = np.linalg.norm(by_rig - rig, axis=2).mean(axis=1)
+    print(f"jaw follow through the rig (the skin solved onto its keys in {took:.2f} s): teeth error / own motion "
+          f"mean {(err[moving] / own[moving]).mean():.4f}, worst frame {(err[moving] / own[moving]).max():.4f}; "
+          f"solved jawOpen peak {solved.weights[:, names.index('jawOpen')].max():.3f} (driven 1.0)")
     prior = jaw_follow.JAW_PIVOT_M.copy()
     for shift in ((0, 0.01, 0), (0, -0.01, 0), (0, 0, 0.01), (0, 0, -0.01)):
         jaw_follow.JAW_PIVOT_M = prior + shift

@@ -12,7 +12,7 @@ its own guess. So they are found here, from the geometry alone (no part names):
   outside (each shell's winding is read from which side is seen more). A separate shell seen on less than
   `HIDDEN_SHELL_SEEN` of its area is inner (teeth 0.00, gums and tongue 0.02 on ICT). On the largest shell
   (the skin) connected patches of unseen faces of at least `HIDDEN_PATCH_AREA` of its area are inner: the
-  mouth bag with the lips' inner sides, the eye sockets; a small unseen pocket (a nostril, a fold at the mouth corner) stays.
+  mouth bag with the lips' inner sides, the eye sockets; a smaller unseen pocket stays.
 * **strip**: an open shell whose mean width (2 area / boundary length) is under `STRIP_WIDTH` of the
   head's diagonal: lashes, tear lines, occlusion and blend strips (ICT: 0.004 to 0.017; a skin: > 1).
 * **eyeball**: a closed shell close to a sphere (its mean distance off its best-fitting sphere under
@@ -41,9 +41,10 @@ RESOLUTION = 160
 #: eyelids' occlusion strip 0.6 is caught as a strip instead)
 HIDDEN_SHELL_SEEN = 0.1
 #: an unseen patch of the skin counts as inner from this share of the skin's area (ICT: mouth bag 9.6 %, eye
-#: sockets 1.3 % each, nostrils 0.3 %; the largest of FLAME, VOCASET and thanos, a mouth corner's or an eye
-#: rim's fold: 0.5 %), so the network's own topologies keep every vertex
-HIDDEN_PATCH_AREA = 0.01
+#: sockets 1.3 % each, nostrils 0.32 %: out, which lifts the fit's confidence from 0.547 to 0.577, its skin's
+#: 0.593). FLAME, VOCASET and thanos have folds of 0.5 % (a mouth corner, an eye rim) but never get here:
+#: find_inner_shells takes a skin with only eyeballs beside it as it is
+HIDDEN_PATCH_AREA = 0.003
 #: an open shell narrower than this share of the head's diagonal is a strip (ICT lashes 0.011-0.017)
 STRIP_WIDTH = 0.025
 #: a closed shell off its best-fitting sphere by less than this share of the radius on average is an eyeball

@@ -125,12 +125,16 @@ def test_bad_meshes_are_refused_with_a_mesh_error(bad):
 @pytest.mark.parametrize("name", ["oracle/FLAME_sample.ply", "testdata/vocaset_FaceTalk_170725_00137_TA.ply",
                                   "testdata/thanos.ply", "testdata/biwi_F1.obj"])
 def test_the_networks_own_kind_of_heads_keep_every_vertex(shared_dir, name):
-    """FLAME's eyeballs are spheres and its mouth corners' folds are small: nothing of them is left out."""
+    """The pipeline's entry (find_inner_shells) leaves them as they are: one shell, or a skin with eyeballs only;
+    and even looked into, their eyeballs are spheres and nothing but small folds is hidden."""
     from scantalk_addon.mesh.meshio import load_mesh
+    from scantalk_addon.mesh.shells import find_inner_shells
 
     mesh = load_mesh(shared_dir / name)
+    assert find_inner_shells(mesh.vertices, mesh.triangles) is None
     shells = find_shells(mesh.vertices, mesh.triangles)
-    assert not shells.inner.any() and (shells.network_weights[mesh.referenced] == 1.0).all()
+    assert all(k in ("skin", "eyeball") for k in shells.kinds)
+    assert shells.inner.mean() < 0.02  # at most a fold of the mouth corner or an eye rim
 
 
 def test_the_pipelines_quick_check_skips_a_skin_with_eyeballs_and_looks_into_a_production_head(shared_dir, ict_head):
