@@ -192,6 +192,14 @@ def bench_jaw(head: dict, fit_mask: np.ndarray) -> None:
         & (net[:, 2] > jaw_follow.CHIN_FRONT_Z_M)
     rot, trans = jaw_follow.chin_rigid(v, frames, np.flatnonzero(box))
     report("plain rigid fit of the chin box", np.einsum("tij,nj->tni", rot, v[followed]) + trans[:, None])
+    prior = jaw_follow.JAW_PIVOT_M.copy()
+    for shift in ((0, 0.01, 0), (0, -0.01, 0), (0, 0, 0.01), (0, 0, -0.01)):
+        jaw_follow.JAW_PIVOT_M = prior + shift
+        try:
+            moved = jaw_follow.follow(frames, v, followed, jaw_follow.fit_jaw(v, frames, to_net, candidates=fit_mask))
+        finally:
+            jaw_follow.JAW_PIVOT_M = prior
+        report(f"pivot prior moved {tuple(int(100 * s) for s in shift)} cm", moved[:, followed])
     # through the rig: the skin (the network's region) solved onto ICT's own keys, the teeth by their offsets
     from scantalk_addon.solve.solver import Rig, solve
 
@@ -206,14 +214,6 @@ def bench_jaw(head: dict, fit_mask: np.ndarray) -> None:
     print(f"jaw follow through the rig (the skin solved onto its keys in {took:.2f} s): teeth error / own motion "
           f"mean {(err[moving] / own[moving]).mean():.4f}, worst frame {(err[moving] / own[moving]).max():.4f}; "
           f"solved jawOpen peak {solved.weights[:, names.index('jawOpen')].max():.3f} (driven 1.0)")
-    prior = jaw_follow.JAW_PIVOT_M.copy()
-    for shift in ((0, 0.01, 0), (0, -0.01, 0), (0, 0, 0.01), (0, 0, -0.01)):
-        jaw_follow.JAW_PIVOT_M = prior + shift
-        try:
-            moved = jaw_follow.follow(frames, v, followed, jaw_follow.fit_jaw(v, frames, to_net, candidates=fit_mask))
-        finally:
-            jaw_follow.JAW_PIVOT_M = prior
-        report(f"pivot prior moved {tuple(int(100 * s) for s in shift)} cm", moved[:, followed])
 
 
 def main() -> None:
