@@ -9,8 +9,9 @@ its own guess. So they are found here, from the geometry alone (no part names):
 * **hidden**: the head is rendered into depth buffers from `N_VIEWS` directions around it (triangles
   splatted as points finer than a pixel, the buffer closed by a 3x3 minimum so no gap lets a view
   through the skin); a face is seen when it is the nearest at its pixel, on the side that shell shows the
-  outside (each shell's winding is read from which side is seen more). A separate shell seen on less than
-  `HIDDEN_SHELL_SEEN` of its area is inner (teeth 0.00, gums and tongue 0.02 on ICT). On the largest shell
+  outside (each shell's winding is read from which side is seen more). A separate shell seen from fewer views
+  than `HIDDEN_SHELL_VIEWS` of the skin's (both averaged over their area) is inner: it shows only through an
+  opening, if at all (teeth behind closed or open lips, tongue, gums). On the largest shell
   (the skin) connected patches of unseen faces of at least `HIDDEN_PATCH_AREA` of its area are inner: the
   mouth bag with the lips' inner sides, the eye sockets; a smaller unseen pocket stays.
 * **strip**: an open shell whose mean width (2 area / boundary length) is under `STRIP_WIDTH` of the
@@ -37,9 +38,11 @@ from ..errors import MeshError
 #: view directions (a Fibonacci sphere) and depth-buffer pixels across the head's bounding sphere
 N_VIEWS = 64
 RESOLUTION = 160
-#: a separate shell seen on less than this share of its area is inner (ICT: teeth 0.00, gums 0.02,
-#: eyelids' occlusion strip 0.6 is caught as a strip instead)
-HIDDEN_SHELL_SEEN = 0.1
+#: a separate shell seen, on average over its area, from fewer views than this share of the skin's average is
+#: inner: what shows only through an opening (ICT: teeth 0.000, gums and tongue 0.004 of the skin's 10.7 views;
+#: teeth behind FLAME's open lips 0.03-0.07; a separate back of the head or a beard would be seen about as
+#: often as the skin)
+HIDDEN_SHELL_VIEWS = 0.15
 #: an unseen patch of the skin counts as inner from this share of the skin's area (ICT: mouth bag 9.6 %, eye
 #: sockets 1.3 % each, nostrils 0.32 %: out, which lifts the fit's confidence from 0.547 to 0.577, its skin's
 #: 0.593). FLAME, VOCASET and thanos have folds of 0.5 % (a mouth corner, an eye rim) but never get here:
@@ -227,8 +230,9 @@ def find_shells(vertices: np.ndarray, triangles: np.ndarray) -> Shells:
     front, back = seen_counts(v, f)
     flip = np.bincount(face_shell, weights=area * (back > 0), minlength=n_shells) > \
         np.bincount(face_shell, weights=area * (front > 0), minlength=n_shells)
-    seen = np.where(flip[face_shell], back, front) > 0  # seen on the side the shell shows the outside
-    seen_share = np.bincount(face_shell, weights=area * seen, minlength=n_shells) / np.maximum(shell_area, 1e-300)
+    views = np.where(flip[face_shell], back, front)  # seen from how many views, on the side it shows outside
+    seen = views > 0
+    mean_views = np.bincount(face_shell, weights=area * views, minlength=n_shells) / np.maximum(shell_area, 1e-300)
     skin = int(np.argmax(shell_area))
     kinds: list[str] = []
     for s in range(n_shells):
@@ -239,7 +243,7 @@ def find_shells(vertices: np.ndarray, triangles: np.ndarray) -> Shells:
             kinds.append("strip")
         elif border_len[s] == 0 and _is_sphere(v[shell_of_vertex == s]):
             kinds.append("eyeball")
-        elif seen_share[s] < HIDDEN_SHELL_SEEN:
+        elif mean_views[s] < HIDDEN_SHELL_VIEWS * mean_views[skin]:
             kinds.append("hidden")
         else:
             kinds.append("visible")

@@ -160,3 +160,35 @@ def test_the_same_shells_are_found_with_the_head_in_millimetres_turned_and_moved
     parts = ict_head["parts"]
     assert min(_share(shells.inner, parts[n]) for n in INNER_PARTS) >= 0.98
     assert max(_share(shells.inner, parts[n]) for n in ("head_and_neck", "eyeball_left", "eyeball_right")) == 0.0
+
+
+def test_teeth_behind_open_lips_are_hidden_and_flame_with_teeth_and_lashes_is_placed_as_flame(shared_dir):
+    """FLAME's lips are apart, so teeth placed in its mouth are seen, through the opening, from a view or two:
+    still inner. With them and a lash strip added, in centimetres and turned, it is placed as FLAME alone."""
+    from scantalk_addon.mesh.meshio import load_mesh
+    from scantalk_addon.mesh.shells import find_inner_shells
+
+    flame = load_mesh(shared_dir / "oracle" / "FLAME_sample.ply")
+    parts = [(flame.vertices, flame.triangles)]
+    for x in np.linspace(-0.018, 0.018, 8):  # an arch of eight teeth behind the lips
+        depth = 0.01 * (1 - abs(x) / 0.02)
+        parts.append(_box((x - 0.002, -0.052, 0.035 + depth), (x + 0.002, -0.040, 0.041 + depth)))
+    xs = np.linspace(0.02, 0.05, 12)
+    lash_v = np.concatenate([np.stack([xs, np.full(12, 0.035), np.full(12, 0.09)], 1),
+                             np.stack([xs, np.full(12, 0.036), np.full(12, 0.091)], 1)])
+    lash_f = np.array([[i, i + 1, 12 + i] for i in range(11)] + [[i + 1, 13 + i, 12 + i] for i in range(11)])
+    parts.append((lash_v, lash_f))
+    offsets = np.cumsum([0] + [len(p[0]) for p in parts])
+    v = np.concatenate([p[0] for p in parts])
+    f = np.concatenate([p[1] + o for p, o in zip(parts, offsets)])
+    q, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((3, 3)))
+    v = v @ (q * np.sign(np.linalg.det(q))).T * 100.0
+    shells = find_inner_shells(v, f)
+    assert shells is not None and shells.kinds.count("hidden") == 8 and shells.kinds[-1] == "strip"
+    assert shells.inner[offsets[1]:].all() and shells.inner[:offsets[1]].mean() < 0.02
+    alone = fit_head(v[:offsets[1]], flame.triangles)
+    found = fit_head(v, f, shells.fit_mask.astype(np.float64))
+    pts = v[:offsets[1]]
+    offset_mm = 1000 * np.linalg.norm(alone.transform.to_network(pts) - found.transform.to_network(pts), axis=1).mean()
+    angle = np.degrees(np.arccos(np.clip((np.trace(alone.transform.rotation.T @ found.transform.rotation) - 1) / 2, -1, 1)))
+    assert offset_mm <= 1.0 and angle <= 0.5 and abs(found.confidence - alone.confidence) <= 0.05
