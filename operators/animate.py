@@ -29,8 +29,8 @@ from ..scantalk_addon.motion.controls import BLEND_MAX, OFFSET_MAX, SMOOTHING_MA
 from ..settings import (ALIGN_DEFAULT, ALIGN_ITEMS, BLEND_DESCRIPTION, OFFSET_DESCRIPTION, OUTPUT_DEFAULT,
                              OUTPUT_ITEMS, OUTPUT_LABELS, PROXY_DEFAULT, PROXY_DESCRIPTION, SMOOTHING_DESCRIPTION,
                              STRENGTH_MAX, STRENGTH_MIN, STYLE_ITEMS)
-from ..settings import (BLINK_INTERVAL_DEFAULT, BLINKS_DESCRIPTION, GAZE_DESCRIPTION, HEAD_MOTION_DESCRIPTION,
-                        JAW_FOLLOW_ITEMS, SEED_DESCRIPTION)
+from ..settings import (BLINK_INTERVAL_DEFAULT, BLINKS_DESCRIPTION, EYE_DESCRIPTION, GAZE_DESCRIPTION,
+                        HEAD_MOTION_DESCRIPTION, JAW_FOLLOW_ITEMS, SEED_DESCRIPTION)
 from . import liveliness, request, results, rig, warm
 
 Report = Callable[[set, str], None]
@@ -217,8 +217,8 @@ class Run:
         # issue 20: what the shells left out; the liveliness curves on ScanTalk's own NLA tracks
         s.last_left_out = done.left_out or ""
         warnings.extend(self.live.notes)
-        lively = liveliness.write(ob, done.liveliness, req.frame_start, sfps, network_matrix(req, done)) \
-            if done.liveliness else []
+        lively = liveliness.write(ob, done.liveliness, req.frame_start, sfps, network_matrix(req, done),
+                                  self.live.eyes) if done.liveliness else []
 
         end = timing.extended_frame_end(scene.frame_end, done.frames, req.frame_start, sfps, done.fps)
         if end != scene.frame_end:
@@ -343,6 +343,8 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
     blink_interval: FloatProperty(name="Blink Interval", description="Mean seconds between blinks",
                                   default=BLINK_INTERVAL_DEFAULT, min=1.2, max=20.0)
     gaze: BoolProperty(name="Gaze", description=GAZE_DESCRIPTION, default=True)
+    gaze_eye_left: StringProperty(name="Left Eye", description=EYE_DESCRIPTION)
+    gaze_eye_right: StringProperty(name="Right Eye", description=EYE_DESCRIPTION)
     head_motion: BoolProperty(name="Head Motion", description=HEAD_MOTION_DESCRIPTION, default=False)
     jaw_follow: EnumProperty(name="Jaw Follow", items=JAW_FOLLOW_ITEMS, default="NONE")
     jaw_follow_group: StringProperty(name="Jaw Group", description="Vertex group that follows the jaw")

@@ -7,7 +7,9 @@ What ScanTalk owns here, and nothing else is changed or removed:
   ScanTalk made (tagged `scantalk_liveliness`) with LINEAR F-curves on the object's own eyeBlink and eyeLook
   keys: the artist's action, keyframes and drivers stay untouched and keep playing on top;
 * the same track on the object, whose action keys its delta rotation and delta location (head motion about
-  the top of the neck): the artist's rotation and location keep their own values and curves.
+  the top of the neck): the artist's rotation and location keep their own values and curves;
+* the same track on the eye objects the artist picked for the gaze (their delta rotation).
+Every such action is tagged with the face object's name, so Clear finds them wherever they are.
 Blinks and gaze only act where the keys exist; with none the option is off (the panel says why), and no
 geometry is ever added. Clear and a re-run remove exactly these.
 """
@@ -23,6 +25,7 @@ import numpy as np
 from .. import compat
 from ..scantalk_addon.errors import LivelinessError
 from ..scantalk_addon.live.blinks import BlinkSettings
+from ..scantalk_addon.live.gaze import eye_deltas, eye_frame
 from ..scantalk_addon.live.head_motion import object_deltas
 from ..scantalk_addon.live.layer import keys_for
 from ..scantalk_addon.motion import timing
@@ -32,6 +35,23 @@ from . import request
 
 TRACK_NAME = "ScanTalk Liveliness"
 OWNED_TAG = "scantalk_liveliness"
+REST_TAG = "scantalk_delta_rest"  # an object's own delta rotation and location, kept while ScanTalk keys them
+
+
+def _delta_rest(obj: bpy.types.Object) -> np.ndarray:
+    """(6,) the object's own delta rotation and location: recorded before ScanTalk first keys them (an animated
+    property keeps its last evaluated value, so reading it on a re-run would add the old turn)."""
+    if REST_TAG not in obj:
+        obj[REST_TAG] = [*obj.delta_rotation_euler, *obj.delta_location]
+    return np.array(obj[REST_TAG], dtype=np.float64)
+
+
+def _restore_rest(obj: bpy.types.Object) -> None:
+    if REST_TAG in obj:
+        rest = list(obj[REST_TAG])
+        del obj[REST_TAG]
+        obj.delta_rotation_euler = rest[:3]
+        obj.delta_location = rest[3:]
 KEY_PREFIX = "ScanTalk_"  # ScanTalk's own result keys (results.KEY_PREFIX) are never blink keys
 
 PROPERTIES = LIVELINESS_PROPERTIES
@@ -47,6 +67,7 @@ class LiveRequest:
     blink_interval: float = 3.5
     seed: int = 0
     followed: np.ndarray | None = None  # vertex indices that follow the jaw
+    eyes: tuple[str, ...] = ()  # eye objects the gaze turns
     notes: list[str] = field(default_factory=list)  # what was skipped and why (reported as warnings)
 
     def job(self) -> dict[str, Any]:
@@ -70,9 +91,14 @@ def available(ob: bpy.types.Object) -> dict[str, bool]:
     return keys_for(key_names(ob))
 
 
-def missing_reason(ob: bpy.types.Object, part: str) -> str | None:
+def _eye_names(ob: bpy.types.Object, given: Mapping[str, Any] | None = None) -> tuple[str, ...]:
+    given = given or {}
+    return tuple(n for n in (given.get(k, getattr(ob.scantalk, k)) for k in ("gaze_eye_left", "gaze_eye_right")) if n)
+
+
+def missing_reason(ob: bpy.types.Object, part: str, given: Mapping[str, Any] | None = None) -> str | None:
     """Why blinks or gaze cannot act on `ob` (the panel's and poll's message), or None."""
-    if available(ob)[part]:
+    if available(ob)[part] or (part == "gaze" and _eye_names(ob, given)):
         return None
     keys = "eyeBlink keys for both eyes (eyeBlinkLeft/Right, eyeBlink_L/_R, ...)" if part == "blinks" \
         else "eyeLook keys (eyeLookInLeft, eyeLookUp_L, ...)"
@@ -89,6 +115,16 @@ def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str) -> LiveR
         return given[name] if name in given else getattr(s, name)
 
     found = available(ob)
+    eyes = _eye_names(ob, given)
+    for name in eyes:
+        eye = bpy.data.objects.get(name)
+        if eye is None or eye == ob:
+            raise LivelinessError(f"no other object named '{name}' to turn as an eye: pick the eye objects, or "
+                                  "leave Left Eye / Right Eye empty")
+        if eye.rotation_mode != "XYZ":
+            raise LivelinessError(f"the eye '{name}' uses rotation mode {eye.rotation_mode}; the gaze keys its "
+                                  "delta rotation as XYZ Euler: set it to XYZ Euler")
+    found = dict(found, gaze=found["gaze"] or bool(eyes))
     live = LiveRequest(head_motion=bool(value("head_motion")), blink_interval=float(value("blink_interval")),
                        seed=int(value("liveliness_seed")))
     for part in ("blinks", "gaze"):
@@ -97,11 +133,13 @@ def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str) -> LiveR
             if part in given:
                 raise LivelinessError(missing_reason(ob, part))
             wanted = False
-        if wanted and output == "MESH_CACHE":
+        if wanted and output == "MESH_CACHE" and not (part == "gaze" and eyes):
             live.notes.append(f"{part} skipped: the Mesh Cache output overwrites the shape keys they drive; use "
                               "Shape Keys or Compact Shape Keys")
             wanted = False
         setattr(live, part, wanted)
+    if live.gaze:
+        live.eyes = eyes
     if live.blinks:
         BlinkSettings(interval_s=live.blink_interval).checked()
     if live.seed < 0:
@@ -131,13 +169,13 @@ def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str) -> LiveR
 
 
 def _track_action(id_data: bpy.types.ID, name: str, curves: list[tuple[str, int, np.ndarray]],
-                  frame_start: int, blend: str) -> bpy.types.Action:
+                  frame_start: int, blend: str, owner: str) -> bpy.types.Action:
     """An owned action with LINEAR F-curves (data path, index, (N, 2) keyframes), played by a new strip
     (blend `blend`) on a new `ScanTalk Liveliness` track of `id_data`. The F-curves are made while the action is
     assigned (action slots on 4.4+), then the artist's action and slot are put back as they were."""
     ad = id_data.animation_data or id_data.animation_data_create()
     action = bpy.data.actions.new(name)
-    action[OWNED_TAG] = True
+    action[OWNED_TAG] = owner
     old_action = ad.action
     old_slot = getattr(ad, "action_slot", None) if old_action is not None else None
     linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
@@ -167,7 +205,7 @@ def _track_action(id_data: bpy.types.ID, name: str, curves: list[tuple[str, int,
 
 
 def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, scene_fps: float,
-          network_matrix: list) -> list[str]:
+          network_matrix: list, eyes: tuple[str, ...] = ()) -> list[str]:
     """Key the worker's curves (live/job.curves_for_job) on `ob`; returns what was added, for the report."""
     clear(ob)
     added: list[str] = []
@@ -181,36 +219,54 @@ def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, sce
             kt = timing.weight_keyframes(np.stack([w for _, w in rows], axis=1), frame_start, scene_fps, fps)
             _track_action(ob.data.shape_keys, f"ScanTalk_Live_{ob.name}",
                           [(f'key_blocks["{name}"].value', 0, kt.key(i)) for i, (name, _) in enumerate(rows)],
-                          frame_start, "ADD")  # over a rig solve's weights on the track below
+                          frame_start, "ADD", ob.name)  # over a rig solve's weights on the track below
             added.append(f"{curves.get('blinks', 0)} blinks" if "eyeBlinkLeft" in channels else "")
             added.append("gaze" if "eyeLookInLeft" in channels else "")
     if curves.get("head") is not None:
         angles = np.asarray(curves["head"], dtype=np.float64)
         rotation = np.array(ob.rotation_euler.to_matrix())
         euler, dloc = object_deltas(angles, np.asarray(network_matrix), rotation, float(ob.scale[0]))
-        base_rot, base_loc = np.array(ob.delta_rotation_euler), np.array(ob.delta_location)
+        rest = _delta_rest(ob)
+        base_rot, base_loc = rest[:3], rest[3:]
         kt = timing.weight_keyframes(np.concatenate([euler + base_rot, dloc + base_loc], axis=1), frame_start,
                                      scene_fps, fps)
         _track_action(ob, f"ScanTalk_Head_{ob.name}",
                       [("delta_rotation_euler", i, kt.key(i)) for i in range(3)]
                       + [("delta_location", i, kt.key(3 + i)) for i in range(3)], frame_start,
-                      "REPLACE")  # the whole delta: its resting value plus the turn
+                      "REPLACE", ob.name)  # the whole delta: its resting value plus the turn
         added.append("head motion")
+    if curves.get("gaze") is not None and eyes:
+        angles = np.asarray(curves["gaze"], dtype=np.float64)
+        for name in eyes:
+            eye = bpy.data.objects.get(name)
+            if eye is None:
+                continue
+            parent = np.array(eye.parent.matrix_world) if eye.parent is not None else None
+            frame = eye_frame(np.array(ob.matrix_world), np.asarray(network_matrix), parent)
+            euler = eye_deltas(angles, frame) + _delta_rest(eye)[:3]
+            kt = timing.weight_keyframes(euler, frame_start, scene_fps, fps)
+            _track_action(eye, f"ScanTalk_Gaze_{eye.name}", [("delta_rotation_euler", i, kt.key(i)) for i in range(3)],
+                          frame_start, "REPLACE", ob.name)
+        added.append(f"gaze on {', '.join(eyes)}")
     return [a for a in added if a]
 
 
 def clear(ob: bpy.types.Object) -> list[str]:
-    """Remove ScanTalk's liveliness tracks and their owned actions from the object and its Key."""
+    """Remove ScanTalk's liveliness tracks of `ob` (on it, its Key and its eye objects) and their actions."""
     removed = 0
     key = ob.data.shape_keys if ob.type == "MESH" else None
-    for id_data in (ob, key):
+    for id_data in (ob, key, *(o for o in bpy.data.objects if o != ob)):
         ad = getattr(id_data, "animation_data", None) if id_data is not None else None
         if ad is None:
             continue
         for track in [t for t in ad.nla_tracks if t.name == TRACK_NAME]:
-            actions = [st.action for st in track.strips if st.action is not None and st.action.get(OWNED_TAG)]
+            actions = [st.action for st in track.strips if st.action is not None]
+            if not actions or not all(a.get(OWNED_TAG) == ob.name for a in actions):
+                continue  # another face's, or the artist's own track of that name
             ad.nla_tracks.remove(track)
             removed += 1
+            if isinstance(id_data, bpy.types.Object):
+                _restore_rest(id_data)
             for action in actions:
                 if action.users == 0:
                     bpy.data.actions.remove(action)

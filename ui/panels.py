@@ -162,6 +162,10 @@ def _draw_liveliness(layout: bpy.types.UILayout, ob) -> None:
             sub.prop(s, extra, text="Every")
         if reason is not None:
             box.label(text=f"No {'eyeBlink' if part == 'blinks' else 'eyeLook'} keys on this mesh", icon="INFO")
+        if part == "gaze":
+            eyes = box.row(align=True)
+            eyes.prop_search(s, "gaze_eye_left", bpy.context.scene, "objects", text="")
+            eyes.prop_search(s, "gaze_eye_right", bpy.context.scene, "objects", text="")
     box.prop(s, "head_motion")
     box.prop(s, "jaw_follow")
     if s.jaw_follow == "GROUP":

@@ -84,3 +84,28 @@ def gaze_key_weights(angles: np.ndarray, settings: GazeSettings) -> dict[str, np
     s = settings.checked()
     a = np.asarray(angles, dtype=np.float64)
     return {name: np.clip(sign * a[:, col] / s.key_range_deg, 0.0, 1.0) for name, (col, sign) in _LOOK_KEYS.items()}
+
+
+def eye_frame(face_world: np.ndarray, network_matrix: np.ndarray, parent_world: np.ndarray | None) -> np.ndarray:
+    """(3, 3) the network's axes in an eye's parent's frame: the face object's world rotation (3, 3), the run's
+    alignment (the face's local coordinates -> the network, 4 x 4) and the eye's parent's world rotation (None:
+    no parent, the world). Scales are divided out."""
+    def unit(m: np.ndarray) -> np.ndarray:
+        m = np.asarray(m, dtype=np.float64)[:3, :3]
+        return m / np.linalg.norm(m, axis=0, keepdims=True)
+
+    r_net = unit(network_matrix).T  # network -> the face's local axes
+    parent = np.eye(3) if parent_world is None else unit(parent_world)
+    return parent.T @ unit(face_world) @ r_net
+
+
+def eye_deltas(angles: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """(T, 3) XYZ Euler angles (radians) for an eye object's delta rotation that turns it by `angles` (T, 2: yaw,
+    pitch in degrees, gaze_angles) about its own origin. `frame` (3, 3): the network's axes in the eye's parent's
+    frame (Blender applies the delta rotation after the object's own, in its parent's frame). Looking left is
+    +yaw about the up axis; looking up turns the gaze (+z) towards +y, a negative turn about x."""
+    from .head_motion import euler_xyz, turn_in_frame
+
+    a = np.asarray(angles, dtype=np.float64)
+    about = np.stack([-a[:, 1], a[:, 0], np.zeros(len(a))], axis=1)
+    return euler_xyz(turn_in_frame(about, frame))

@@ -5,8 +5,9 @@ white noise is low-passed (a Gaussian of SMOOTH_S), then gated by the speech ene
 0 in silence, up to 1 at the loud level): angle = energy x (noise - k), where k = sum(energy x noise) /
 sum(energy) makes the clip's mean exactly zero without moving the silent frames (a plain mean subtraction
 would tilt the head in every pause). The curve is then scaled so its largest excursion is the axis's
-cap: never beyond it, and the head rests where the voice does. Degrees; pitch > 0 nods up, yaw > 0 turns
-to the character's left, roll > 0 tilts it towards its left shoulder (as the caller maps the axes).
+cap: never beyond it, and the head rests where the voice does. Degrees, about the network's axes (x to the
+character's left, y up, z out of the face): pitch about x (> 0 nods down), yaw about y (> 0 turns to the
+character's left), roll about z (> 0 tilts it towards its right shoulder).
 """
 
 from __future__ import annotations
@@ -91,7 +92,18 @@ def object_deltas(angles_deg: np.ndarray, network_matrix: np.ndarray, rotation: 
     rot = np.asarray(rotation, dtype=np.float64)
     frame = rot @ r_net.T  # network axes -> the parent's frame
     d = frame[None] @ _axis_rotations(angles_deg) @ frame.T[None]
-    euler = np.stack([np.arctan2(d[:, 2, 1], d[:, 2, 2]), np.arcsin(np.clip(-d[:, 2, 0], -1.0, 1.0)),
-                      np.arctan2(d[:, 1, 0], d[:, 0, 0])], axis=1)
     pivot = rot @ (float(scale) * pivot_local)
-    return euler, pivot[None] - d @ pivot
+    return euler_xyz(d), pivot[None] - d @ pivot
+
+
+def euler_xyz(d: np.ndarray) -> np.ndarray:
+    """(T, 3) Blender XYZ Euler angles (radians; R = Rz Ry Rx) of rotation matrices (T, 3, 3)."""
+    return np.stack([np.arctan2(d[:, 2, 1], d[:, 2, 2]), np.arcsin(np.clip(-d[:, 2, 0], -1.0, 1.0)),
+                     np.arctan2(d[:, 1, 0], d[:, 0, 0])], axis=1)
+
+
+def turn_in_frame(angles_deg: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """(T, 3, 3): the network-axes rotations of `angles_deg` (T, 3: about x, y, z) written in another frame,
+    `frame` (3, 3) taking network axes to it."""
+    m = np.asarray(frame, dtype=np.float64)
+    return m[None] @ _axis_rotations(angles_deg) @ m.T[None]

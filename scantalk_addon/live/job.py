@@ -31,7 +31,8 @@ def settings_of(spec: dict[str, Any]) -> LivelinessSettings:
 def curves_for_job(spec: dict[str, Any], n_frames: int, fps: float, samples: np.ndarray | None,
                    rate: int = 16_000) -> dict[str, Any]:
     """{"fps", "channels": {ARKit name: [T floats]}, "head": [[pitch, yaw, roll] degrees x T] or None,
-    "blinks": number of blinks}: JSON-able."""
+    "gaze": [[yaw, pitch] degrees x T] or None, "blinks": number of blinks}: JSON-able."""
     live = make_liveliness(settings_of(spec), n_frames, fps, samples, rate)
     return {"fps": float(fps), "channels": {k: [float(x) for x in v] for k, v in live.channels.items()},
-            "head": None if live.head is None else live.head.tolist(), "blinks": int(len(live.blink_starts))}
+            "head": None if live.head is None else live.head.tolist(), "blinks": int(len(live.blink_starts)),
+            "gaze": None if live.gaze is None else live.gaze.tolist()}

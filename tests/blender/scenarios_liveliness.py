@@ -67,8 +67,18 @@ def s_liveliness(p: dict) -> dict:
         "blinks", "blink_interval", "gaze", "head_motion", "jaw_follow", "liveliness_seed"})
 
     ob.vertex_groups.new(name="Lower").add(list(range(3000, 3060)), 1.0, "REPLACE")
+    eyes = []
+    for name, x in (("EyeL", 0.03), ("EyeR", -0.03)):  # eye objects parented to the face, at its eyes
+        eye = bpy.data.objects.new(name, None)
+        sc.collection.objects.link(eye)
+        eye.parent = ob
+        eye.location = (x, 0.03, 0.02)
+        eye.delta_rotation_euler = (0.1, 0.0, 0.0)  # the artist's own rest turn: kept, restored by Clear
+        eyes.append(eye)
+    activate(ob)
     kw = dict(audio_path=p["long_audio"], blinks=True, blink_interval=1.2, gaze=True, head_motion=True,
-              liveliness_seed=3, jaw_follow="GROUP", jaw_follow_group="Lower")
+              liveliness_seed=3, jaw_follow="GROUP", jaw_follow_group="Lower", gaze_eye_left="EyeL",
+              gaze_eye_right="EyeR")
     animate(p, **kw)
     key_tracks, ob_tracks = _tracks(ob.data.shape_keys), _tracks(ob)
     out["tracks"] = [len(key_tracks), len(ob_tracks)]
@@ -91,6 +101,10 @@ def s_liveliness(p: dict) -> dict:
     out["head_max_deg"] = float(np.degrees(np.abs(rot)).max())
     out["head_moves"] = bool(np.abs(rot).max() > 1e-4)
     out["rotation_euler"] = list(ob.rotation_euler)
+    eye_curves = [_strip_curves(_tracks(e)[0]) for e in eyes]
+    eye_rot = np.stack([eye_curves[0][f"delta_rotation_euler[{i}]"][:, 1] for i in range(3)], axis=1)
+    out["eye_turn_deg"] = float(np.degrees(np.abs(eye_rot - [0.1, 0.0, 0.0])).max())
+    out["eyes_same"] = all(np.array_equal(eye_curves[0][k], eye_curves[1][k]) for k in eye_curves[0])
     # jaw follow: the group moves rigidly (distances inside it kept) at a frame where it moved
     from scenarios import evaluated
 
@@ -127,7 +141,8 @@ def s_liveliness(p: dict) -> dict:
     # Clear removes ScanTalk's tracks and actions, not the artist's
     n_actions = len(bpy.data.actions)
     bpy.ops.scantalk.clear()
-    out["after_clear_tracks"] = [len(_tracks(ob.data.shape_keys)), len(_tracks(ob))]
+    out["after_clear_tracks"] = [len(_tracks(ob.data.shape_keys)), len(_tracks(ob))] + [len(_tracks(e)) for e in eyes]
+    out["eye_rest_after_clear"] = [round(x, 6) for x in eyes[0].delta_rotation_euler]
     out["actions_removed"] = n_actions - len(bpy.data.actions)
     out["artist_action_after_clear"] = artist_action in bpy.data.actions
 

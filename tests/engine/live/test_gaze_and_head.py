@@ -101,3 +101,21 @@ def test_object_deltas_turn_the_head_about_its_pivot_by_the_angles_in_the_networ
         expected = to_net.from_network((_axis_rotations(angles[t:t + 1])[0] @ (to_net.to_network(x[None])[0]
                                         - HEAD_PIVOT_M) + HEAD_PIVOT_M)[None])[0]
         np.testing.assert_allclose(moved_local, expected, atol=1e-9)
+
+
+def test_eye_deltas_turn_the_gaze_left_and_up_in_the_eyes_parent_frame():
+    """Looking left turns the gaze (+z in the network's space) towards +x, looking up towards +y; in a parent
+    frame turned against the network's, the same turn, written in that frame."""
+    from scantalk_addon.live.gaze import eye_deltas
+    from scantalk_addon.live.head_motion import _axis_rotations
+
+    frame = np.eye(3)
+    left, up = eye_deltas(np.array([[10.0, 0.0], [0.0, 10.0]]), frame)
+    gaze_left = _axis_rotations(np.degrees(left)[None])[0] @ [0, 0, 1.0]
+    gaze_up = _axis_rotations(np.degrees(up)[None])[0] @ [0, 0, 1.0]
+    assert gaze_left[0] > 0.17 and abs(gaze_left[1]) < 1e-9
+    assert gaze_up[1] > 0.17 and abs(gaze_up[0]) < 1e-9
+    q, _ = np.linalg.qr(np.random.default_rng(3).standard_normal((3, 3)))
+    q *= np.sign(np.linalg.det(q))  # network axes -> the parent's frame
+    (e,) = eye_deltas(np.array([[10.0, 0.0]]), q)
+    np.testing.assert_allclose(_axis_rotations(np.degrees(e)[None])[0] @ (q @ [0, 0, 1.0]), q @ gaze_left, atol=1e-12)
