@@ -75,7 +75,7 @@ PREVIEW_CAMERA_NAME = "ScanTalk Preview Camera"
 
 # --- liveliness (issue 20): blinks, gaze, head motion, jaw follow ---
 LIVELINESS_PROPERTIES = ("blinks", "blink_interval", "gaze", "gaze_eye_left", "gaze_eye_right", "head_motion",
-                         "jaw_follow", "jaw_follow_group", "liveliness_seed")
+                         "head_armature", "head_bone", "jaw_follow", "jaw_follow_group", "liveliness_seed")
 JAW_FOLLOW_ITEMS = [
     ("NONE", "None", "Teeth and tongue move as the rest of the result (or stay, when left out as inner shells)"),
     ("GROUP", "Vertex Group", "The vertex group (lower teeth, tongue) follows the jaw fitted from the chin, rigidly"),
@@ -87,6 +87,8 @@ GAZE_DESCRIPTION = "Small eye saccades on the object's own eyeLook keys, mostly 
 HEAD_MOTION_DESCRIPTION = ("Turn the head a few degrees with the voice (the object's delta rotation, about the top "
                            "of the neck; at rest in silence)")
 SEED_DESCRIPTION = "Seed of the blinks, gaze and head motion: the same seed gives the same curves"
+HEAD_BONE_DESCRIPTION = ("Turn this armature's bone (its rotation, blend Add on ScanTalk's track) instead of the "
+                         "object's delta rotation; empty: the object")
 EYE_DESCRIPTION = ("An eye object the gaze turns (its delta rotation, about its own origin: put it at the eye's "
                    "centre); empty: the eyeLook keys only")
 
@@ -289,6 +291,8 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
     gaze_eye_left: StringProperty(name="Left Eye", description=EYE_DESCRIPTION)
     gaze_eye_right: StringProperty(name="Right Eye", description=EYE_DESCRIPTION)
     head_motion: BoolProperty(name="Head Motion", description=HEAD_MOTION_DESCRIPTION, default=False)
+    head_armature: StringProperty(name="Head Armature", description=HEAD_BONE_DESCRIPTION)
+    head_bone: StringProperty(name="Head Bone", description=HEAD_BONE_DESCRIPTION)
     jaw_follow: EnumProperty(name="Jaw Follow", items=JAW_FOLLOW_ITEMS, default="NONE")
     jaw_follow_group: StringProperty(name="Jaw Group", description="Vertex group that follows the jaw "
                                      "(lower teeth, tongue)")

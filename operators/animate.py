@@ -30,7 +30,7 @@ from ..settings import (ALIGN_DEFAULT, ALIGN_ITEMS, BLEND_DESCRIPTION, OFFSET_DE
                              OUTPUT_ITEMS, OUTPUT_LABELS, PROXY_DEFAULT, PROXY_DESCRIPTION, SMOOTHING_DESCRIPTION,
                              STRENGTH_MAX, STRENGTH_MIN, STYLE_ITEMS)
 from ..settings import (BLINK_INTERVAL_DEFAULT, BLINKS_DESCRIPTION, EYE_DESCRIPTION, GAZE_DESCRIPTION,
-                        HEAD_MOTION_DESCRIPTION, JAW_FOLLOW_ITEMS, SEED_DESCRIPTION)
+                        HEAD_BONE_DESCRIPTION, HEAD_MOTION_DESCRIPTION, JAW_FOLLOW_ITEMS, SEED_DESCRIPTION)
 from . import liveliness, request, results, rig, warm
 
 Report = Callable[[set, str], None]
@@ -218,7 +218,7 @@ class Run:
         s.last_left_out = done.left_out or ""
         warnings.extend(self.live.notes)
         lively = liveliness.write(ob, done.liveliness, req.frame_start, sfps, network_matrix(req, done),
-                                  self.live.eyes) if done.liveliness else []
+                                  self.live.eyes, self.live.head_bone) if done.liveliness else []
 
         end = timing.extended_frame_end(scene.frame_end, done.frames, req.frame_start, sfps, done.fps)
         if end != scene.frame_end:
@@ -346,6 +346,8 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
     gaze_eye_left: StringProperty(name="Left Eye", description=EYE_DESCRIPTION)
     gaze_eye_right: StringProperty(name="Right Eye", description=EYE_DESCRIPTION)
     head_motion: BoolProperty(name="Head Motion", description=HEAD_MOTION_DESCRIPTION, default=False)
+    head_armature: StringProperty(name="Head Armature", description=HEAD_BONE_DESCRIPTION)
+    head_bone: StringProperty(name="Head Bone", description=HEAD_BONE_DESCRIPTION)
     jaw_follow: EnumProperty(name="Jaw Follow", items=JAW_FOLLOW_ITEMS, default="NONE")
     jaw_follow_group: StringProperty(name="Jaw Group", description="Vertex group that follows the jaw")
     liveliness_seed: IntProperty(name="Seed", description=SEED_DESCRIPTION, default=0, min=0)

@@ -26,7 +26,7 @@ from .. import compat
 from ..scantalk_addon.errors import LivelinessError
 from ..scantalk_addon.live.blinks import BlinkSettings
 from ..scantalk_addon.live.gaze import eye_deltas, eye_frame
-from ..scantalk_addon.live.head_motion import object_deltas
+from ..scantalk_addon.live.head_motion import euler_xyz, object_deltas, turn_in_frame
 from ..scantalk_addon.live.layer import keys_for
 from ..scantalk_addon.motion import timing
 from ..scantalk_addon.solve.names import match_rig
@@ -68,6 +68,7 @@ class LiveRequest:
     seed: int = 0
     followed: np.ndarray | None = None  # vertex indices that follow the jaw
     eyes: tuple[str, ...] = ()  # eye objects the gaze turns
+    head_bone: tuple[str, str] | None = None  # (armature object, bone) the head motion turns; None: the object
     notes: list[str] = field(default_factory=list)  # what was skipped and why (reported as warnings)
 
     def job(self) -> dict[str, Any]:
@@ -144,10 +145,23 @@ def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str) -> LiveR
         BlinkSettings(interval_s=live.blink_interval).checked()
     if live.seed < 0:
         raise LivelinessError(f"the liveliness seed must be 0 or more, got {live.seed}")
-    if live.head_motion and ob.rotation_mode != "XYZ":
+    armature, bone = str(value("head_armature")), str(value("head_bone"))
+    if live.head_motion and (armature or bone):
+        arm = bpy.data.objects.get(armature)
+        if arm is None or arm.type != "ARMATURE":
+            raise LivelinessError(f"Head Armature '{armature}' is no armature object: pick the rig's armature, or "
+                                  "leave Head Armature empty to turn the object")
+        pb = arm.pose.bones.get(bone)
+        if pb is None:
+            raise LivelinessError(f"the armature '{armature}' has no bone '{bone}': pick its head bone")
+        if pb.rotation_mode != "XYZ":
+            raise LivelinessError(f"the bone '{bone}' uses rotation mode {pb.rotation_mode}; head motion keys its "
+                                  "rotation as XYZ Euler: set it to XYZ Euler")
+        live.head_bone = (armature, bone)
+    elif live.head_motion and ob.rotation_mode != "XYZ":
         raise LivelinessError(f"head motion keys the delta rotation as XYZ Euler, but '{ob.name}' uses "
                               f"{ob.rotation_mode}: set its rotation mode to XYZ Euler or turn Head Motion off")
-    if live.head_motion and not np.allclose(ob.scale, ob.scale[0], rtol=1e-4):
+    if live.head_motion and live.head_bone is None and not np.allclose(ob.scale, ob.scale[0], rtol=1e-4):
         raise LivelinessError(f"head motion needs a uniform scale, but '{ob.name}' is scaled {tuple(ob.scale)}: "
                               "apply the scale (Ctrl A) or turn Head Motion off")
     if value("jaw_follow") == "GROUP":
@@ -205,7 +219,7 @@ def _track_action(id_data: bpy.types.ID, name: str, curves: list[tuple[str, int,
 
 
 def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, scene_fps: float,
-          network_matrix: list, eyes: tuple[str, ...] = ()) -> list[str]:
+          network_matrix: list, eyes: tuple[str, ...] = (), head_bone: tuple[str, str] | None = None) -> list[str]:
     """Key the worker's curves (live/job.curves_for_job) on `ob`; returns what was added, for the report."""
     clear(ob)
     added: list[str] = []
@@ -222,7 +236,18 @@ def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, sce
                           frame_start, "ADD", ob.name)  # over a rig solve's weights on the track below
             added.append(f"{curves.get('blinks', 0)} blinks" if "eyeBlinkLeft" in channels else "")
             added.append("gaze" if "eyeLookInLeft" in channels else "")
-    if curves.get("head") is not None:
+    arm = bpy.data.objects.get(head_bone[0]) if head_bone is not None else None
+    if curves.get("head") is not None and arm is not None and head_bone[1] in arm.pose.bones:
+        # the bone turns in its rest frame (pose = rest @ rotation), about its head (the joint)
+        rest = np.array(arm.matrix_world) @ np.array(arm.data.bones[head_bone[1]].matrix_local)
+        frame = eye_frame(np.array(ob.matrix_world), np.asarray(network_matrix), rest)
+        euler = euler_xyz(turn_in_frame(np.asarray(curves["head"], dtype=np.float64), frame))
+        kt = timing.weight_keyframes(euler, frame_start, scene_fps, fps)
+        path = f'pose.bones["{head_bone[1]}"].rotation_euler'
+        _track_action(arm, f"ScanTalk_Head_{ob.name}", [(path, i, kt.key(i)) for i in range(3)], frame_start,
+                      "ADD", ob.name)  # over the rig's own pose on the tracks below
+        added.append(f"head motion on bone {head_bone[1]}")
+    elif curves.get("head") is not None:
         angles = np.asarray(curves["head"], dtype=np.float64)
         rotation = np.array(ob.rotation_euler.to_matrix())
         euler, dloc = object_deltas(angles, np.asarray(network_matrix), rotation, float(ob.scale[0]))

@@ -167,6 +167,12 @@ def _draw_liveliness(layout: bpy.types.UILayout, ob) -> None:
             eyes.prop_search(s, "gaze_eye_left", bpy.context.scene, "objects", text="")
             eyes.prop_search(s, "gaze_eye_right", bpy.context.scene, "objects", text="")
     box.prop(s, "head_motion")
+    if s.head_motion:
+        row = box.row(align=True)
+        row.prop_search(s, "head_armature", bpy.context.scene, "objects", text="")
+        arm = bpy.data.objects.get(s.head_armature)
+        if arm is not None and arm.type == "ARMATURE":
+            row.prop_search(s, "head_bone", arm.data, "bones", text="")
     box.prop(s, "jaw_follow")
     if s.jaw_follow == "GROUP":
         box.prop_search(s, "jaw_follow_group", ob, "vertex_groups")

@@ -128,8 +128,22 @@ def s_liveliness(p: dict) -> dict:
     other = _strip_curves(_tracks(ob.data.shape_keys)[0])
     out["other_seed_differs"] = any(not np.array_equal(other[k], curves[k]) for k in curves)
 
-    # over the rig solve (Output: Character's Shape Keys): the blink track lies above the solve's and adds to it
-    animate(p, **dict(kw, output="RIG", jaw_follow="NONE"))
+    # over the rig solve (Output: Character's Shape Keys): the blink track lies above the solve's and adds to it;
+    # the head turns a bone of an armature this time
+    arm = bpy.data.objects.new("Rig", bpy.data.armatures.new("Rig"))
+    sc.collection.objects.link(arm)
+    activate(arm)
+    bpy.ops.object.mode_set(mode="EDIT")
+    bone = arm.data.edit_bones.new("Head")
+    bone.head, bone.tail = (0.0, -0.07, -0.045), (0.0, 0.05, -0.045)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    arm.pose.bones["Head"].rotation_mode = "XYZ"
+    activate(ob)
+    animate(p, **dict(kw, output="RIG", jaw_follow="NONE", head_armature="Rig", head_bone="Head"))
+    bone_curves = _strip_curves(_tracks(arm)[0])
+    turn = np.stack([bone_curves[f'pose.bones["Head"].rotation_euler[{i}]'][:, 1] for i in range(3)], axis=1)
+    out["bone_turn_deg"] = float(np.degrees(np.abs(turn)).max())
+    out["bone_run_object_tracks"] = len(_tracks(ob))
     names = [t.name for t in ob.data.shape_keys.animation_data.nla_tracks]
     out["rig_track_order"] = names
     rig_curves = _strip_curves(_tracks(ob.data.shape_keys)[0])
@@ -142,6 +156,7 @@ def s_liveliness(p: dict) -> dict:
     n_actions = len(bpy.data.actions)
     bpy.ops.scantalk.clear()
     out["after_clear_tracks"] = [len(_tracks(ob.data.shape_keys)), len(_tracks(ob))] + [len(_tracks(e)) for e in eyes]
+    out["after_clear_tracks"].append(len(_tracks(arm)))
     out["eye_rest_after_clear"] = [round(x, 6) for x in eyes[0].delta_rotation_euler]
     out["actions_removed"] = n_actions - len(bpy.data.actions)
     out["artist_action_after_clear"] = artist_action in bpy.data.actions

@@ -25,6 +25,7 @@ def test_liveliness_keys_on_scantalks_own_tracks_and_clear_removes_only_them(ble
     assert info["rig_blink_at_peak"] > 0.99
     assert 0 < info["eye_turn_deg"] <= 2.5 * 4.0 + 1e-3 and info["eyes_same"]  # both eyes look the same way
     assert info["eye_rest_after_clear"] == [0.1, 0.0, 0.0]
-    assert info["after_clear_tracks"] == [0, 0, 0, 0] and info["actions_removed"] >= 2 and info["artist_action_after_clear"]
+    assert 0 < info["bone_turn_deg"] <= 6.0 and info["bone_run_object_tracks"] == 0  # the bone turns, not the object
+    assert info["after_clear_tracks"] == [0, 0, 0, 0, 0] and info["actions_removed"] >= 2 and info["artist_action_after_clear"]
     assert "eyeBlink" in info["no_keys_refusal"] and info["no_keys_unchanged"]
     assert info["no_keys_panel"]
