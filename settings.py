@@ -74,8 +74,9 @@ PREVIEW_ENGINE_ITEMS = [
 PREVIEW_CAMERA_NAME = "ScanTalk Preview Camera"
 
 # --- liveliness (issue 20): blinks, gaze, head motion, jaw follow ---
-LIVELINESS_PROPERTIES = ("blinks", "blink_interval", "gaze", "gaze_eye_left", "gaze_eye_right", "head_motion",
-                         "head_armature", "head_bone", "jaw_follow", "jaw_follow_group", "liveliness_seed")
+LIVELINESS_PROPERTIES = ("blinks", "blink_interval", "gaze", "gaze_eye_left", "gaze_eye_right", "gaze_armature",
+                         "gaze_bone_left", "gaze_bone_right", "head_motion", "head_armature", "head_bone",
+                         "jaw_follow", "jaw_follow_group", "liveliness_seed")
 JAW_FOLLOW_ITEMS = [
     ("NONE", "None", "Teeth and tongue move as the rest of the result (or stay, when left out as inner shells)"),
     ("GROUP", "Vertex Group", "The vertex group (lower teeth, tongue) follows the jaw fitted from the chin, rigidly"),
@@ -89,6 +90,7 @@ HEAD_MOTION_DESCRIPTION = ("Turn the head a few degrees with the voice (the obje
 SEED_DESCRIPTION = "Seed of the blinks, gaze and head motion: the same seed gives the same curves"
 HEAD_BONE_DESCRIPTION = ("Turn this armature's bone (its rotation, blend Add on ScanTalk's track) instead of the "
                          "object's delta rotation; empty: the object")
+EYE_BONE_DESCRIPTION = "Eye bones of this armature the gaze turns (their rotation, blend Add); empty: none"
 EYE_DESCRIPTION = ("An eye object the gaze turns (its delta rotation, about its own origin: put it at the eye's "
                    "centre); empty: the eyeLook keys only")
 
@@ -290,6 +292,9 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
     gaze: BoolProperty(name="Gaze", description=GAZE_DESCRIPTION, default=True)
     gaze_eye_left: StringProperty(name="Left Eye", description=EYE_DESCRIPTION)
     gaze_eye_right: StringProperty(name="Right Eye", description=EYE_DESCRIPTION)
+    gaze_armature: StringProperty(name="Eye Armature", description=EYE_BONE_DESCRIPTION)
+    gaze_bone_left: StringProperty(name="Left Eye Bone", description=EYE_BONE_DESCRIPTION)
+    gaze_bone_right: StringProperty(name="Right Eye Bone", description=EYE_BONE_DESCRIPTION)
     head_motion: BoolProperty(name="Head Motion", description=HEAD_MOTION_DESCRIPTION, default=False)
     head_armature: StringProperty(name="Head Armature", description=HEAD_BONE_DESCRIPTION)
     head_bone: StringProperty(name="Head Bone", description=HEAD_BONE_DESCRIPTION)

@@ -29,7 +29,8 @@ from ..scantalk_addon.motion.controls import BLEND_MAX, OFFSET_MAX, SMOOTHING_MA
 from ..settings import (ALIGN_DEFAULT, ALIGN_ITEMS, BLEND_DESCRIPTION, OFFSET_DESCRIPTION, OUTPUT_DEFAULT,
                              OUTPUT_ITEMS, OUTPUT_LABELS, PROXY_DEFAULT, PROXY_DESCRIPTION, SMOOTHING_DESCRIPTION,
                              STRENGTH_MAX, STRENGTH_MIN, STYLE_ITEMS)
-from ..settings import (BLINK_INTERVAL_DEFAULT, BLINKS_DESCRIPTION, EYE_DESCRIPTION, GAZE_DESCRIPTION,
+from ..settings import (BLINK_INTERVAL_DEFAULT, BLINKS_DESCRIPTION, EYE_BONE_DESCRIPTION, EYE_DESCRIPTION,
+                        GAZE_DESCRIPTION,
                         HEAD_BONE_DESCRIPTION, HEAD_MOTION_DESCRIPTION, JAW_FOLLOW_ITEMS, SEED_DESCRIPTION)
 from . import liveliness, request, results, rig, warm
 
@@ -218,7 +219,7 @@ class Run:
         s.last_left_out = done.left_out or ""
         warnings.extend(self.live.notes)
         lively = liveliness.write(ob, done.liveliness, req.frame_start, sfps, network_matrix(req, done),
-                                  self.live.eyes, self.live.head_bone) if done.liveliness else []
+                                  self.live.eyes, self.live.head_bone, self.live.eye_bones) if done.liveliness else []
 
         end = timing.extended_frame_end(scene.frame_end, done.frames, req.frame_start, sfps, done.fps)
         if end != scene.frame_end:
@@ -345,6 +346,9 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
     gaze: BoolProperty(name="Gaze", description=GAZE_DESCRIPTION, default=True)
     gaze_eye_left: StringProperty(name="Left Eye", description=EYE_DESCRIPTION)
     gaze_eye_right: StringProperty(name="Right Eye", description=EYE_DESCRIPTION)
+    gaze_armature: StringProperty(name="Eye Armature", description=EYE_BONE_DESCRIPTION)
+    gaze_bone_left: StringProperty(name="Left Eye Bone", description=EYE_BONE_DESCRIPTION)
+    gaze_bone_right: StringProperty(name="Right Eye Bone", description=EYE_BONE_DESCRIPTION)
     head_motion: BoolProperty(name="Head Motion", description=HEAD_MOTION_DESCRIPTION, default=False)
     head_armature: StringProperty(name="Head Armature", description=HEAD_BONE_DESCRIPTION)
     head_bone: StringProperty(name="Head Bone", description=HEAD_BONE_DESCRIPTION)

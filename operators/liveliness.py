@@ -69,6 +69,7 @@ class LiveRequest:
     followed: np.ndarray | None = None  # vertex indices that follow the jaw
     eyes: tuple[str, ...] = ()  # eye objects the gaze turns
     head_bone: tuple[str, str] | None = None  # (armature object, bone) the head motion turns; None: the object
+    eye_bones: tuple[tuple[str, str], ...] = ()  # (armature object, bone) pairs the gaze turns
     notes: list[str] = field(default_factory=list)  # what was skipped and why (reported as warnings)
 
     def job(self) -> dict[str, Any]:
@@ -97,9 +98,31 @@ def _eye_names(ob: bpy.types.Object, given: Mapping[str, Any] | None = None) -> 
     return tuple(n for n in (given.get(k, getattr(ob.scantalk, k)) for k in ("gaze_eye_left", "gaze_eye_right")) if n)
 
 
+def _eye_bone_names(ob: bpy.types.Object, given: Mapping[str, Any] | None = None) -> tuple[str, tuple[str, ...]]:
+    given = given or {}
+    arm = str(given.get("gaze_armature", ob.scantalk.gaze_armature))
+    bones = tuple(n for n in (given.get(k, getattr(ob.scantalk, k)) for k in ("gaze_bone_left", "gaze_bone_right"))
+                  if n)
+    return arm, bones
+
+
+def _bone(armature: str, bone: str, what: str) -> tuple[str, str]:
+    """(armature, bone), checked: an armature object with that bone, rotation XYZ Euler; LivelinessError."""
+    arm = bpy.data.objects.get(armature)
+    if arm is None or arm.type != "ARMATURE":
+        raise LivelinessError(f"{what}: '{armature}' is no armature object: pick the rig's armature, or leave it empty")
+    pb = arm.pose.bones.get(bone)
+    if pb is None:
+        raise LivelinessError(f"{what}: the armature '{armature}' has no bone '{bone}': pick one of its bones")
+    if pb.rotation_mode != "XYZ":
+        raise LivelinessError(f"{what}: the bone '{bone}' uses rotation mode {pb.rotation_mode}; ScanTalk keys its "
+                              "rotation as XYZ Euler: set it to XYZ Euler")
+    return armature, bone
+
+
 def missing_reason(ob: bpy.types.Object, part: str, given: Mapping[str, Any] | None = None) -> str | None:
     """Why blinks or gaze cannot act on `ob` (the panel's and poll's message), or None."""
-    if available(ob)[part] or (part == "gaze" and _eye_names(ob, given)):
+    if available(ob)[part] or (part == "gaze" and (_eye_names(ob, given) or _eye_bone_names(ob, given)[1])):
         return None
     keys = "eyeBlink keys for both eyes (eyeBlinkLeft/Right, eyeBlink_L/_R, ...)" if part == "blinks" \
         else "eyeLook keys (eyeLookInLeft, eyeLookUp_L, ...)"
@@ -125,7 +148,8 @@ def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str) -> LiveR
         if eye.rotation_mode != "XYZ":
             raise LivelinessError(f"the eye '{name}' uses rotation mode {eye.rotation_mode}; the gaze keys its "
                                   "delta rotation as XYZ Euler: set it to XYZ Euler")
-    found = dict(found, gaze=found["gaze"] or bool(eyes))
+    eye_armature, eye_bones = _eye_bone_names(ob, given)
+    found = dict(found, gaze=found["gaze"] or bool(eyes) or bool(eye_bones))
     live = LiveRequest(head_motion=bool(value("head_motion")), blink_interval=float(value("blink_interval")),
                        seed=int(value("liveliness_seed")))
     for part in ("blinks", "gaze"):
@@ -134,30 +158,21 @@ def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str) -> LiveR
             if part in given:
                 raise LivelinessError(missing_reason(ob, part))
             wanted = False
-        if wanted and output == "MESH_CACHE" and not (part == "gaze" and eyes):
+        if wanted and output == "MESH_CACHE" and not (part == "gaze" and (eyes or eye_bones)):
             live.notes.append(f"{part} skipped: the Mesh Cache output overwrites the shape keys they drive; use "
                               "Shape Keys or Compact Shape Keys")
             wanted = False
         setattr(live, part, wanted)
     if live.gaze:
         live.eyes = eyes
+        live.eye_bones = tuple(_bone(eye_armature, b, "Eye Armature") for b in eye_bones)
     if live.blinks:
         BlinkSettings(interval_s=live.blink_interval).checked()
     if live.seed < 0:
         raise LivelinessError(f"the liveliness seed must be 0 or more, got {live.seed}")
     armature, bone = str(value("head_armature")), str(value("head_bone"))
     if live.head_motion and (armature or bone):
-        arm = bpy.data.objects.get(armature)
-        if arm is None or arm.type != "ARMATURE":
-            raise LivelinessError(f"Head Armature '{armature}' is no armature object: pick the rig's armature, or "
-                                  "leave Head Armature empty to turn the object")
-        pb = arm.pose.bones.get(bone)
-        if pb is None:
-            raise LivelinessError(f"the armature '{armature}' has no bone '{bone}': pick its head bone")
-        if pb.rotation_mode != "XYZ":
-            raise LivelinessError(f"the bone '{bone}' uses rotation mode {pb.rotation_mode}; head motion keys its "
-                                  "rotation as XYZ Euler: set it to XYZ Euler")
-        live.head_bone = (armature, bone)
+        live.head_bone = _bone(armature, bone, "Head Armature")
     elif live.head_motion and ob.rotation_mode != "XYZ":
         raise LivelinessError(f"head motion keys the delta rotation as XYZ Euler, but '{ob.name}' uses "
                               f"{ob.rotation_mode}: set its rotation mode to XYZ Euler or turn Head Motion off")
@@ -219,7 +234,8 @@ def _track_action(id_data: bpy.types.ID, name: str, curves: list[tuple[str, int,
 
 
 def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, scene_fps: float,
-          network_matrix: list, eyes: tuple[str, ...] = (), head_bone: tuple[str, str] | None = None) -> list[str]:
+          network_matrix: list, eyes: tuple[str, ...] = (), head_bone: tuple[str, str] | None = None,
+          eye_bones: tuple[tuple[str, str], ...] = ()) -> list[str]:
     """Key the worker's curves (live/job.curves_for_job) on `ob`; returns what was added, for the report."""
     clear(ob)
     added: list[str] = []
@@ -273,6 +289,22 @@ def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, sce
             _track_action(eye, f"ScanTalk_Gaze_{eye.name}", [("delta_rotation_euler", i, kt.key(i)) for i in range(3)],
                           frame_start, "REPLACE", ob.name)
         added.append(f"gaze on {', '.join(eyes)}")
+    if curves.get("gaze") is not None and eye_bones:
+        angles = np.asarray(curves["gaze"], dtype=np.float64)
+        by_armature: dict[str, list[tuple[str, int, np.ndarray]]] = {}
+        for armature, bone in eye_bones:
+            arm_ob = bpy.data.objects.get(armature)
+            if arm_ob is None or bone not in arm_ob.pose.bones:
+                continue
+            rest = np.array(arm_ob.matrix_world) @ np.array(arm_ob.data.bones[bone].matrix_local)
+            euler = eye_deltas(angles, eye_frame(np.array(ob.matrix_world), np.asarray(network_matrix), rest))
+            kt = timing.weight_keyframes(euler, frame_start, scene_fps, fps)
+            by_armature.setdefault(armature, []).extend(
+                (f'pose.bones["{bone}"].rotation_euler', i, kt.key(i)) for i in range(3))
+        for armature, rows in by_armature.items():
+            _track_action(bpy.data.objects[armature], f"ScanTalk_Gaze_{ob.name}", rows, frame_start, "ADD", ob.name)
+        if by_armature:
+            added.append(f"gaze on bones {', '.join(b for _, b in eye_bones)}")
     return [a for a in added if a]
 
 

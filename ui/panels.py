@@ -166,6 +166,12 @@ def _draw_liveliness(layout: bpy.types.UILayout, ob) -> None:
             eyes = box.row(align=True)
             eyes.prop_search(s, "gaze_eye_left", bpy.context.scene, "objects", text="")
             eyes.prop_search(s, "gaze_eye_right", bpy.context.scene, "objects", text="")
+            box.prop_search(s, "gaze_armature", bpy.context.scene, "objects", text="Eye Armature")
+            eye_arm = bpy.data.objects.get(s.gaze_armature)
+            if eye_arm is not None and eye_arm.type == "ARMATURE":
+                bones = box.row(align=True)
+                bones.prop_search(s, "gaze_bone_left", eye_arm.data, "bones", text="")
+                bones.prop_search(s, "gaze_bone_right", eye_arm.data, "bones", text="")
     box.prop(s, "head_motion")
     if s.head_motion:
         row = box.row(align=True)

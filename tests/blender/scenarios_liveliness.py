@@ -136,11 +136,19 @@ def s_liveliness(p: dict) -> dict:
     bpy.ops.object.mode_set(mode="EDIT")
     bone = arm.data.edit_bones.new("Head")
     bone.head, bone.tail = (0.0, -0.07, -0.045), (0.0, 0.05, -0.045)
+    for name, x in (("EyeBoneL", 0.03), ("EyeBoneR", -0.03)):
+        eb = arm.data.edit_bones.new(name)
+        eb.head, eb.tail = (x, 0.03, 0.02), (x, 0.03, 0.05)  # pointing forward, out of the eye
     bpy.ops.object.mode_set(mode="OBJECT")
-    arm.pose.bones["Head"].rotation_mode = "XYZ"
+    for name in ("Head", "EyeBoneL", "EyeBoneR"):
+        arm.pose.bones[name].rotation_mode = "XYZ"
     activate(ob)
-    animate(p, **dict(kw, output="RIG", jaw_follow="NONE", head_armature="Rig", head_bone="Head"))
-    bone_curves = _strip_curves(_tracks(arm)[0])
+    animate(p, **dict(kw, output="RIG", jaw_follow="NONE", head_armature="Rig", head_bone="Head",
+                      gaze_eye_left="", gaze_eye_right="", gaze_armature="Rig", gaze_bone_left="EyeBoneL",
+                      gaze_bone_right="EyeBoneR"))
+    bone_curves = {k: v for t in _tracks(arm) for k, v in _strip_curves(t).items()}
+    out["bone_paths"] = sorted({k.split(".rotation")[0] for k in bone_curves})
+    out["eye_tracks_in_bone_run"] = [len(_tracks(e)) for e in eyes]
     turn = np.stack([bone_curves[f'pose.bones["Head"].rotation_euler[{i}]'][:, 1] for i in range(3)], axis=1)
     out["bone_turn_deg"] = float(np.degrees(np.abs(turn)).max())
     out["bone_run_object_tracks"] = len(_tracks(ob))

@@ -26,6 +26,8 @@ def test_liveliness_keys_on_scantalks_own_tracks_and_clear_removes_only_them(ble
     assert 0 < info["eye_turn_deg"] <= 2.5 * 4.0 + 1e-3 and info["eyes_same"]  # both eyes look the same way
     assert info["eye_rest_after_clear"] == [0.1, 0.0, 0.0]
     assert 0 < info["bone_turn_deg"] <= 6.0 and info["bone_run_object_tracks"] == 0  # the bone turns, not the object
+    assert info["bone_paths"] == ['pose.bones["EyeBoneL"]', 'pose.bones["EyeBoneR"]', 'pose.bones["Head"]']
+    assert info["eye_tracks_in_bone_run"] == [0, 0]  # the eye objects were left out this time: their tracks went
     assert info["after_clear_tracks"] == [0, 0, 0, 0, 0] and info["actions_removed"] >= 2 and info["artist_action_after_clear"]
     assert "eyeBlink" in info["no_keys_refusal"] and info["no_keys_unchanged"]
     assert info["no_keys_panel"]
