@@ -135,6 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "(see `solve`)")
     an.add_argument("--keys", metavar="NAME,NAME,...", default=None, help="with --rig: solve onto these keys only")
     an.add_argument("--map", metavar="MAP.json", default=None, help="with --rig: key name -> ARKit name (see `solve`)")
+    an.add_argument("--solve-smoothing", type=float, default=None, metavar="L", help="with --rig: see `solve`")
+    an.add_argument("--solve-symmetry", type=float, default=None, metavar="L", help="with --rig: see `solve`")
     an.add_argument("--audio", required=True, metavar="AUDIO", help="speech audio: .wav, or .flac/.ogg/.mp3 when the optional soundfile package is installed "
                     "(pip install soundfile)")
     an.add_argument("--checkpoint", metavar="CKPT", default=None,
@@ -220,6 +222,10 @@ def build_parser() -> argparse.ArgumentParser:
     ba.add_argument("--checkpoint", metavar="CKPT", default=None, help="as for animate")
     ba.add_argument("--align", type=_align, default="none", metavar="{none,blender,auto,T.json}",
                     help="alignment of rows with an empty align cell (default: none)")
+
+    from .train.command import add_commands as add_train_commands  # `train` and `evaluate` (issue 21)
+
+    add_train_commands(sub)
     return parser
 
 
@@ -444,17 +450,25 @@ def _add_rig_options(parser: argparse.ArgumentParser) -> None:
                         help="solve onto these keys only (default: every key)")
     parser.add_argument("--map", metavar="MAP.json", default=None,
                         help='key name -> ARKit name (or null), overriding what the names say: {"Jaw_Down": "jawOpen"}')
+    parser.add_argument("--solve-smoothing", type=float, default=None, metavar="L",
+                        help="temporal smoothing of the weights (second differences, unit-free; default 0.6, "
+                             "0 = off: the exact fit of every frame; docs/rig-solve.md)")
+    parser.add_argument("--solve-symmetry", type=float, default=None, metavar="L",
+                        help="tie left/right key pairs together (unit-free; default 0.001)")
 
 
 def _rig_solve_and_write(args: argparse.Namespace, rig_file, frames, fps: float, mm_per_unit: float | None,
                          region, lively=None) -> str:
     from .solve.exports import write_weights
     from .solve.names import load_mapping
-    from .solve.solver import solve
+    from .solve.solver import SolveSettings, solve
 
     keys = [k.strip() for k in args.keys.split(",") if k.strip()] if getattr(args, "keys", None) else None
     mapping = load_mapping(args.map) if getattr(args, "map", None) else None
-    result = solve(rig_file.rig, frames, fps, region=region, keys=keys, mapping=mapping, mm_per_unit=mm_per_unit)
+    chosen = {name: value for name, value in (("smooth_acceleration", getattr(args, "solve_smoothing", None)),
+                                              ("symmetry", getattr(args, "solve_symmetry", None))) if value is not None}
+    result = solve(rig_file.rig, frames, fps, settings=SolveSettings(**chosen), region=region, keys=keys,
+                   mapping=mapping, mm_per_unit=mm_per_unit)
     head_and_eyes = None
     if lively is not None:  # issue 20: blinks and gaze laid over the solved weights, head and eye columns
         live = lively(len(result.weights), fps, result.names, mapping)
@@ -568,7 +582,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_usage(sys.stderr)
-        _say("error: a command is required: animate, align, solve, batch, install-weights or inspect-checkpoint")
+        _say("error: a command is required: animate, align, solve, batch, install-weights, inspect-checkpoint, "
+             "train or evaluate")
         return 2
     try:
         if args.command == "animate":
@@ -583,6 +598,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .batch.command import batch
 
             return batch(args, version())
+        if args.command in ("train", "evaluate"):
+            from .train.command import run as run_train_command
+
+            return run_train_command(args)
         return _install_weights(args)
     except ScanTalkError as exc:
         _say(f"error: {_one_line(str(exc)) or type(exc).__name__}")

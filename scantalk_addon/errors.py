@@ -68,5 +68,9 @@ class RigError(ScanTalkError):
     cannot move the region, a motion on another vertex count, a bad mapping)."""
 
 
+class DataError(ScanTalkError):
+    """Training or evaluation data is missing, malformed or inconsistent (the file is named)."""
+
+
 class LivelinessError(ScanTalkError):
     """A liveliness setting (blinks, gaze, head motion, jaw follow) is unusable, or the object has no keys for it."""

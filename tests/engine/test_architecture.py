@@ -133,8 +133,9 @@ ROOMS_MAY_IMPORT: dict[str, set[str]] = {
     "pipeline": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "solve"},
     "batch": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline", "solve"},
     "worker": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline", "solve"},
+    "train": {"errors", "paths", "audio", "net", "mesh", "motion", "formats", "pipeline"},
     "cli": {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "pipeline", "batch", "worker",
-            "solve"},
+            "solve", "train"},
 }
 # issue 20's room (and issue 19's, which it builds on), in a block of their own for the merge
 ROOMS_MAY_IMPORT.setdefault("solve", {"errors", "mesh", "motion", "formats"})
