@@ -70,3 +70,7 @@ class RigError(ScanTalkError):
 
 class DataError(ScanTalkError):
     """Training or evaluation data is missing, malformed or inconsistent (the file is named)."""
+
+
+class LivelinessError(ScanTalkError):
+    """A liveliness setting (blinks, gaze, head motion, jaw follow) is unusable, or the object has no keys for it."""

@@ -1,0 +1,330 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Liveliness on an object (main thread only; the curves come from the worker, scantalk_addon/live/job.py).
+
+What ScanTalk owns here, and nothing else is changed or removed:
+* an NLA track named `ScanTalk Liveliness` on the object's Key, whose one strip (blend Add, so a blink lays
+  over a rig solve's weights on a track below) plays an action
+  ScanTalk made (tagged `scantalk_liveliness`) with LINEAR F-curves on the object's own eyeBlink and eyeLook
+  keys: the artist's action, keyframes and drivers stay untouched and keep playing on top;
+* the same track on the object, whose action keys its delta rotation and delta location (head motion about
+  the top of the neck): the artist's rotation and location keep their own values and curves;
+* the same track on the eye objects the artist picked for the gaze (their delta rotation).
+Every such action is tagged with the face object's name, so Clear finds them wherever they are.
+Blinks and gaze only act where the keys exist; with none the option is off (the panel says why), and no
+geometry is ever added. Clear and a re-run remove exactly these.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import bpy
+import numpy as np
+
+from .. import compat
+from ..scantalk_addon.errors import LivelinessError
+from ..scantalk_addon.live.blinks import BlinkSettings
+from ..scantalk_addon.live.gaze import eye_deltas, eye_frame
+from ..scantalk_addon.live.head_motion import euler_xyz, object_deltas, turn_in_frame
+from ..scantalk_addon.live.layer import keys_for
+from ..scantalk_addon.motion import timing
+from ..scantalk_addon.solve.names import match_rig
+from ..settings import LIVELINESS_PROPERTIES
+from . import request
+
+TRACK_NAME = "ScanTalk Liveliness"
+OWNED_TAG = "scantalk_liveliness"
+REST_TAG = "scantalk_delta_rest"  # an object's own delta rotation and location, kept while ScanTalk keys them
+
+
+def _delta_rest(obj: bpy.types.Object) -> np.ndarray:
+    """(6,) the object's own delta rotation and location: recorded before ScanTalk first keys them (an animated
+    property keeps its last evaluated value, so reading it on a re-run would add the old turn)."""
+    if REST_TAG not in obj:
+        obj[REST_TAG] = [*obj.delta_rotation_euler, *obj.delta_location]
+    return np.array(obj[REST_TAG], dtype=np.float64)
+
+
+def _restore_rest(obj: bpy.types.Object) -> None:
+    if REST_TAG in obj:
+        rest = list(obj[REST_TAG])
+        del obj[REST_TAG]
+        obj.delta_rotation_euler = rest[:3]
+        obj.delta_location = rest[3:]
+KEY_PREFIX = "ScanTalk_"  # ScanTalk's own result keys (results.KEY_PREFIX) are never blink keys
+
+PROPERTIES = LIVELINESS_PROPERTIES
+
+
+@dataclass
+class LiveRequest:
+    """What to add after the result is written."""
+
+    blinks: bool = False
+    gaze: bool = False
+    head_motion: bool = False
+    blink_interval: float = 3.5
+    seed: int = 0
+    followed: np.ndarray | None = None  # vertex indices that follow the jaw
+    eyes: tuple[str, ...] = ()  # eye objects the gaze turns
+    head_bone: tuple[str, str] | None = None  # (armature object, bone) the head motion turns; None: the object
+    eye_bones: tuple[tuple[str, str], ...] = ()  # (armature object, bone) pairs the gaze turns
+    notes: list[str] = field(default_factory=list)  # what was skipped and why (reported as warnings)
+
+    def job(self) -> dict[str, Any]:
+        """The worker job's liveliness entries (the jaw-follow file is staged by the caller)."""
+        if not (self.blinks or self.gaze or self.head_motion):
+            return {}
+        return {"liveliness": {"blinks": self.blinks, "gaze": self.gaze, "head_motion": self.head_motion,
+                               "blink_interval": self.blink_interval, "seed": self.seed}}
+
+
+def key_names(ob: bpy.types.Object) -> list[str]:
+    """The object's own relative shape keys (not the Basis, not ScanTalk's)."""
+    key = ob.data.shape_keys if ob is not None and ob.type == "MESH" else None
+    if key is None or not key.use_relative:
+        return []
+    return [kb.name for kb in key.key_blocks[1:] if not kb.name.startswith(KEY_PREFIX)]
+
+
+def available(ob: bpy.types.Object) -> dict[str, bool]:
+    """{"blinks": the object has eyeBlink keys for both eyes, "gaze": it has eyeLook keys} (by name)."""
+    return keys_for(key_names(ob))
+
+
+def _eye_names(ob: bpy.types.Object, given: Mapping[str, Any] | None = None) -> tuple[str, ...]:
+    given = given or {}
+    return tuple(n for n in (given.get(k, getattr(ob.scantalk, k)) for k in ("gaze_eye_left", "gaze_eye_right")) if n)
+
+
+def _eye_bone_names(ob: bpy.types.Object, given: Mapping[str, Any] | None = None) -> tuple[str, tuple[str, ...]]:
+    given = given or {}
+    arm = str(given.get("gaze_armature", ob.scantalk.gaze_armature))
+    bones = tuple(n for n in (given.get(k, getattr(ob.scantalk, k)) for k in ("gaze_bone_left", "gaze_bone_right"))
+                  if n)
+    return arm, bones
+
+
+def _bone(armature: str, bone: str, what: str) -> tuple[str, str]:
+    """(armature, bone), checked: an armature object with that bone, rotation XYZ Euler; LivelinessError."""
+    arm = bpy.data.objects.get(armature)
+    if arm is None or arm.type != "ARMATURE":
+        raise LivelinessError(f"{what}: '{armature}' is no armature object: pick the rig's armature, or leave it empty")
+    pb = arm.pose.bones.get(bone)
+    if pb is None:
+        raise LivelinessError(f"{what}: the armature '{armature}' has no bone '{bone}': pick one of its bones")
+    if pb.rotation_mode != "XYZ":
+        raise LivelinessError(f"{what}: the bone '{bone}' uses rotation mode {pb.rotation_mode}; ScanTalk keys its "
+                              "rotation as XYZ Euler: set it to XYZ Euler")
+    return armature, bone
+
+
+def missing_reason(ob: bpy.types.Object, part: str, given: Mapping[str, Any] | None = None) -> str | None:
+    """Why blinks or gaze cannot act on `ob` (the panel's and poll's message), or None."""
+    if available(ob)[part] or (part == "gaze" and (_eye_names(ob, given) or _eye_bone_names(ob, given)[1])):
+        return None
+    keys = "eyeBlink keys for both eyes (eyeBlinkLeft/Right, eyeBlink_L/_R, ...)" if part == "blinks" \
+        else "eyeLook keys (eyeLookInLeft, eyeLookUp_L, ...)"
+    return f"'{ob.name}' has no {keys}: ScanTalk never adds geometry, it drives the object's own keys"
+
+
+def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str) -> LiveRequest:
+    """The liveliness of a run from the operator's given properties and the object's settings. Blinks or gaze
+    asked for explicitly (a script) on an object without the keys is an error; from the settings they are
+    skipped (the panel shows them disabled). Raises LivelinessError / RegionError, changing nothing."""
+    s = ob.scantalk
+
+    def value(name: str) -> Any:
+        return given[name] if name in given else getattr(s, name)
+
+    found = available(ob)
+    eyes = _eye_names(ob, given)
+    for name in eyes:
+        eye = bpy.data.objects.get(name)
+        if eye is None or eye == ob:
+            raise LivelinessError(f"no other object named '{name}' to turn as an eye: pick the eye objects, or "
+                                  "leave Left Eye / Right Eye empty")
+        if eye.rotation_mode != "XYZ":
+            raise LivelinessError(f"the eye '{name}' uses rotation mode {eye.rotation_mode}; the gaze keys its "
+                                  "delta rotation as XYZ Euler: set it to XYZ Euler")
+    eye_armature, eye_bones = _eye_bone_names(ob, given)
+    found = dict(found, gaze=found["gaze"] or bool(eyes) or bool(eye_bones))
+    live = LiveRequest(head_motion=bool(value("head_motion")), blink_interval=float(value("blink_interval")),
+                       seed=int(value("liveliness_seed")))
+    for part in ("blinks", "gaze"):
+        wanted = bool(value(part))
+        if wanted and not found[part]:
+            if part in given:
+                raise LivelinessError(missing_reason(ob, part))
+            wanted = False
+        if wanted and output == "MESH_CACHE" and not (part == "gaze" and (eyes or eye_bones)):
+            live.notes.append(f"{part} skipped: the Mesh Cache output overwrites the shape keys they drive; use "
+                              "Shape Keys or Compact Shape Keys")
+            wanted = False
+        setattr(live, part, wanted)
+    if live.gaze:
+        live.eyes = eyes
+        live.eye_bones = tuple(_bone(eye_armature, b, "Eye Armature") for b in eye_bones)
+    if live.blinks:
+        BlinkSettings(interval_s=live.blink_interval).checked()
+    if live.seed < 0:
+        raise LivelinessError(f"the liveliness seed must be 0 or more, got {live.seed}")
+    armature, bone = str(value("head_armature")), str(value("head_bone"))
+    if live.head_motion and (armature or bone):
+        live.head_bone = _bone(armature, bone, "Head Armature")
+    elif live.head_motion and ob.rotation_mode != "XYZ":
+        raise LivelinessError(f"head motion keys the delta rotation as XYZ Euler, but '{ob.name}' uses "
+                              f"{ob.rotation_mode}: set its rotation mode to XYZ Euler or turn Head Motion off")
+    if live.head_motion and live.head_bone is None and not np.allclose(ob.scale, ob.scale[0], rtol=1e-4):
+        raise LivelinessError(f"head motion needs a uniform scale, but '{ob.name}' is scaled {tuple(ob.scale)}: "
+                              "apply the scale (Ctrl A) or turn Head Motion off")
+    if value("jaw_follow") == "GROUP":
+        group = str(value("jaw_follow_group"))
+        if not group:
+            raise LivelinessError("Jaw Follow 'Vertex Group' needs a group: pick the lower teeth and tongue's group")
+        reason = request.vertex_group_reason(ob, group)
+        if reason:
+            raise LivelinessError(reason)
+        followed = np.flatnonzero(request.vertex_group_weights(ob, group) > 0)
+        if len(followed) == 0:
+            raise LivelinessError(f"vertex group '{group}' of '{ob.name}' holds no vertex; assign the lower teeth "
+                                  "and tongue to it")
+        live.followed = followed
+    return live
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def _track_action(id_data: bpy.types.ID, name: str, curves: list[tuple[str, int, np.ndarray]],
+                  frame_start: int, blend: str, owner: str) -> bpy.types.Action:
+    """An owned action with LINEAR F-curves (data path, index, (N, 2) keyframes), played by a new strip
+    (blend `blend`) on a new `ScanTalk Liveliness` track of `id_data`. The F-curves are made while the action is
+    assigned (action slots on 4.4+), then the artist's action and slot are put back as they were."""
+    ad = id_data.animation_data or id_data.animation_data_create()
+    action = bpy.data.actions.new(name)
+    action[OWNED_TAG] = owner
+    old_action = ad.action
+    old_slot = getattr(ad, "action_slot", None) if old_action is not None else None
+    linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+    try:
+        ad.action = action
+        for path, index, co in curves:
+            fc = compat.ensure_fcurve(action, id_data, path, group="ScanTalk Liveliness", index=index)
+            pts = fc.keyframe_points
+            pts.add(len(co))
+            flat = np.ascontiguousarray(co, dtype=np.float32).ravel()
+            pts.foreach_set("co", flat)
+            pts.foreach_set("handle_left", flat)
+            pts.foreach_set("handle_right", flat)
+            pts.foreach_set("interpolation", [linear] * len(co))
+            fc.update()
+    finally:
+        ad.action = old_action
+        if old_slot is not None and getattr(ad, "action_slot", None) != old_slot:
+            ad.action_slot = old_slot
+    track = ad.nla_tracks.new()
+    track.name = TRACK_NAME
+    strip = track.strips.new(TRACK_NAME, int(frame_start), action)
+    strip.blend_type = blend
+    if hasattr(strip, "action_slot") and strip.action_slot is None and len(action.slots):
+        strip.action_slot = action.slots[0]
+    return action
+
+
+def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, scene_fps: float,
+          network_matrix: list, eyes: tuple[str, ...] = (), head_bone: tuple[str, str] | None = None,
+          eye_bones: tuple[tuple[str, str], ...] = ()) -> list[str]:
+    """Key the worker's curves (live/job.curves_for_job) on `ob`; returns what was added, for the report."""
+    clear(ob)
+    added: list[str] = []
+    fps = float(curves["fps"])
+    channels = {k: np.asarray(v, dtype=np.float64) for k, v in dict(curves.get("channels") or {}).items()}
+    if channels:
+        names = key_names(ob)
+        by_channel = match_rig(names).channel_keys()
+        rows = [(names[k], channels[c]) for c, keys in by_channel.items() if c in channels for k in keys]
+        if rows:
+            kt = timing.weight_keyframes(np.stack([w for _, w in rows], axis=1), frame_start, scene_fps, fps)
+            _track_action(ob.data.shape_keys, f"ScanTalk_Live_{ob.name}",
+                          [(f'key_blocks["{name}"].value', 0, kt.key(i)) for i, (name, _) in enumerate(rows)],
+                          frame_start, "ADD", ob.name)  # over a rig solve's weights on the track below
+            added.append(f"{curves.get('blinks', 0)} blinks" if "eyeBlinkLeft" in channels else "")
+            added.append("gaze" if "eyeLookInLeft" in channels else "")
+    arm = bpy.data.objects.get(head_bone[0]) if head_bone is not None else None
+    if curves.get("head") is not None and arm is not None and head_bone[1] in arm.pose.bones:
+        # the bone turns in its rest frame (pose = rest @ rotation), about its head (the joint)
+        rest = np.array(arm.matrix_world) @ np.array(arm.data.bones[head_bone[1]].matrix_local)
+        frame = eye_frame(np.array(ob.matrix_world), np.asarray(network_matrix), rest)
+        euler = euler_xyz(turn_in_frame(np.asarray(curves["head"], dtype=np.float64), frame))
+        kt = timing.weight_keyframes(euler, frame_start, scene_fps, fps)
+        path = f'pose.bones["{head_bone[1]}"].rotation_euler'
+        _track_action(arm, f"ScanTalk_Head_{ob.name}", [(path, i, kt.key(i)) for i in range(3)], frame_start,
+                      "ADD", ob.name)  # over the rig's own pose on the tracks below
+        added.append(f"head motion on bone {head_bone[1]}")
+    elif curves.get("head") is not None:
+        angles = np.asarray(curves["head"], dtype=np.float64)
+        rotation = np.array(ob.rotation_euler.to_matrix())
+        euler, dloc = object_deltas(angles, np.asarray(network_matrix), rotation, float(ob.scale[0]))
+        rest = _delta_rest(ob)
+        base_rot, base_loc = rest[:3], rest[3:]
+        kt = timing.weight_keyframes(np.concatenate([euler + base_rot, dloc + base_loc], axis=1), frame_start,
+                                     scene_fps, fps)
+        _track_action(ob, f"ScanTalk_Head_{ob.name}",
+                      [("delta_rotation_euler", i, kt.key(i)) for i in range(3)]
+                      + [("delta_location", i, kt.key(3 + i)) for i in range(3)], frame_start,
+                      "REPLACE", ob.name)  # the whole delta: its resting value plus the turn
+        added.append("head motion")
+    if curves.get("gaze") is not None and eyes:
+        angles = np.asarray(curves["gaze"], dtype=np.float64)
+        for name in eyes:
+            eye = bpy.data.objects.get(name)
+            if eye is None:
+                continue
+            parent = np.array(eye.parent.matrix_world) if eye.parent is not None else None
+            frame = eye_frame(np.array(ob.matrix_world), np.asarray(network_matrix), parent)
+            euler = eye_deltas(angles, frame) + _delta_rest(eye)[:3]
+            kt = timing.weight_keyframes(euler, frame_start, scene_fps, fps)
+            _track_action(eye, f"ScanTalk_Gaze_{eye.name}", [("delta_rotation_euler", i, kt.key(i)) for i in range(3)],
+                          frame_start, "REPLACE", ob.name)
+        added.append(f"gaze on {', '.join(eyes)}")
+    if curves.get("gaze") is not None and eye_bones:
+        angles = np.asarray(curves["gaze"], dtype=np.float64)
+        by_armature: dict[str, list[tuple[str, int, np.ndarray]]] = {}
+        for armature, bone in eye_bones:
+            arm_ob = bpy.data.objects.get(armature)
+            if arm_ob is None or bone not in arm_ob.pose.bones:
+                continue
+            rest = np.array(arm_ob.matrix_world) @ np.array(arm_ob.data.bones[bone].matrix_local)
+            euler = eye_deltas(angles, eye_frame(np.array(ob.matrix_world), np.asarray(network_matrix), rest))
+            kt = timing.weight_keyframes(euler, frame_start, scene_fps, fps)
+            by_armature.setdefault(armature, []).extend(
+                (f'pose.bones["{bone}"].rotation_euler', i, kt.key(i)) for i in range(3))
+        for armature, rows in by_armature.items():
+            _track_action(bpy.data.objects[armature], f"ScanTalk_Gaze_{ob.name}", rows, frame_start, "ADD", ob.name)
+        if by_armature:
+            added.append(f"gaze on bones {', '.join(b for _, b in eye_bones)}")
+    return [a for a in added if a]
+
+
+def clear(ob: bpy.types.Object) -> list[str]:
+    """Remove ScanTalk's liveliness tracks of `ob` (on it, its Key and its eye objects) and their actions."""
+    removed = 0
+    key = ob.data.shape_keys if ob.type == "MESH" else None
+    for id_data in (ob, key, *(o for o in bpy.data.objects if o != ob)):
+        ad = getattr(id_data, "animation_data", None) if id_data is not None else None
+        if ad is None:
+            continue
+        for track in [t for t in ad.nla_tracks if t.name == TRACK_NAME]:
+            actions = [st.action for st in track.strips if st.action is not None]
+            if not actions or not all(a.get(OWNED_TAG) == ob.name for a in actions):
+                continue  # another face's, or the artist's own track of that name
+            ad.nla_tracks.remove(track)
+            removed += 1
+            if isinstance(id_data, bpy.types.Object):
+                _restore_rest(id_data)
+            for action in actions:
+                if action.users == 0:
+                    bpy.data.actions.remove(action)
+    return ["the liveliness tracks"] if removed else []
