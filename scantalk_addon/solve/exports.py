@@ -73,8 +73,9 @@ def weights_json(result: RigSolve) -> str:
 def _frames(result: RigSolve) -> dict:
     """The residual of each frame, in mm of the network's space when known, else in the rig's units."""
     res, units = (result.residual_mm, "mm") if result.residual_mm is not None else (result.residual, "rig units")
-    return {"units": units, "max": [round(float(v), 6) for v in res.frame_max],
-            "rms": [round(float(v), 6) for v in res.frame_rms]}
+    # 7 significant digits, not 6 decimals: a rig-exact solve's residual is a few hundredths of a mm.
+    return {"units": units, "max": [float(f"{v:.7g}") for v in res.frame_max],
+            "rms": [float(f"{v:.7g}") for v in res.frame_rms]}
 
 
 def arkit_columns(result: RigSolve) -> np.ndarray:

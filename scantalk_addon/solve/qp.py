@@ -30,29 +30,29 @@ class QPResult:
     converged: bool
 
 
-def difference_penalty(n_frames: int, first: float, second: float) -> np.ndarray:
-    """L in upper banded form (3, T) for scipy: first·D1ᵀD1 + second·D2ᵀD2 (D_k: k-th differences)."""
+def difference_penalty(n_frames: int, first: float | np.ndarray, second: float | np.ndarray) -> np.ndarray:
+    """L in upper banded form (3, T) for scipy: D1ᵀ diag(first) D1 + D2ᵀ diag(second) D2 (D_k: k-th differences).
+
+    Each strength is one number for every row, or one per row ((T − 1,) and (T − 2,)): the residual-aware
+    smoothing (solver.py) weakens the rows of frames the rig reproduces exactly, and the matrix stays banded.
+    """
     t = n_frames
     diag = np.zeros(t)
     off1 = np.zeros(t)  # off1[i] couples i-1 and i (upper form: row 1, column i)
     off2 = np.zeros(t)
-    if t >= 2 and first:
-        d1 = np.zeros(t)
-        d1[:-1] += 1.0
-        d1[1:] += 1.0
-        diag += first * d1
-        off1[1:] += -first
-    if t >= 3 and second:
-        d2 = np.zeros(t)
-        d2[:-2] += 1.0
-        d2[1:-1] += 4.0
-        d2[2:] += 1.0
-        diag += second * d2
-        o1 = np.zeros(t)
-        o1[1:-1] += -2.0  # pairs (i-1, i) for i = 1..T-2 from the rows starting at i-1
-        o1[2:] += -2.0
-        off1 += second * o1
-        off2[2:] += second
+    rows1 = np.broadcast_to(np.asarray(first, dtype=np.float64), (max(t - 1, 0),))
+    if t >= 2 and rows1.any():
+        diag[:-1] += rows1  # row i of D1 is (-1, 1) on frames i, i+1
+        diag[1:] += rows1
+        off1[1:] += -rows1
+    rows = np.broadcast_to(np.asarray(second, dtype=np.float64), (max(t - 2, 0),))
+    if t >= 3 and rows.any():
+        diag[:-2] += rows  # row i of D2 is (1, -2, 1) on frames i, i+1, i+2
+        diag[1:-1] += 4.0 * rows
+        diag[2:] += rows
+        off1[1:-1] += -2.0 * rows  # couples i and i+1
+        off1[2:] += -2.0 * rows  # couples i+1 and i+2
+        off2[2:] += rows  # couples i and i+2
     return np.vstack([off2, off1, diag])
 
 
@@ -80,9 +80,9 @@ class _Factor:
 
 
 def solve_box_qp(p: np.ndarray, q: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float,
-                 first: float = 0.0, second: float = 0.0, x0: np.ndarray | None = None,
+                 first: float | np.ndarray = 0.0, second: float | np.ndarray = 0.0, x0: np.ndarray | None = None,
                  tol: float = 1e-5, max_iter: int = 3000) -> QPResult:
-    """Minimise ½ tr(Xᵀ(I + L)XP) + Σ qᵀx, L = first·D1ᵀD1 + second·D2ᵀD2, over lo ≤ X ≤ hi.
+    """Minimise ½ tr(Xᵀ(I + L)XP) + Σ qᵀx, L = D1ᵀ diag(first) D1 + D2ᵀ diag(second) D2, over lo ≤ X ≤ hi.
 
     p (K, K) symmetric positive definite; q (T, K); lo/hi scalars or (T, K). `tol`: the largest change of a
     weight between iterations and the largest gap between the unconstrained and the projected iterate at the end.
@@ -90,9 +90,11 @@ def solve_box_qp(p: np.ndarray, q: np.ndarray, lo: np.ndarray | float, hi: np.nd
     t, k = q.shape
     mu, u = np.linalg.eigh(p)
     mu = np.maximum(mu, 1e-12 * max(mu.max(), 1e-30))
-    banded = difference_penalty(t, first, second) if t >= 2 and (first or second) else None
+    first_top = float(np.max(first)) if np.size(first) else 0.0
+    second_top = float(np.max(second)) if np.size(second) else 0.0
+    banded = difference_penalty(t, first, second) if t >= 2 and (first_top or second_top) else None
     # ρ in the middle of the Hessian's spectrum (geometric mean), the usual choice for a fast start.
-    top = mu.max() * (1.0 + 4.0 * first + 16.0 * second)
+    top = mu.max() * (1.0 + 4.0 * first_top + 16.0 * second_top)
     rho = float(np.sqrt(mu.min() * top))
     factor = _Factor(banded, mu, rho)
     z = np.clip(np.zeros((t, k)) if x0 is None else x0, lo, hi)

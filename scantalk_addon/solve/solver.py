@@ -46,12 +46,16 @@ class SolveSettings:
     symmetry: float = 1e-3  # λs: left/right mirror pairs move together unless the motion says otherwise
     smooth_velocity: float = 0.0  # λd1
     smooth_acceleration: float = 0.6  # λd2: halves the weights' jitter on the network's output
+    # The smoothing is residual-aware: a frame of which the keys cannot reproduce this share of the motion or more
+    # gets the full λd1/λd2; at a quarter of it or less, none. Motion the rig reproduces exactly keeps its own
+    # speed. 0: full strength on every frame.
+    smooth_residual: float = 0.1
     exclusive: bool = True  # jawLeft/jawRight, mouthLeft/mouthRight, eyeLookIn/Out … never both fire
     tolerance: float = 1e-5
     max_iterations: int = 3000
 
     def __post_init__(self) -> None:
-        for name in ("sparsity", "ridge", "symmetry", "smooth_velocity", "smooth_acceleration"):
+        for name in ("sparsity", "ridge", "symmetry", "smooth_velocity", "smooth_acceleration", "smooth_residual"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise RigError(f"the solve's {name} must be a number >= 0, got {value!r}")
@@ -206,12 +210,16 @@ def solve(rig: Rig, motion: np.ndarray, fps: float, settings: SolveSettings | No
     neutral_flat = rig.neutral.reshape(-1)
     bt = np.ascontiguousarray(br[idx].T)  # (3V, K')
     rhs = np.empty((len(motion), len(idx)), dtype=np.float64)
+    energy = np.empty(len(motion), dtype=np.float64)  # ‖M_t − n‖²_R, for the residual-aware smoothing
+    weighted = not bool((r == 1.0).all())
     for start in range(0, len(motion), CHUNK_FRAMES):
         chunk = motion[start:start + CHUNK_FRAMES].reshape(-1, neutral_flat.size) - neutral_flat
         rhs[start:start + len(chunk)] = chunk @ bt
+        energy[start:start + len(chunk)] = np.einsum("ij,ij->i", chunk, chunk * r3 if weighted else chunk,
+                                                     dtype=np.float64)
     timings["project"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    x = _solve_normalised(gram[np.ix_(idx, idx)], rhs, fps, settings, match, idx)
+    x = _solve_normalised(gram[np.ix_(idx, idx)], rhs, energy, fps, settings, match, idx)
     timings["qp"] = time.perf_counter() - t0
     weights = np.zeros((len(motion), k_all), dtype=np.float64)
     weights[:, idx] = x.x
@@ -231,9 +239,36 @@ def solve(rig: Rig, motion: np.ndarray, fps: float, settings: SolveSettings | No
                     warnings=warnings, timings=timings)
 
 
-def _solve_normalised(g: np.ndarray, h: np.ndarray, fps: float, settings: SolveSettings, match: RigMatch,
-                      idx: np.ndarray) -> QPResult:
-    """The QP on the active keys (g = BᵀRB, h = BᵀR(M − n), data in the object's units), weights out.
+def unexplained(g: np.ndarray, h: np.ndarray, energy: np.ndarray) -> np.ndarray:
+    """(T,) per frame, the share of the motion no mix of the keys reproduces: sqrt(‖r‖² / ‖d‖²) with r the
+    unbounded least-squares residual (‖r‖² = ‖d‖² − hᵀG⁺h, so no solve is needed). Unit-free, in [0, 1]; about 0
+    for rig-exact motion (float32 rounding of h leaves ~0.005), 1 for a still frame with nothing but noise."""
+    mu, u = np.linalg.eigh(g)
+    keep = mu > 1e-10 * max(mu.max(), 1e-300)
+    proj = h @ u[:, keep]
+    explained = np.einsum("tk,tk->t", proj, proj / mu[keep])
+    still = 1e-12 * float(np.diag(g).mean())  # a frame that does not move at all has nothing to smooth
+    return np.sqrt(np.clip((energy - explained) / np.maximum(energy, still), 0.0, 1.0))
+
+
+def smoothing_rows(share: np.ndarray, full_at: float, order: int) -> np.ndarray:
+    """(T − order,) strength factor in [0, 1] of each difference of that order (frames i … i + order): the largest
+    unexplained share of its frames, ramped from 0 at full_at / 4 (above float32 rounding) to 1 at full_at
+    (all ones when full_at is 0)."""
+    rows = max(len(share) - order, 0)
+    if not full_at:
+        return np.ones(rows)
+    f = np.clip((share - 0.25 * full_at) / (0.75 * full_at), 0.0, 1.0)
+    out = f[:rows].copy()
+    for j in range(1, order + 1):
+        np.maximum(out, f[j:j + rows], out=out)
+    return out
+
+
+def _solve_normalised(g: np.ndarray, h: np.ndarray, energy: np.ndarray, fps: float, settings: SolveSettings,
+                      match: RigMatch, idx: np.ndarray) -> QPResult:
+    """The QP on the active keys (g = BᵀRB, h = BᵀR(M − n), energy = ‖M − n‖²_R, data in the object's units),
+    weights out.
 
     Each regulariser acts on a key in proportion to that key's own size D_k = g_kk (relative to the mean s):
     a ridge or an L1 push of the same λ then biases a small key (an eye look) exactly as much as the jaw,
@@ -255,6 +290,10 @@ def _solve_normalised(g: np.ndarray, h: np.ndarray, fps: float, settings: SolveS
     rate = fps / REFERENCE_FPS
     first = settings.smooth_velocity * rate ** 2  # measured in P's metric (qp.py): P carries the 2
     second = settings.smooth_acceleration * rate ** 4
+    if settings.smooth_residual and (first or second):
+        share = unexplained(g, h, energy)
+        first = first * smoothing_rows(share, settings.smooth_residual, 1)
+        second = second * smoothing_rows(share, settings.smooth_residual, 2)
     hi = np.broadcast_to(c, q.shape).copy()
     result = solve_box_qp(p, q, 0.0, hi, first, second, tol=settings.tolerance, max_iter=settings.max_iterations)
     pairs = [(where[a], where[b]) for a, b in match.exclusive if a in where and b in where]

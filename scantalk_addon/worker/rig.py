@@ -35,7 +35,8 @@ def _solve_and_save(job: dict[str, Any], rig: Rig, frames: np.ndarray, fps: floa
                     ) -> dict[str, Any]:
     t0 = time.perf_counter()
     chosen = dict(job.get("rig_settings") or {})
-    unknown = sorted(set(chosen) - {"smooth_acceleration", "symmetry", "sparsity", "ridge", "smooth_velocity"})
+    unknown = sorted(set(chosen) - {"smooth_acceleration", "symmetry", "sparsity", "ridge", "smooth_velocity",
+                                 "smooth_residual"})
     if unknown:
         raise RigError(f"the solve job names unknown settings: {', '.join(unknown)}")
     result = solve(rig, frames, fps, settings=SolveSettings(**chosen), region=region, keys=job.get("rig_keys"), mapping=job.get("rig_mapping"),

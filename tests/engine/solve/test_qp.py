@@ -25,6 +25,17 @@ def test_the_banded_difference_penalty_is_d1td1_plus_d2td2() -> None:
     assert np.allclose(_dense(difference_penalty(t, 0.3, 1.7)), expected)
 
 
+def test_per_row_strengths_give_d1t_diag_d1_plus_d2t_diag_d2() -> None:
+    """The residual-aware smoothing weights each difference on its own; the banded form must stay exact."""
+    t = 9
+    rng = np.random.default_rng(2)
+    a, b = rng.uniform(0.0, 2.0, t - 1), rng.uniform(0.0, 2.0, t - 2)
+    d1 = np.diff(np.eye(t), axis=0)
+    d2 = np.diff(np.eye(t), n=2, axis=0)
+    expected = d1.T @ np.diag(a) @ d1 + d2.T @ np.diag(b) @ d2
+    assert np.allclose(_dense(difference_penalty(t, a, b)), expected)
+
+
 def _reference(p, q, lo, hi, first, second):
     """The same objective minimised by L-BFGS-B on the flattened variables."""
     t, k = q.shape

@@ -14,7 +14,8 @@ from scipy.spatial import cKDTree
 
 from scantalk_addon.errors import RigError
 from scantalk_addon.solve.names import match_rig
-from scantalk_addon.solve.solver import Rig, SolveSettings, measure_residual, residual_frames, solve
+from scantalk_addon.solve.solver import (Rig, SolveSettings, measure_residual, residual_frames, smoothing_rows,
+                                        solve, unexplained)
 
 FRAMES = 150
 
@@ -50,6 +51,28 @@ def test_without_smoothing_and_symmetry_the_mesh_comes_back_within_a_tenth_of_a_
                 mm_per_unit=10.0)
     assert got.residual_mm.max <= 0.1
     assert np.abs(got.weights - truth[0]).max() <= 0.02
+
+
+def test_with_the_default_settings_the_mesh_comes_back_within_a_tenth_of_a_mm(solved, ict, truth) -> None:
+    """Rig-exact motion leaves nothing unexplained, so the residual-aware smoothing stands back and the fast
+    bumps keep their speed (full-strength smoothing everywhere costs about 0.3 mm here)."""
+    assert solved.residual_mm.max <= 0.1
+    full = solve(ict, truth[1], fps=30, settings=SolveSettings(smooth_residual=0.0), mm_per_unit=10.0)
+    assert full.residual_mm.max > 2.0 * solved.residual_mm.max, "the test should see the smoothing's cost"
+
+
+def test_the_unexplained_share_is_about_0_for_rig_motion_and_large_for_noise(ict, truth) -> None:
+    k = len(ict.names)
+    b = ict.deltas.reshape(k, -1)
+    g = b.astype(np.float64) @ b.T.astype(np.float64)
+    rng = np.random.default_rng(8)
+    for motion, lo, hi in ((truth[1], 0.0, 0.01), (truth[1] + rng.normal(scale=0.03, size=truth[1].shape), 0.03, 1.0)):
+        d = (motion.reshape(len(motion), -1) - ict.neutral.reshape(-1)).astype(np.float32)
+        share = unexplained(g, (d @ b.T).astype(np.float64), np.einsum("ij,ij->i", d, d, dtype=np.float64))
+        assert share.shape == (FRAMES,) and lo <= share.min() and share.max() <= hi
+    assert smoothing_rows(np.array([0.0, 0.0, 0.2, 0.0, 0.0, 0.0]), 0.1, 2).tolist() == [1.0, 1.0, 1.0, 0.0]
+    assert smoothing_rows(np.array([0.05, 0.05]), 0.1, 1).tolist() == [pytest.approx(1 / 3)]
+    assert smoothing_rows(np.zeros(5), 0.0, 2).tolist() == [1.0, 1.0, 1.0]
 
 
 def test_the_residual_is_reported_in_object_units_and_in_mm(solved, ict, truth) -> None:

@@ -75,6 +75,7 @@ def test_a_solve_task_with_a_bad_motion_is_a_user_error(tmp_path, testdata_dir) 
 
 def test_the_jobs_solve_settings_reach_the_solver(tmp_path, testdata_dir) -> None:
     job, weights, _ = _stage(tmp_path, testdata_dir)
+    job |= {"rig_settings": {"smooth_residual": 0.0}}  # full-strength smoothing on every frame, rig-exact or not
     *_, smooth = _run(job, tmp_path)
     job |= {"rig_settings": {"smooth_acceleration": 0.0, "symmetry": 0.0}}
     *_, exact = _run(job, tmp_path)
