@@ -52,3 +52,34 @@ def motion_of(neutral: np.ndarray, deltas: np.ndarray, weights: np.ndarray) -> n
     k = len(deltas)
     return (neutral[None] + (weights.astype(np.float32) @ deltas.reshape(k, -1)).reshape(len(weights), -1, 3)
             ).astype(np.float32)
+
+
+FLIP_X = np.array([-1.0, 1.0, 1.0], dtype=np.float32)
+
+
+def mirror_map(neutral: np.ndarray) -> np.ndarray:
+    """(V,) for each vertex the vertex nearest its reflection across x = 0 (the ICT neutral is symmetric about
+    x = 0 in its own frame: the median distance is 0 and 98.6 % of the map is its own inverse)."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(neutral).query(neutral * FLIP_X)[1]
+
+
+def mirrored(field: np.ndarray, mirror: np.ndarray) -> np.ndarray:
+    """A displacement field (…, V, 3) reflected across x = 0 through the mirror vertex map."""
+    return field[..., mirror, :] * FLIP_X
+
+
+def mirror_rig(neutral: np.ndarray, deltas: np.ndarray, names: list[str], pairs, directions) -> np.ndarray:
+    """(K, V, 3) deltas of a rig whose right keys are exact mirror images of its left keys: each pair's (and each
+    left/right direction pair's, jawLeft → jawRight) second key is the first one reflected; every other key is
+    made mirror-symmetric (the mean of itself and its reflection)."""
+    mirror = mirror_map(neutral)
+    out = deltas.copy()
+    done = set()
+    for a, b in list(pairs) + [(names.index(left), names.index(right)) for left, right in directions]:
+        out[b] = mirrored(deltas[a], mirror)
+        done |= {a, b}
+    for c in sorted(set(range(len(names))) - done):
+        out[c] = 0.5 * (deltas[c] + mirrored(deltas[c], mirror))
+    return out

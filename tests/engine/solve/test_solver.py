@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from rig_motion import known_weights, load_ict, motion_of
+from rig_motion import known_weights, load_ict, mirror_map, mirror_rig, mirrored, motion_of
 from scipy.spatial import cKDTree
 
 from scantalk_addon.errors import RigError
@@ -129,6 +129,25 @@ def test_a_mirror_symmetric_motion_gives_nearly_symmetric_weights(ict, symmetric
     got = solve(ict, symmetric.astype(np.float32), fps=30)
     gaps = [np.abs(got.weights[:, a] - got.weights[:, b]).max() for a, b in got.match.pairs]
     assert max(gaps) <= 0.03
+
+
+DIRECTIONS = (("jawLeft", "jawRight"), ("mouthLeft", "mouthRight"))
+
+
+def test_on_a_rig_with_mirror_image_keys_a_mirror_symmetric_motion_gives_symmetric_weights(ict, symmetric_weights
+                                                                                          ) -> None:
+    """The issue's symmetry target where it can hold: the ICT rig rebuilt so that every right key is its left key
+    reflected across x = 0 (rig_motion.mirror_rig), and a motion that is its own mirror image."""
+    match = match_rig(ict.names)
+    rig = Rig.from_arrays(ict.neutral, mirror_rig(ict.neutral, ict.deltas, list(ict.names), match.pairs, DIRECTIONS),
+                          ict.names)
+    weights = symmetric_weights.copy()
+    weights[:, [ict.names.index(n) for pair in DIRECTIONS for n in pair]] = 0.0  # a symmetric face looks ahead
+    disp = motion_of(rig.neutral, rig.deltas, weights) - rig.neutral
+    symmetric = (rig.neutral + 0.5 * (disp + mirrored(disp, mirror_map(rig.neutral)))).astype(np.float32)
+    got = solve(rig, symmetric, fps=30)
+    assert max(np.abs(got.weights[:, a] - got.weights[:, b]).max() for a, b in match.pairs) <= 0.02
+    assert np.abs(got.weights - weights).max() <= 0.02
 
 
 def test_exclusive_pairs_never_both_fire(ict, truth) -> None:
