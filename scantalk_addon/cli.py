@@ -438,7 +438,8 @@ def _add_rig_options(parser: argparse.ArgumentParser) -> None:
                         help='key name -> ARKit name (or null), overriding what the names say: {"Jaw_Down": "jawOpen"}')
     parser.add_argument("--solve-smoothing", type=float, default=None, metavar="L",
                         help="temporal smoothing of the weights (second differences, unit-free; default 0.6, "
-                             "0 = off: the exact fit of every frame; docs/rig-solve.md)")
+                             "0 = off: the exact fit of every frame; frames the keys reproduce exactly are not "
+                             "smoothed; docs/rig-solve.md)")
     parser.add_argument("--solve-symmetry", type=float, default=None, metavar="L",
                         help="tie left/right key pairs together (unit-free; default 0.001)")
 

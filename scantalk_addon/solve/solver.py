@@ -8,7 +8,9 @@ Given the rest positions n (V, 3), K shape offsets B_k (V, 3) and a motion M_t (
 R the per-vertex region weights. s = trace(BᵀRB) / K, a typical key's own squared size, makes every λ
 unit-free: the same numbers work for a rig in mm, cm or m, any up axis, any vertex order or density (all of
 those scale or permute BᵀRB and Bᵀd together). The temporal λs are per frame at 30 fps and rescaled to the
-clip's fps, so they smooth the same time span whatever the rate. Mutually exclusive pairs (jawLeft/jawRight,
+clip's fps, so they smooth the same time span whatever the rate. They are residual-aware: a frame the keys
+reproduce exactly is not smoothed (its weights are fixed by the data, and their speed is the motion's own); a
+frame of which the keys miss a tenth or more gets the full strength. Mutually exclusive pairs (jawLeft/jawRight,
 …) are settled as Audio2Face does, but over the whole clip: after a first solve the smaller key of each pair
 is held at 0 on each frame and the clip is solved again. Per-key gain and offset come last (then clamped).
 The data only enter through BᵀRB (K, K) and BᵀR(M_t − n) (T, K), computed in one pass over the motion in
