@@ -27,6 +27,7 @@ from .net.diffusion_net import SpectralOperators
 from .errors import AudioError, CancelledError
 from .mesh.meshio import validate_mesh
 from .net.model import ScanTalk
+from .net.threads import ONE_TORCH_THREAD_EACH
 from .motion.controls import MotionControls, MotionStream, apply_motion
 from .mesh.opcache import load_or_compute
 from .mesh.proxy import Proxy, proxy_size, small_pages
@@ -222,7 +223,7 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
         )
 
     workers = max(1, int(threads or torch.get_num_threads()))
-    with _single_threaded_torch(), ThreadPoolExecutor(max_workers=workers) as pool:
+    with _single_threaded_torch(), ThreadPoolExecutor(max_workers=workers, **ONE_TORCH_THREAD_EACH) as pool:
         # HuBERT runs on a pool thread while this thread computes the mesh operators.
         t0 = time.perf_counter()
         latent_future = pool.submit(model.audio_latent, torch.from_numpy(wave), fps)

@@ -37,6 +37,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..errors import AudioError, CheckpointError
+from .threads import ONE_TORCH_THREAD_EACH
 
 __all__ = ["Hubert", "frame_count", "resample_features", "attention", "window_frames", "window_starts",
            "window_weights", "FEATURE_RATE", "EXACT_SECONDS", "OVERLAP_SECONDS"]
@@ -577,7 +578,7 @@ def _run_all(fn: Callable[[int], None], items: Sequence[int], workers: int) -> N
             fn(item)
         return
     fn = _in_callers_mode(fn)
-    with ThreadPoolExecutor(max_workers=workers) as pool:
+    with ThreadPoolExecutor(max_workers=workers, **ONE_TORCH_THREAD_EACH) as pool:
         for f in [pool.submit(fn, item) for item in items]:
             f.result()
 
@@ -590,7 +591,7 @@ def _ordered(fn: Callable[[int], Tensor], starts: Sequence[int], weights: Tensor
             yield a, w, fn(a)
         return
     fn = _in_callers_mode(fn)
-    with ThreadPoolExecutor(max_workers=workers) as pool:
+    with ThreadPoolExecutor(max_workers=workers, **ONE_TORCH_THREAD_EACH) as pool:
         pending: deque[Future[Tensor]] = deque()
         for i, a in enumerate(starts):
             pending.append(pool.submit(fn, a))
