@@ -1,4 +1,4 @@
-"""Command line: `python -m scantalk_addon animate|align|solve|install-weights|inspect-checkpoint|batch|--version`.
+"""Command line: `python -m scantalk_addon animate|align|solve|batch|install-weights|inspect-checkpoint|train|evaluate`.
 
 Contract (scripts and the CI depend on it):
 * exit 0 on success; exit 2 with ONE line ``error: <message>`` on stderr for every user error
@@ -10,6 +10,12 @@ Contract (scripts and the CI depend on it):
   network runs, formats.FrameStream: their "write" is the final sync and rename).
 Heavy modules (torch, the pipeline) are imported only when a command needs them, so ``--help``
 and ``--version`` are instant.
+
+Why one file of ~600 lines: it is the one argparse tree and its dispatch, and `animate` and `solve` share
+their options, their error contract and the rig path (`animate --rig` runs the network and then the solve),
+so they are read together. The work itself lives in the rooms (`batch` runs in batch/command.py);
+`train`/`evaluate`, whose options are their own, register them from train/command.py, as the next
+command with options of its own should.
 """
 
 from __future__ import annotations
