@@ -44,11 +44,12 @@ def check_weights_output(path: str | Path) -> Path:
 def write_weights(path: str | Path, result: RigSolve, rig_file: RigFile | None = None,
                   head_and_eyes: dict[str, np.ndarray] | None = None) -> tuple[Path, list[str]]:
     """Write `result` by the suffix of `path`; returns (path, warnings). `head_and_eyes`: Live Link head and eye
-    columns (name -> (T,) radians, issue 20's head motion and gaze) for the .csv; the others stay 0."""
+    columns (name -> (T,) radians, issue 20's head motion and gaze): in the .csv (the others stay 0) and, under
+    "head_and_eyes", in the .json."""
     path = check_weights_output(path)
     suffix = path.suffix.lower()
     if suffix == ".json":
-        return atomic_write(path, lambda fh: fh.write(weights_json(result).encode("utf-8"))), []
+        return atomic_write(path, lambda fh: fh.write(weights_json(result, head_and_eyes).encode("utf-8"))), []
     if suffix == ".csv":
         text, warnings = live_link_csv(result, head_and_eyes)
         return atomic_write(path, lambda fh: fh.write(text.encode("utf-8"))), warnings
@@ -58,7 +59,8 @@ def write_weights(path: str | Path, result: RigSolve, rig_file: RigFile | None =
     return atomic_write(path, lambda fh: fh.write(data)), []
 
 
-def weights_json(result: RigSolve) -> str:
+def weights_json(result: RigSolve, head_and_eyes: dict[str, np.ndarray] | None = None) -> str:
+    """The solve as JSON; with `head_and_eyes`, those Live Link columns too (name -> T radians, as in the .csv)."""
     doc = {
         "fps": result.fps,
         "names": list(result.names),
@@ -69,6 +71,8 @@ def weights_json(result: RigSolve) -> str:
         "residual_frames": _frames(result),
         "no_effect": list(result.no_effect),
     }
+    if head_and_eyes:
+        doc["head_and_eyes"] = {name: [round(float(v), 7) for v in values] for name, values in head_and_eyes.items()}
     return json.dumps(doc, indent=None, separators=(",", ":")) + "\n"
 
 

@@ -77,7 +77,8 @@ def test_jaw_follow_moves_the_ict_heads_lower_teeth_and_tongue_with_the_chin(ict
 def test_animate_rig_lays_blinks_and_gaze_over_the_solve_and_fills_the_live_link_head_columns(testdata_dir, oracle_dir,
                                                                                              tmp_path, cut_wav):
     """`animate --rig ICT.npz --blinks --gaze --head-motion`: the CSV's blink columns close the eyes, its
-    head columns move within the caps; the JSON's weights carry the same blinks on the rig's own keys."""
+    head columns move within the caps; the JSON's weights carry the same blinks on the rig's own keys, and its
+    head_and_eyes the same head columns."""
     import csv
     import json
 
@@ -103,6 +104,9 @@ def test_animate_rig_lays_blinks_and_gaze_over_the_solve_and_fills_the_live_link
     doc = json.loads((tmp_path / "out.json").read_text())
     w = np.array(doc["weights"])
     np.testing.assert_allclose(w[:, doc["names"].index("eyeBlink_L")], blink, atol=1e-5)
+    # the JSON carries the head and eye columns the CSV has (radians, per frame)
+    np.testing.assert_allclose(doc["head_and_eyes"]["HeadYaw"], yaw, atol=1e-6)
+    np.testing.assert_allclose(doc["head_and_eyes"]["HeadPitch"], pitch, atol=1e-6)
 
 
 def test_animate_rig_refuses_jaw_follow_and_blinks_on_a_rig_without_blink_keys(testdata_dir, oracle_dir, tmp_path,
