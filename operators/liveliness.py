@@ -32,6 +32,7 @@ from ..scantalk_addon.motion import timing
 from ..scantalk_addon.solve.names import match_rig
 from ..settings import LIVELINESS_PROPERTIES
 from . import request
+from .fcurves import set_linear_keys
 
 TRACK_NAME = "ScanTalk Liveliness"
 OWNED_TAG = "scantalk_liveliness"
@@ -212,14 +213,7 @@ def _track_action(id_data: bpy.types.ID, name: str, curves: list[tuple[str, int,
         ad.action = action
         for path, index, co in curves:
             fc = compat.ensure_fcurve(action, id_data, path, group="ScanTalk Liveliness", index=index)
-            pts = fc.keyframe_points
-            pts.add(len(co))
-            flat = np.ascontiguousarray(co, dtype=np.float32).ravel()
-            pts.foreach_set("co", flat)
-            pts.foreach_set("handle_left", flat)
-            pts.foreach_set("handle_right", flat)
-            pts.foreach_set("interpolation", [linear] * len(co))
-            fc.update()
+            set_linear_keys(fc, co, linear)
     finally:
         ad.action = old_action
         if old_slot is not None and getattr(ad, "action_slot", None) != old_slot:

@@ -30,6 +30,7 @@ from ..scantalk_addon.motion import timing
 from ..scantalk_addon.errors import MeshError, OutputError
 from .. import compat
 from . import liveliness
+from .fcurves import set_linear_keys
 
 KEY_PREFIX = "ScanTalk_"
 MODIFIER_NAME = "ScanTalk"
@@ -228,17 +229,6 @@ def install_cache_file(src: str, dest: str) -> None:
         raise OutputError(f"cannot write the cache {dest}: {exc.strerror or exc}; save the .blend somewhere writable") from exc
 
 
-def _set_linear_keys(fc: bpy.types.FCurve, co: np.ndarray, linear: int) -> None:
-    pts = fc.keyframe_points
-    pts.add(len(co))
-    flat = np.ascontiguousarray(co, dtype=np.float32).ravel()
-    pts.foreach_set("co", flat)
-    pts.foreach_set("handle_left", flat)
-    pts.foreach_set("handle_right", flat)
-    pts.foreach_set("interpolation", [linear] * len(co))
-    fc.update()
-
-
 def _add_keys(ob: bpy.types.Object, offsets: np.ndarray, names: list[str], absolute: bool) -> bool:
     """Relative keys `names` (to the reference key), one per row of `offsets` ((N, V, 3): absolute
     positions when `absolute`, else offsets from the reference key); returns whether the Basis was
@@ -282,7 +272,7 @@ def _key_curves(ob: bpy.types.Object, names: list[str], kt: timing.KeyframeTable
     linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
     for i, name in enumerate(names):
         fc = compat.ensure_fcurve(action, key, f'key_blocks["{name}"].value', group="ScanTalk")
-        _set_linear_keys(fc, kt.key(i), linear)
+        set_linear_keys(fc, kt.key(i), linear)
     s.result_action = action.name
     s.result_action_owned = owned
     s.result_key_count = len(names)
@@ -409,7 +399,7 @@ def write_rig(ob: bpy.types.Object, names: list[str], kt: timing.KeyframeTable,
                                             ("ScanTalk Residual", corrective[::2] if corrective else ([], None))):
             for i, name in enumerate(curve_names):
                 fc = compat.ensure_fcurve(action, key, f'key_blocks["{name}"].value', group=group)
-                _set_linear_keys(fc, table.key(i), linear)
+                set_linear_keys(fc, table.key(i), linear)
         slot = compat.action_slot(ad)
     finally:
         compat.set_action(ad, artist_action, artist_slot)
