@@ -142,6 +142,15 @@ ROOMS_MAY_IMPORT.setdefault("solve", {"errors", "mesh", "motion", "formats"})
 ROOMS_MAY_IMPORT["live"] = {"errors", "audio", "mesh", "align", "motion", "solve"}
 for _room in ("pipeline", "batch", "worker", "cli"):
     ROOMS_MAY_IMPORT[_room] |= {"solve", "live"}
+# the command line's rooms: `console` (the options and messages the commands share, below them, since a room
+# may not import cli), `animate` (the pipeline's own command); each room's command.py may import console
+ROOMS_MAY_IMPORT["console"] = {"errors", "net", "mesh", "align"}
+ROOMS_MAY_IMPORT["animate"] = {"errors", "paths", "audio", "net", "mesh", "align", "motion", "formats", "solve",
+                               "live", "pipeline", "console"}
+ROOMS_MAY_IMPORT["solve"] |= {"align", "console"}  # solve/command.py: `solve --align auto` fits the rig's head
+for _room in ("align", "batch", "train", "cli"):
+    ROOMS_MAY_IMPORT[_room] |= {"console"}
+ROOMS_MAY_IMPORT["cli"] |= {"animate"}
 
 
 def engine_imports(module: str, root: Path = ENGINE) -> set[str]:
