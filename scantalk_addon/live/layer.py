@@ -1,4 +1,4 @@
-"""The liveliness layer: blinks, gaze and head motion for a clip, and where they go on a rig (numpy only).
+"""The liveliness layer: blinks, gaze, head motion, brow raises and nods for a clip, and where they go on a rig (numpy only).
 
 One seed drives everything, split (numpy's SeedSequence.spawn) into one stream per part, so turning gaze
 on or off never changes the blinks. The result is curves, not geometry: ARKit channel weights for the keys
@@ -14,11 +14,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..audio.pauses import Speech, find_speech, pause_runs
+from ..audio.prosody import Accents, find_accents, track_pitch
 from ..errors import LivelinessError
 from ..solve.names import match_rig
 from .blinks import BlinkSettings, blink_curve, blink_starts
+from .brows import BROW_KEYS, BrowSettings, brow_channels, place_raises
 from .gaze import LOOK_KEYS, GazeSettings, gaze_angles, gaze_key_weights
 from .head_motion import HeadSettings, head_rotation
+from .nods import NodSettings, nod_pitch, place_nods
 
 BLINK_KEYS: tuple[str, ...] = ("eyeBlinkLeft", "eyeBlinkRight")
 
@@ -34,10 +37,15 @@ class LivelinessSettings:
     blink: BlinkSettings = field(default_factory=BlinkSettings)
     eyes: GazeSettings = field(default_factory=GazeSettings)
     head: HeadSettings = field(default_factory=HeadSettings)
+    # --- prosody (issue 26): brow raises and nods on the pitch accents ---
+    brows: bool = False
+    nods: bool = False
+    brow: BrowSettings = field(default_factory=BrowSettings)
+    nod: NodSettings = field(default_factory=NodSettings)
 
     @property
     def anything(self) -> bool:
-        return self.blinks or self.gaze or self.head_motion
+        return self.blinks or self.gaze or self.head_motion or self.brows or self.nods
 
 
 @dataclass(frozen=True)
@@ -51,6 +59,9 @@ class Liveliness:
     gaze: np.ndarray | None  # (T, 2) yaw, pitch in degrees, or None
     blink_starts: np.ndarray  # (B,) seconds
     pauses: tuple[tuple[float, float], ...]  # speech pauses found, [start, end) seconds
+    accents: Accents | None = None  # the pitch accents found (issue 26), when brows or nods were asked
+    brow_peaks: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (R,) seconds: the brow raises' peaks
+    nod_peaks: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) seconds: the nods' deepest points
 
     def live_link_columns(self) -> dict[str, np.ndarray]:
         """The Live Link Face head and eye columns this layer fills, in radians (T,) each."""
@@ -85,18 +96,27 @@ class Liveliness:
 def keys_for(key_names: list[str] | tuple[str, ...], mapping: dict[str, str | None] | None = None) -> dict[str, bool]:
     """Which parts a rig has keys for: {"blinks": both blink keys found, "gaze": any eyeLook key found}."""
     found = match_rig(list(key_names), mapping).channel_keys()
-    return {"blinks": all(n in found for n in BLINK_KEYS), "gaze": any(n in found for n in LOOK_KEYS)}
+    return {"blinks": all(n in found for n in BLINK_KEYS), "gaze": any(n in found for n in LOOK_KEYS),
+            "brows": any(n in found for n in BROW_KEYS)}
 
 
 def make_liveliness(settings: LivelinessSettings, n_frames: int, fps: float, samples: np.ndarray | None = None,
                     rate: int = 16_000) -> Liveliness:
     """The curves for a clip of `n_frames` at `fps`; `samples` (the mono waveform) places blinks in pauses
-    and drives the head (head motion needs it)."""
+    and drives the head (head motion needs it), the brows and the nods (they follow its pitch accents)."""
     if n_frames < 1 or not (np.isfinite(fps) and fps > 0):
         raise LivelinessError(f"liveliness needs at least one frame at a positive frame rate, got {n_frames} at {fps!r}")
     if isinstance(settings.seed, bool) or not isinstance(settings.seed, (int, np.integer)) or settings.seed < 0:
         raise LivelinessError(f"the liveliness seed must be a whole number 0 or more, got {settings.seed!r}")
-    blink_rng, gaze_rng, head_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(int(settings.seed)).spawn(3))
+    # one stream per part; spawn(n)'s first children do not depend on n, so adding parts keeps the old curves
+    blink_rng, gaze_rng, head_rng, brow_rng, nod_rng = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(int(settings.seed)).spawn(5))
+    if settings.nods and not settings.head_motion:
+        raise LivelinessError("nods go on the head motion's pitch: turn head motion on too (--head-motion)")
+    if settings.brows:
+        settings.brow.checked()
+    if settings.nods:
+        settings.nod.checked()
     speech: Speech | None = None if samples is None else find_speech(samples, fps, n_frames, rate)
     pauses = () if speech is None else tuple((a / fps, b / fps) for a, b in pause_runs(speech.pause))
     channels: dict[str, np.ndarray] = {}
@@ -114,5 +134,20 @@ def make_liveliness(settings: LivelinessSettings, n_frames: int, fps: float, sam
         if speech is None:
             raise LivelinessError("head motion follows the speech: give the audio (the clip's waveform)")
         head = head_rotation(speech.energy, fps, settings.head, head_rng)
+    accents, brow_peaks, nod_peaks = None, np.zeros(0), np.zeros(0)
+    if settings.brows or settings.nods:
+        if samples is None or speech is None:
+            raise LivelinessError("brows and nods follow the voice's pitch: give the audio (the clip's waveform)")
+        accents = find_accents(track_pitch(samples, rate))
+    if settings.brows and accents is not None:
+        raises = place_raises(accents, brow_rng, settings.brow, speech.pause if speech is not None else None, fps)
+        brow_peaks = raises.peaks
+        channels.update(brow_channels(raises, n_frames, fps))
+    if settings.nods and accents is not None and head is not None:
+        nods = place_nods(accents, nod_rng, settings.nod)
+        nod_peaks = nods.peaks
+        head = head.copy()
+        head[:, 0] += nod_pitch(nods, n_frames, fps)
     return Liveliness(fps=float(fps), n_frames=int(n_frames), channels=channels, head=head, gaze=gaze,
-                      blink_starts=starts, pauses=pauses)
+                      blink_starts=starts, pauses=pauses, accents=accents, brow_peaks=brow_peaks,
+                      nod_peaks=nod_peaks)

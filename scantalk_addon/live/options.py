@@ -1,4 +1,5 @@
-"""The liveliness options of the command line (`animate --blinks --gaze --head-motion --jaw-follow FILE --seed N`).
+"""The liveliness options of the command line (`animate --blinks --gaze --head-motion --jaw-follow FILE --seed N
+--brows --nods`).
 
 Kept here, beside what they drive, so cli.py only hooks them in. All are off by default. Blinks and gaze
 drive a rig's own keys and head motion is the head's rotation, not its vertices, so they need a rig
@@ -18,8 +19,10 @@ import numpy as np
 
 from ..errors import LivelinessError
 from .blinks import BlinkSettings
+from .brows import BrowSettings
 from .jaw_follow import fit_jaw, follow
 from .layer import Liveliness, LivelinessSettings, keys_for, make_liveliness
+from .nods import NodSettings
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,21 +39,54 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="a .npy of vertex indices (lower teeth, tongue) that follow the jaw, rigidly")
     g.add_argument("--seed", type=int, default=0, metavar="N",
                    help="seed of the blinks, gaze and head motion: the same seed, the same curves (default: 0)")
+    add_prosody_arguments(g)
     parser.add_argument("--keep-inner-shells", action="store_true",
                         help="animate every shell: by default the ones an outside viewer never sees (teeth, tongue, "
                              "sockets, lashes, tear strips) are left out of --align auto and of the network")
 
 
+# --- prosody (issue 26): --brows [--brow-strength S], --nods [--nod-strength S] (nods need --head-motion) -------
+def add_prosody_arguments(g) -> None:
+    """The flags of the brow raises and nods that follow the voice's pitch accents (live/brows.py, live/nods.py)."""
+    g.add_argument("--brows", action="store_true",
+                   help="raise the brows (browInnerUp, browOuterUp) just before some pitch accents, seeded")
+    g.add_argument("--brow-strength", type=float, default=BrowSettings().strength, metavar="S",
+                   help=f"height of the brow raises, 0-2 (default: {BrowSettings().strength:g})")
+    g.add_argument("--nods", action="store_true",
+                   help="small head nods on pitch accents, in the head's pitch (needs --head-motion)")
+    g.add_argument("--nod-strength", type=float, default=NodSettings().strength, metavar="S",
+                   help=f"depth of the nods, 0-2 (default: {NodSettings().strength:g})")
+
+
+def prosody_from(args: argparse.Namespace) -> dict:
+    """The LivelinessSettings fields of the prosody flags, checked (LivelinessError, before any compute)."""
+    brows, nods = bool(getattr(args, "brows", False)), bool(getattr(args, "nods", False))
+    brow = BrowSettings(strength=getattr(args, "brow_strength", BrowSettings().strength))
+    nod = NodSettings(strength=getattr(args, "nod_strength", NodSettings().strength))
+    try:
+        brow.checked()
+    except LivelinessError:
+        raise LivelinessError(f"--brow-strength must be from 0 to 2, got {brow.strength:g}") from None
+    try:
+        nod.checked()
+    except LivelinessError:
+        raise LivelinessError(f"--nod-strength must be from 0 to 2, got {nod.strength:g}") from None
+    if nods and not getattr(args, "head_motion", False):
+        raise LivelinessError("--nods go on the head motion's pitch: add --head-motion")
+    return {"brows": brows, "nods": nods, "brow": brow, "nod": nod}
+
+
 def settings_from(args: argparse.Namespace, rig_output: bool) -> LivelinessSettings:
     """The settings the flags ask for, checked; LivelinessError when they need a rig output and there is none."""
     settings = LivelinessSettings(blinks=args.blinks, gaze=args.gaze, head_motion=args.head_motion, seed=args.seed,
-                                  blink=BlinkSettings(interval_s=args.blink_interval))
+                                  blink=BlinkSettings(interval_s=args.blink_interval), **prosody_from(args))
     if settings.blinks:
         settings.blink.checked()
     if args.seed < 0:
         raise LivelinessError(f"--seed must be 0 or more, got {args.seed}")
     asked = [flag for flag, on in (("--blinks", args.blinks), ("--gaze", args.gaze),
-                                   ("--head-motion", args.head_motion)) if on]
+                                   ("--head-motion", args.head_motion), ("--brows", settings.brows),
+                                   ("--nods", settings.nods)) if on]
     if asked and not rig_output:
         raise LivelinessError(f"{', '.join(asked)} drive a rig's own keys and the head's rotation, not vertices: "
                               "animate with --rig RIG (shape keys named eyeBlink..., eyeLook...) and a .json, .csv "
@@ -68,6 +104,9 @@ def check_rig_keys(settings: LivelinessSettings, key_names: list[str] | tuple[st
     if settings.gaze and not found["gaze"]:
         raise LivelinessError("--gaze: the rig has no eyeLook keys (eyeLookInLeft, eyeLookUp_L, ...); "
                               "name them so or give a --map, or leave --gaze out")
+    if settings.brows and not found["brows"]:
+        raise LivelinessError("--brows: the rig has no brow keys (browInnerUp, browOuterUpLeft, browInnerUp_L, ...); "
+                              "name them so or give a --map, or leave --brows out")
 
 
 def for_rig(settings: LivelinessSettings, key_names: list[str] | tuple[str, ...], n_frames: int, fps: float,
