@@ -44,6 +44,8 @@ YIN_THRESHOLD = 0.15
 VOICED_THRESHOLD = 0.25
 #: a frame more than this below the clip's loud level (95th percentile, dB) is not voiced
 ENERGY_RANGE_DB = 30.0
+#: below this (dB of the samples' own scale) a frame is digital silence, however quiet the clip
+DIGITAL_SILENCE_DB = -100.0
 #: accents: smoothing of the semitone contour, the baseline's half window and percentile
 SMOOTH_S = 0.05
 BASELINE_S = 1.0
@@ -122,12 +124,13 @@ def track_pitch(samples: np.ndarray, rate: int = SAMPLE_RATE, f0_min: float = F0
         level = np.concatenate([level, np.full(n - len(level), -120.0)])
     loud = np.percentile(level, 95)
     # only frames loud enough to be voiced are searched (the pauses cost nothing)
-    loud_enough = np.flatnonzero(level[:len(frames_all)] > loud - ENERGY_RANGE_DB)
+    loud_enough = np.flatnonzero((level[:len(frames_all)] > loud - ENERGY_RANGE_DB)
+                                 & (level[:len(frames_all)] > DIGITAL_SILENCE_DB))
     period, best = np.zeros(n), np.ones(n)
     for chunk in np.array_split(loud_enough, max(1, len(loud_enough) // 2048)):
         if len(chunk):
             period[chunk], best[chunk] = _yin(frames_all[chunk], win, tau_min, tau_max)
-    voiced = (best < VOICED_THRESHOLD) & (level > loud - ENERGY_RANGE_DB) & (period > 0)
+    voiced = (best < VOICED_THRESHOLD) & (level > loud - ENERGY_RANGE_DB) & (level > DIGITAL_SILENCE_DB) & (period > 0)
     f0 = np.where(voiced, rate / np.where(period > 0, period, 1.0), 0.0)
     f0, voiced = _clean(f0, voiced)
     return Prosody(HOP_S, f0, voiced, level)

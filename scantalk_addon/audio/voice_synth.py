@@ -81,12 +81,12 @@ def synth_voice(accents: list[tuple[float, float]], phrases: list[tuple[float, f
     phase = 2 * np.pi * np.cumsum(np.where(speaking, f0, base_hz)) / rate
     out = np.zeros(n)
     f0_eff = np.where(speaking, f0, base_hz)
+    top = min(TOP_HZ, 0.45 * rate)
+    coarse = f0_eff[::16]  # the formant gains change slowly: evaluated every 16 samples, held between
     k = 1
-    while True:
-        freq = k * f0_eff
-        if freq.min() > min(TOP_HZ, 0.45 * rate):
-            break
-        amp = np.where(freq < min(TOP_HZ, 0.45 * rate), _formant_gain(freq) / (k * k), 0.0)
+    while k * coarse.min() <= top:
+        freq = k * coarse
+        amp = np.repeat(np.where(freq < top, _formant_gain(freq) / (k * k), 0.0), 16)[:n]
         out += amp * np.sin(k * phase)
         k += 1
     out *= envelope * stress * voiced

@@ -21,9 +21,10 @@ def speech(oracle_dir) -> np.ndarray:
 
 
 def test_blink_and_look_keys_are_found_by_name_in_any_convention(ict_head):
-    assert keys_for(ict_head["names"]) == {"blinks": True, "gaze": True}
-    assert keys_for(["EyeBlinkLeft", "EyeBlinkRight", "JawOpen"]) == {"blinks": True, "gaze": False}
-    assert keys_for(["jawOpen", "smile", "eyeBlink_L"]) == {"blinks": False, "gaze": False}  # one eye is not a blink
+    assert keys_for(ict_head["names"]) == {"blinks": True, "gaze": True, "brows": True}
+    assert keys_for(["EyeBlinkLeft", "EyeBlinkRight", "JawOpen"]) == {"blinks": True, "gaze": False, "brows": False}
+    assert keys_for(["jawOpen", "smile", "eyeBlink_L"]) == {"blinks": False, "gaze": False,
+                                                            "brows": False}  # one eye is not a blink
 
 
 def test_the_layer_goes_onto_the_blink_and_look_keys_only(ict_head, speech):
