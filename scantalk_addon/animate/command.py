@@ -255,5 +255,5 @@ def _animate_rig(args: argparse.Namespace, motion) -> int:
     # the solve reads the network's own region: inner shells it left still are no data for the keys
     solve_region = anim.network_region if anim.network_region is not None else region
     say(solve_and_write(args, rig_file, anim.frames, float(anim.fps), 1000.0 * anim.scale, solve_region,
-                              lively))
+                              lively, None if anim.transform is None else anim.transform.matrix))
     return 0

@@ -167,3 +167,81 @@ def write_glb(path: str | os.PathLike[str], vertices: np.ndarray, triangles: np.
     """Write `glb_bytes(...)` to `path` atomically; returns the path (OutputError if it cannot)."""
     data = glb_bytes(vertices, triangles, result, fps, normals=normals, name=Path(path).stem or "ScanTalk")
     return atomic_write(Path(path), lambda fh: fh.write(data))
+
+
+# ----------------------------------------------------------------------------- a turning node (the head)
+
+
+def quaternions_xyzw(rotations: np.ndarray) -> np.ndarray:
+    """(T, 4) unit quaternions (x, y, z, w: glTF's order) of rotation matrices (T, 3, 3), each on the side of
+    the one before (q and -q are the same turn; LINEAR playback then takes the short way)."""
+    r = np.asarray(rotations, dtype=np.float64)
+    w = np.sqrt(np.maximum(0.0, 1.0 + r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2])) / 2
+    x = np.sqrt(np.maximum(0.0, 1.0 + r[:, 0, 0] - r[:, 1, 1] - r[:, 2, 2])) / 2
+    y = np.sqrt(np.maximum(0.0, 1.0 - r[:, 0, 0] + r[:, 1, 1] - r[:, 2, 2])) / 2
+    z = np.sqrt(np.maximum(0.0, 1.0 - r[:, 0, 0] - r[:, 1, 1] + r[:, 2, 2])) / 2
+    x = np.copysign(x, r[:, 2, 1] - r[:, 1, 2])
+    y = np.copysign(y, r[:, 0, 2] - r[:, 2, 0])
+    z = np.copysign(z, r[:, 1, 0] - r[:, 0, 1])
+    q = np.stack([x, y, z, w], axis=1)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    for i in range(1, len(q)):
+        if np.dot(q[i], q[i - 1]) < 0:
+            q[i] = -q[i]
+    return q
+
+
+def split_glb(data: bytes) -> tuple[dict, bytes]:
+    """(JSON document, BIN chunk) of a .glb this module wrote (glb_container's layout)."""
+    json_len, _ = struct.unpack_from("<II", data, 12)
+    doc = json.loads(data[20:20 + json_len])
+    offset = 20 + json_len
+    bin_len = struct.unpack_from("<I", data, offset)[0] if offset + 8 <= len(data) else 0
+    return doc, data[offset + 8:offset + 8 + bin_len]
+
+
+def with_turning_mesh(data: bytes, pivot: np.ndarray, quaternions: np.ndarray, name: str = "ScanTalk_head") -> bytes:
+    """A .glb (as glb_container writes it) whose meshes turn by `quaternions` (T, 4 xyzw, one per key time of
+    its last animation) about `pivot` (3,), in each mesh node's own coordinates.
+
+    Each node N holding a mesh keeps its name, transform and children; its mesh (with its morph weights)
+    moves down to a new child chain N -> `name` (translation = pivot, the animated rotation) ->
+    `name`_offset (translation = -pivot) -> N's mesh node. So the mesh turns about the pivot and nothing
+    else in the scene moves; the weights channels follow the mesh to its new node. The rotation is a
+    channel of the last animation (the speech's), on its key times."""
+    doc, binary = split_glb(data)
+    anims = doc.get("animations") or []
+    if not anims:
+        raise ValueError("the .glb has no animation whose key times the head's rotation could share")
+    anim = anims[-1]
+    times = anim["samplers"][0]["input"]
+    q = np.ascontiguousarray(quaternions, dtype="<f4")
+    if q.ndim != 2 or q.shape[1] != 4 or q.shape[0] != doc["accessors"][times]["count"]:
+        raise ValueError(f"one quaternion per key time is needed ({doc['accessors'][times]['count']}), got {q.shape}")
+    raw = q.tobytes()
+    base = len(binary) + (-len(binary)) % 4
+    binary = binary + b"\0" * (base - len(binary)) + raw
+    doc.setdefault("bufferViews", []).append({"buffer": 0, "byteOffset": base, "byteLength": len(raw)})
+    doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1, "componentType": FLOAT,
+                             "count": int(len(q)), "type": "VEC4"})
+    output = len(doc["accessors"]) - 1
+    anim["samplers"].append({"input": times, "output": output, "interpolation": "LINEAR"})
+    sampler = len(anim["samplers"]) - 1
+    nodes = doc["nodes"]
+    p = [float(v) for v in np.asarray(pivot, dtype=np.float64)]
+    for i in [i for i, node in enumerate(nodes) if "mesh" in node]:
+        node = nodes[i]
+        held = {k: node.pop(k) for k in ("mesh", "weights", "skin") if k in node}
+        mesh_node = len(nodes)
+        nodes.append({"name": f"{node.get('name', 'mesh')}_mesh", **held})
+        nodes.append({"name": f"{name}_offset", "translation": [-v for v in p], "children": [mesh_node]})
+        nodes.append({"name": name, "translation": p, "rotation": [float(v) for v in q[0]],
+                      "children": [mesh_node + 1]})
+        node["children"] = [*node.get("children", []), mesh_node + 2]
+        for a in anims:
+            for ch in a["channels"]:
+                if ch["target"].get("node") == i and ch["target"]["path"] == "weights":
+                    ch["target"]["node"] = mesh_node
+        anim["channels"].append({"sampler": sampler, "target": {"node": mesh_node + 2, "path": "rotation"}})
+    doc["buffers"] = [{"byteLength": len(binary)}]
+    return glb_container(doc, binary)

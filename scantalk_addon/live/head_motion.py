@@ -107,3 +107,15 @@ def turn_in_frame(angles_deg: np.ndarray, frame: np.ndarray) -> np.ndarray:
     `frame` (3, 3) taking network axes to it."""
     m = np.asarray(frame, dtype=np.float64)
     return m[None] @ _axis_rotations(angles_deg) @ m.T[None]
+
+
+def turn_about_neck(angles_deg: np.ndarray, network_matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(pivot (3,), rotations (T, 3, 3)) of the head's turn in a mesh's own coordinates: HEAD_PIVOT_M (the top of
+    the neck in the network's space) carried back by the run's alignment (`network_matrix` (4, 4): the mesh's
+    coordinates -> the network's space, the head fit), and `angles_deg` (T, 3: pitch, yaw, roll about the
+    network's axes) written in the mesh's axes. What a glTF node that parents the mesh needs."""
+    m = np.asarray(network_matrix, dtype=np.float64)
+    s_net = np.cbrt(np.linalg.det(m[:3, :3]))
+    r_net = m[:3, :3] / s_net  # mesh -> network rotation
+    pivot = np.linalg.solve(m[:3, :3], HEAD_PIVOT_M - m[:3, 3])
+    return pivot, turn_in_frame(angles_deg, r_net.T)

@@ -20,7 +20,7 @@ from ..solve.names import match_rig
 from .blinks import BlinkSettings, blink_curve, blink_starts
 from .brows import BROW_KEYS, BrowSettings, brow_channels, place_raises
 from .gaze import LOOK_KEYS, GazeSettings, gaze_angles, gaze_key_weights
-from .head_motion import HeadSettings, head_rotation
+from .head_motion import HeadSettings, head_rotation, turn_about_neck
 from .nods import NodSettings, nod_pitch, place_nods
 
 BLINK_KEYS: tuple[str, ...] = ("eyeBlinkLeft", "eyeBlinkRight")
@@ -73,6 +73,13 @@ class Liveliness:
             yaw, pitch = np.radians(self.gaze).T
             out.update(LeftEyeYaw=yaw, LeftEyePitch=pitch, RightEyeYaw=yaw, RightEyePitch=pitch)
         return out
+
+    def head_turn(self, network_matrix: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+        """(pivot (3,), rotations (T, 3, 3)) of the head's turn in the mesh's own coordinates, for a .glb's
+        node rotation (live/head_motion.turn_about_neck), or None without head motion or an alignment."""
+        if self.head is None or network_matrix is None:
+            return None
+        return turn_about_neck(self.head, network_matrix)
 
     def key_weights(self, key_names: list[str] | tuple[str, ...],
                     mapping: dict[str, str | None] | None = None) -> dict[int, np.ndarray]:

@@ -41,8 +41,9 @@ def add_command(sub: argparse._SubParsersAction) -> None:
 
 
 def solve_and_write(args: argparse.Namespace, rig_file, frames, fps: float, mm_per_unit: float | None,
-                    region, lively=None) -> str:
-    """Solve `frames` onto the rig's keys (liveliness laid over), write --output; the summary line to print."""
+                    region, lively=None, network_matrix=None) -> str:
+    """Solve `frames` onto the rig's keys (liveliness laid over), write --output; the summary line to print.
+    `network_matrix` (4, 4): the run's alignment (rig -> network space), where the head's turn pivots."""
     from .exports import write_weights
     from .names import load_mapping
     from .solver import SolveSettings, solve
@@ -53,7 +54,7 @@ def solve_and_write(args: argparse.Namespace, rig_file, frames, fps: float, mm_p
                                               ("symmetry", getattr(args, "solve_symmetry", None))) if value is not None}
     result = solve(rig_file.rig, frames, fps, settings=SolveSettings(**chosen), region=region, keys=keys,
                    mapping=mapping, mm_per_unit=mm_per_unit)
-    head_and_eyes = None
+    head_and_eyes, head_turn = None, None
     if lively is not None:  # issue 20: blinks and gaze laid over the solved weights, head and eye columns
         live = lively(len(result.weights), fps, result.names, mapping)
         if live is not None:
@@ -62,9 +63,12 @@ def solve_and_write(args: argparse.Namespace, rig_file, frames, fps: float, mm_p
             result = dataclasses.replace(result, weights=live.onto_weights(result.weights, result.names, mapping)
                                          .astype(result.weights.dtype))
             head_and_eyes = live.live_link_columns()
+            head_turn = live.head_turn(network_matrix)  # the .glb's node rotation about the neck
             say(f"liveliness: {len(live.blink_starts)} blinks, gaze {'on' if live.gaze is not None else 'off'}, "
-                 f"head motion {'on' if live.head is not None else 'off'} (seed {args.seed})")
-    written, warnings = write_weights(args.output, result, rig_file, head_and_eyes)
+                 f"head motion {'on' if live.head is not None else 'off'}"
+                 + (f", {len(live.accents)} pitch accents: {len(live.brow_peaks)} brow raises, {len(live.nod_peaks)} "
+                    "nods" if live.accents is not None else "") + f" (seed {args.seed})")
+    written, warnings = write_weights(args.output, result, rig_file, head_and_eyes, head_turn)
     for warning in [*rig_file.warnings, *result.warnings, *warnings]:
         say(f"warning: {one_line(warning)}")
     found = sum(a is not None for a in result.match.arkit)

@@ -10,7 +10,9 @@
   keys with no ARKit name have no column (a warning lists them). Written with the csv module.
 - `.glb`: the rig with a weights animation (frame i at i / fps, LINEAR), the keys' names kept. A glTF rig is
   written back as itself (every node, material and texture kept) with one animation added; an .npz rig as a
-  mesh with its keys as morph targets (formats/gltf.py's writer).
+  mesh with its keys as morph targets (formats/gltf.py's writer). With a head turn (issue 20's head motion,
+  issue 26's nods) the mesh hangs from a `ScanTalk_head` node whose rotation the same animation keys, about
+  the neck's pivot (formats/gltf.with_turning_mesh), so a glTF viewer shows the head move.
 Every file is written atomically (formats/atomic.py).
 """
 
@@ -25,7 +27,7 @@ import numpy as np
 
 from ..errors import OutputError, RigError
 from ..formats.atomic import atomic_write
-from ..formats.gltf import FLOAT, glb_container, morph_glb_bytes
+from ..formats.gltf import FLOAT, glb_container, morph_glb_bytes, quaternions_xyzw, with_turning_mesh
 from .names import ARKIT_NAMES, HEAD_AND_EYE_COLUMNS, LIVE_LINK_NAMES
 from .rigfile import GltfDoc, RigFile
 from .solver import RigSolve
@@ -42,10 +44,12 @@ def check_weights_output(path: str | Path) -> Path:
 
 
 def write_weights(path: str | Path, result: RigSolve, rig_file: RigFile | None = None,
-                  head_and_eyes: dict[str, np.ndarray] | None = None) -> tuple[Path, list[str]]:
+                  head_and_eyes: dict[str, np.ndarray] | None = None,
+                  head_turn: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[Path, list[str]]:
     """Write `result` by the suffix of `path`; returns (path, warnings). `head_and_eyes`: Live Link head and eye
     columns (name -> (T,) radians, issue 20's head motion and gaze): in the .csv (the others stay 0) and, under
-    "head_and_eyes", in the .json."""
+    "head_and_eyes", in the .json. `head_turn`: (pivot (3,), rotations (T, 3, 3)) in the rig's coordinates,
+    the head's turn per frame: a node rotation in the .glb."""
     path = check_weights_output(path)
     suffix = path.suffix.lower()
     if suffix == ".json":
@@ -56,7 +60,16 @@ def write_weights(path: str | Path, result: RigSolve, rig_file: RigFile | None =
     if rig_file is None:
         raise OutputError("a .glb output needs the rig's mesh; write .json or .csv instead")
     data = rig_glb_bytes(rig_file, result)
-    return atomic_write(path, lambda fh: fh.write(data)), []
+    warnings = []
+    if head_turn is not None:
+        if rig_file.gltf is not None and any("skin" in n for n in rig_file.gltf.doc.get("nodes", [])
+                                             if n.get("mesh") == rig_file.gltf.mesh):
+            warnings.append("the rig's mesh is skinned, and a glTF viewer turns a skinned mesh by its joints only: "
+                            "the head's rotation is left out of the .glb (it is in the .csv's and .json's head columns)")
+        else:
+            pivot, rotations = head_turn
+            data = with_turning_mesh(data, pivot, quaternions_xyzw(rotations))
+    return atomic_write(path, lambda fh: fh.write(data)), warnings
 
 
 def weights_json(result: RigSolve, head_and_eyes: dict[str, np.ndarray] | None = None) -> str:
