@@ -9,7 +9,9 @@ With the bpy module (python with `import bpy`), open the file with --blend:
 
 With a manifest (the CLI batch's format, `blend, object` columns instead of `mesh`; see README):
     python tools/batch_animate.py --manifest shots.csv --out animated/ [--in-place]
-    manifest columns: blend, object, audio [, style, align, output, strength, id]; paths relative to
+    manifest columns: blend, object, audio [, style, align, output, strength, id, and the liveliness columns:
+    blinks, blink_interval, gaze, head_motion, seed, jaw_follow (a vertex group), brows, brow_strength, nods,
+    nod_strength]; paths relative to
     the manifest; `output` is the output mode (SHAPE_KEYS or MESH_CACHE, default: --output or the
     preference), `align` one of auto, none, blender, empty. Each .blend is opened once, its rows run,
     and it is saved as animated/<stem>/<name>.blend (Mesh Cache files in animated/<stem>/scantalk/),
@@ -100,6 +102,7 @@ def run_one(job: dict, args: argparse.Namespace) -> dict:
         props["checkpoint_path"] = args.checkpoint
     if "frame_start" in job:
         props["frame_start"] = job["frame_start"]
+    props.update(job.get("live", {}))
     view_layer = bpy.context.view_layer
     t0 = time.perf_counter()
     try:
@@ -135,6 +138,14 @@ def row_job(row) -> tuple[dict, str | None]:
         job["output"] = row.output.upper()
     if row.strength is not None:
         job["strength"] = row.strength
+    # the liveliness cells (scantalk_addon/batch/liveliness.py) as the operator's properties of the same names
+    for cell, prop in (("blinks", "blinks"), ("blink_interval", "blink_interval"), ("gaze", "gaze"),
+                       ("head_motion", "head_motion"), ("seed", "liveliness_seed"), ("brows", "brows"),
+                       ("brow_strength", "brow_strength"), ("nods", "nods"), ("nod_strength", "nod_strength")):
+        if cell in row.live:
+            job.setdefault("live", {})[prop] = row.live[cell]
+    if row.live.get("jaw_follow"):
+        job.setdefault("live", {}).update(jaw_follow="GROUP", jaw_follow_group=row.live["jaw_follow"])
     return job, None
 
 

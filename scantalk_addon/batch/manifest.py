@@ -6,6 +6,9 @@ manifest can move between machines (or be mounted on a cluster) as a whole:
     mesh,audio,style,align,output,strength,id
     faces/anna.ply,lines/0001.wav,vocaset,auto,anna_0001.pc2,1.0,anna_0001
 
+Liveliness columns (blinks, blink_interval, gaze, head_motion, seed, jaw_follow, brows, brow_strength, nods,
+nod_strength) are batch/liveliness.py's.
+
 `.jsonl` / `.ndjson` files hold one JSON object per line with the same keys; any other suffix is
 read as CSV (header row first; `#` lines are comments). The Blender batch (tools/batch_animate.py)
 reads the same files with `blend, object` instead of `mesh`.
@@ -22,11 +25,12 @@ from __future__ import annotations
 import csv
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath, PureWindowsPath
 
 from ..errors import ScanTalkError
 from ..net.styles import canonical_style
+from .liveliness import LIVELINESS_COLUMNS, parse_cells
 
 #: The columns of a mesh manifest; `mesh` is replaced by `blend, object` in a Blender one.
 COMMON_COLUMNS = ("audio", "style", "align", "output", "strength", "id")
@@ -54,6 +58,7 @@ class Row:
     output: str = ""  # as written (relative to the output folder); "" = the caller's default
     strength: float | None = None  # None = the caller's default
     error: str | None = None
+    live: dict = field(default_factory=dict)  # the liveliness cells given (batch/liveliness.py), checked
 
     @property
     def label(self) -> str:
@@ -163,13 +168,16 @@ def _row(n: int, rec: dict[str, str], base: Path, source: str) -> Row:
             strength = _strength(rec["strength"])
         except ValueError as exc:
             problems.append(str(exc))
+    live, live_problems = parse_cells(rec, base, source)
+    problems += live_problems
     output = rec.get("output", "")
     if output and source == "mesh":
         problem = _output_error(output)
         if problem:
             problems.append(problem)
     return Row(line=n, id=rid, audio=_path(base, audio_text) if audio_text else None, style=style, align=align,
-               output=output, strength=strength, error="; ".join(problems) or None, **fields)  # type: ignore[arg-type]
+               output=output, strength=strength, error="; ".join(problems) or None, live=live,
+               **fields)  # type: ignore[arg-type]
 
 
 def read_manifest(path: str | os.PathLike[str], source: str = "mesh") -> list[Row]:
@@ -182,7 +190,7 @@ def read_manifest(path: str | os.PathLike[str], source: str = "mesh") -> list[Ro
     if not records:
         raise ManifestError(f"the manifest {p} has no rows; write a header line "
                             f"({', '.join(SOURCES[source] + ('audio',))}, ...) and one line per animation")
-    known = set(SOURCES[source]) | set(COMMON_COLUMNS)
+    known = set(SOURCES[source]) | set(COMMON_COLUMNS) | set(LIVELINESS_COLUMNS)
     columns = {c for _, rec in records for c in rec}
     unknown = sorted(columns - known)
     if unknown:
@@ -190,7 +198,7 @@ def read_manifest(path: str | os.PathLike[str], source: str = "mesh") -> list[Ro
         hint = (f"; this batch takes `{', '.join(SOURCES[source])}`, not `{', '.join(SOURCES[other])}`"
                 if set(unknown) & set(SOURCES[other]) else "")
         raise ManifestError(f"the manifest {p} has unknown column(s) {', '.join(unknown)}{hint}; "
-                            f"valid columns: {', '.join(SOURCES[source] + COMMON_COLUMNS)}")
+                            f"valid columns: {', '.join(SOURCES[source] + COMMON_COLUMNS + LIVELINESS_COLUMNS)}")
     missing = [c for c in SOURCES[source] + ("audio",) if c not in columns]
     if missing:
         raise ManifestError(f"the manifest {p} has no {', '.join(missing)} column; "

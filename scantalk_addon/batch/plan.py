@@ -2,7 +2,8 @@
 
 A row is *done* when its output exists and its record (`DIR/.batch/<key>.json`, written after the
 output) holds the same input hash — the sha256 of the mesh, audio and alignment files' bytes, the
-style, strength, the checkpoint's bytes, the output format and the engine version. Changing any of
+style, strength, the liveliness cells (and the jaw-follow file's bytes), the checkpoint's bytes, the
+output format and the engine version. Changing any of
 them (a re-exported mesh, a re-recorded line) makes the row run again; nothing else does.
 
 Records and outputs are both written atomically (temp file + `os.replace`), so a batch killed at
@@ -19,7 +20,7 @@ import json
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .manifest import ManifestError, Row
@@ -45,6 +46,7 @@ class Task:
     record: str  # absolute path of its record
     input_hash: str
     group: str  # rows of one group share their mesh operators (same mesh bytes and alignment)
+    live: dict = field(default_factory=dict)  # the row's liveliness cells (batch/liveliness.py)
 
 
 def file_sha256(path: Path, what: str) -> str:
@@ -115,6 +117,12 @@ def plan(rows: list[Row], out_dir: Path, checkpoint: Path, align: str,
             continue
         assert row.mesh is not None and row.audio is not None
         row_align = row.align or align
+        from .liveliness import vertex_output_problem
+
+        problem = vertex_output_problem(row.live) if row.live else None
+        if problem:
+            errors[row.id] = problem
+            continue
         try:
             output = os.path.join(out_dir, name)  # keeps a trailing slash: "take.v2/" is a folder
             check_output_path(output)
@@ -123,6 +131,10 @@ def plan(rows: list[Row], out_dir: Path, checkpoint: Path, align: str,
                                else "json:" + hasher(Path(row_align), "alignment")),
                      "strength": repr(float(1.0 if row.strength is None else row.strength)),
                      "checkpoint": ckpt_hash, "format": _output_format(name), "engine": engine_version}
+            if row.live:  # the liveliness changes the output: its cells (and the jaw-follow file's bytes) count
+                parts["live"] = json.dumps(row.live, sort_keys=True)
+                if row.live.get("jaw_follow"):
+                    parts["jaw_follow"] = hasher(Path(row.live["jaw_follow"]), "jaw-follow")
         except ScanTalkError as exc:
             errors[row.id] = str(exc)
             continue
@@ -131,7 +143,8 @@ def plan(rows: list[Row], out_dir: Path, checkpoint: Path, align: str,
         tasks.append(Task(id=row.id, line=row.line, mesh=str(row.mesh), audio=str(row.audio), style=row.style,
                           align=row_align, strength=float(1.0 if row.strength is None else row.strength),
                           checkpoint=str(checkpoint), output=output, output_name=name,
-                          record=str(record_path(out_dir, row.id)), input_hash=digest, group=group))
+                          record=str(record_path(out_dir, row.id)), input_hash=digest, group=group,
+                          live=dict(row.live)))
     return tasks, errors
 
 

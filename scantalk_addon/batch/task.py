@@ -57,8 +57,15 @@ def run_task(task: Task) -> Result:
     worker = _worker_address()
     try:
         mesh = load_mesh(task.mesh)
+        followed = None
+        if task.live.get("jaw_follow"):  # the one liveliness part a vertex cache carries (plan.py checked)
+            from ..live.options import jaw_followed, load_followed
+
+            followed = load_followed(task.live["jaw_follow"], len(mesh.vertices))
         anim = animate(mesh.vertices, mesh.triangles, task.audio, task.checkpoint, style=task.style,
                        align=task.align, strength=task.strength)
+        if followed is not None:
+            anim.frames = jaw_followed(anim.frames, mesh.vertices, followed, anim.transform)
         t1 = time.perf_counter()
         write_output(task.output, anim.frames, mesh.triangles)
         t_write = time.perf_counter() - t1
