@@ -76,7 +76,8 @@ PREVIEW_CAMERA_NAME = "ScanTalk Preview Camera"
 # --- liveliness (issue 20): blinks, gaze, head motion, jaw follow ---
 LIVELINESS_PROPERTIES = ("blinks", "blink_interval", "gaze", "gaze_eye_left", "gaze_eye_right", "gaze_armature",
                          "gaze_bone_left", "gaze_bone_right", "head_motion", "head_armature", "head_bone",
-                         "jaw_follow", "jaw_follow_group", "liveliness_seed")
+                         "jaw_follow", "jaw_follow_group", "liveliness_seed",
+                         "brows", "brow_strength", "nods", "nod_strength")  # issue 26: prosody
 JAW_FOLLOW_ITEMS = [
     ("NONE", "None", "Teeth and tongue move as the rest of the result (or stay, when left out as inner shells)"),
     ("GROUP", "Vertex Group", "The vertex group (lower teeth, tongue) follows the jaw fitted from the chin, rigidly"),
@@ -87,7 +88,14 @@ BLINKS_DESCRIPTION = ("Blink on the object's own eyeBlink keys (found by name), 
 GAZE_DESCRIPTION = "Small eye saccades on the object's own eyeLook keys, mostly looking ahead"
 HEAD_MOTION_DESCRIPTION = ("Turn the head a few degrees with the voice (the object's delta rotation, about the top "
                            "of the neck; at rest in silence)")
-SEED_DESCRIPTION = "Seed of the blinks, gaze and head motion: the same seed gives the same curves"
+SEED_DESCRIPTION = "Seed of the blinks, gaze, head motion, brows and nods: the same seed gives the same curves"
+# --- prosody (issue 26): brow raises and nods on the voice's pitch accents ---
+BROWS_DESCRIPTION = ("Raise the brows (the object's own browInnerUp and browOuterUp keys) just before some of the "
+                     "voice's pitch accents, higher on the larger ones; keyed in ScanTalk's own NLA track")
+BROW_STRENGTH_DESCRIPTION = "Height of the brow raises: 0 none, 1 the default, 2 twice as high"
+NODS_DESCRIPTION = ("Small head nods on the voice's pitch accents, added to the head motion's pitch "
+                    "(needs Head Motion)")
+NOD_STRENGTH_DESCRIPTION = "Depth of the nods: 0 none, 1 the default (about 1.5 degrees), 2 twice as deep"
 HEAD_BONE_DESCRIPTION = ("Turn this armature's bone (its rotation, blend Add on ScanTalk's track) instead of the "
                          "object's delta rotation; empty: the object")
 EYE_BONE_DESCRIPTION = "Eye bones of this armature the gaze turns (their rotation, blend Add); empty: none"
@@ -307,6 +315,13 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
     jaw_follow_group: StringProperty(name="Jaw Group", description="Vertex group that follows the jaw "
                                      "(lower teeth, tongue)")
     liveliness_seed: IntProperty(name="Seed", description=SEED_DESCRIPTION, default=0, min=0)
+    # --- prosody (issue 26): off by default (a re-run of an older scene keys what it keyed before) ---
+    brows: BoolProperty(name="Brows", description=BROWS_DESCRIPTION, default=False)
+    brow_strength: FloatProperty(name="Brow Strength", description=BROW_STRENGTH_DESCRIPTION, default=1.0,
+                                 min=0.0, max=2.0)
+    nods: BoolProperty(name="Nods", description=NODS_DESCRIPTION, default=False)
+    nod_strength: FloatProperty(name="Nod Strength", description=NOD_STRENGTH_DESCRIPTION, default=1.0,
+                                min=0.0, max=2.0)
     last_left_out: StringProperty(name="Left Out", description="The inner shells the last run left out of the "
                                   "fit and the network")
 

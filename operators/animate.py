@@ -32,6 +32,7 @@ from ..settings import (ALIGN_DEFAULT, ALIGN_ITEMS, BLEND_DESCRIPTION, OFFSET_DE
 from ..settings import (BLINK_INTERVAL_DEFAULT, BLINKS_DESCRIPTION, EYE_BONE_DESCRIPTION, EYE_DESCRIPTION,
                         GAZE_DESCRIPTION,
                         HEAD_BONE_DESCRIPTION, HEAD_MOTION_DESCRIPTION, JAW_FOLLOW_ITEMS, SEED_DESCRIPTION)
+from ..settings import BROW_STRENGTH_DESCRIPTION, BROWS_DESCRIPTION, NOD_STRENGTH_DESCRIPTION, NODS_DESCRIPTION
 from . import liveliness, request, results, rig, warm
 
 Report = Callable[[set, str], None]
@@ -355,6 +356,13 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
     jaw_follow: EnumProperty(name="Jaw Follow", items=JAW_FOLLOW_ITEMS, default="NONE")
     jaw_follow_group: StringProperty(name="Jaw Group", description="Vertex group that follows the jaw")
     liveliness_seed: IntProperty(name="Seed", description=SEED_DESCRIPTION, default=0, min=0)
+    # prosody (issue 26); not given: the object's settings
+    brows: BoolProperty(name="Brows", description=BROWS_DESCRIPTION, default=False)
+    brow_strength: FloatProperty(name="Brow Strength", description=BROW_STRENGTH_DESCRIPTION, default=1.0,
+                                 min=0.0, max=2.0)
+    nods: BoolProperty(name="Nods", description=NODS_DESCRIPTION, default=False)
+    nod_strength: FloatProperty(name="Nod Strength", description=NOD_STRENGTH_DESCRIPTION, default=1.0,
+                                min=0.0, max=2.0)
 
     _run = None  # the Run of this modal invocation (plain attribute: annotations are properties)
     _timer = None

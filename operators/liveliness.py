@@ -4,8 +4,8 @@
 What ScanTalk owns here, and nothing else is changed or removed:
 * an NLA track named `ScanTalk Liveliness` on the object's Key, whose one strip (blend Add, so a blink lays
   over a rig solve's weights on a track below) plays an action
-  ScanTalk made (tagged `scantalk_liveliness`) with LINEAR F-curves on the object's own eyeBlink and eyeLook
-  keys: the artist's action, keyframes and drivers stay untouched and keep playing on top;
+  ScanTalk made (tagged `scantalk_liveliness`) with LINEAR F-curves on the object's own eyeBlink, eyeLook and
+  brow keys (issue 26's brow raises; its nods are in the head motion's pitch): the artist's action, keyframes and drivers stay untouched and keep playing on top;
 * the same track on the object, whose action keys its delta rotation and delta location (head motion about
   the top of the neck): the artist's rotation and location keep their own values and curves;
 * the same track on the eye objects the artist picked for the gaze (their delta rotation).
@@ -25,6 +25,8 @@ import numpy as np
 from .. import compat
 from ..scantalk_addon.errors import LivelinessError
 from ..scantalk_addon.live.blinks import BlinkSettings
+from ..scantalk_addon.live.brows import BrowSettings
+from ..scantalk_addon.live.nods import NodSettings
 from ..scantalk_addon.live.gaze import eye_deltas, eye_frame
 from ..scantalk_addon.live.head_motion import euler_xyz, object_deltas, turn_in_frame
 from ..scantalk_addon.live.layer import keys_for
@@ -67,6 +69,10 @@ class LiveRequest:
     head_motion: bool = False
     blink_interval: float = 3.5
     seed: int = 0
+    brows: bool = False  # issue 26: brow raises and nods on the pitch accents
+    brow_strength: float = 1.0
+    nods: bool = False
+    nod_strength: float = 1.0
     followed: np.ndarray | None = None  # vertex indices that follow the jaw
     eyes: tuple[str, ...] = ()  # eye objects the gaze turns
     head_bone: tuple[str, str] | None = None  # (armature object, bone) the head motion turns; None: the object
@@ -75,10 +81,12 @@ class LiveRequest:
 
     def job(self) -> dict[str, Any]:
         """The worker job's liveliness entries (the jaw-follow file is staged by the caller)."""
-        if not (self.blinks or self.gaze or self.head_motion):
+        if not (self.blinks or self.gaze or self.head_motion or self.brows):
             return {}
         return {"liveliness": {"blinks": self.blinks, "gaze": self.gaze, "head_motion": self.head_motion,
-                               "blink_interval": self.blink_interval, "seed": self.seed}}
+                               "blink_interval": self.blink_interval, "seed": self.seed, "brows": self.brows,
+                               "brow_strength": self.brow_strength, "nods": self.nods,
+                               "nod_strength": self.nod_strength}}
 
 
 def key_names(ob: bpy.types.Object) -> list[str]:
@@ -90,7 +98,8 @@ def key_names(ob: bpy.types.Object) -> list[str]:
 
 
 def available(ob: bpy.types.Object) -> dict[str, bool]:
-    """{"blinks": the object has eyeBlink keys for both eyes, "gaze": it has eyeLook keys} (by name)."""
+    """{"blinks": the object has eyeBlink keys for both eyes, "gaze": it has eyeLook keys, "brows": it has
+    browInnerUp or browOuterUp keys} (by name)."""
     return keys_for(key_names(ob))
 
 
@@ -122,11 +131,12 @@ def _bone(armature: str, bone: str, what: str) -> tuple[str, str]:
 
 
 def missing_reason(ob: bpy.types.Object, part: str, given: Mapping[str, Any] | None = None) -> str | None:
-    """Why blinks or gaze cannot act on `ob` (the panel's and poll's message), or None."""
+    """Why blinks, gaze or brows cannot act on `ob` (the panel's and poll's message), or None."""
     if available(ob)[part] or (part == "gaze" and (_eye_names(ob, given) or _eye_bone_names(ob, given)[1])):
         return None
-    keys = "eyeBlink keys for both eyes (eyeBlinkLeft/Right, eyeBlink_L/_R, ...)" if part == "blinks" \
-        else "eyeLook keys (eyeLookInLeft, eyeLookUp_L, ...)"
+    keys = {"blinks": "eyeBlink keys for both eyes (eyeBlinkLeft/Right, eyeBlink_L/_R, ...)",
+            "gaze": "eyeLook keys (eyeLookInLeft, eyeLookUp_L, ...)",
+            "brows": "brow keys (browInnerUp, browOuterUpLeft, browInnerUp_L, ...)"}[part]
     return f"'{ob.name}' has no {keys}: ScanTalk never adds geometry, it drives the object's own keys"
 
 
@@ -153,7 +163,8 @@ def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str) -> LiveR
     found = dict(found, gaze=found["gaze"] or bool(eyes) or bool(eye_bones))
     live = LiveRequest(head_motion=bool(value("head_motion")), blink_interval=float(value("blink_interval")),
                        seed=int(value("liveliness_seed")))
-    for part in ("blinks", "gaze"):
+    live.brow_strength, live.nod_strength = float(value("brow_strength")), float(value("nod_strength"))
+    for part in ("blinks", "gaze", "brows"):
         wanted = bool(value(part))
         if wanted and not found[part]:
             if part in given:
@@ -169,6 +180,13 @@ def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str) -> LiveR
         live.eye_bones = tuple(_bone(eye_armature, b, "Eye Armature") for b in eye_bones)
     if live.blinks:
         BlinkSettings(interval_s=live.blink_interval).checked()
+    live.nods = bool(value("nods"))
+    if live.nods and not live.head_motion:
+        if "nods" in given:
+            raise LivelinessError("nods go on the head motion's pitch: turn Head Motion on too")
+        live.nods = False  # the panel greys Nods out without Head Motion
+    BrowSettings(strength=live.brow_strength).checked()
+    NodSettings(strength=live.nod_strength).checked()
     if live.seed < 0:
         raise LivelinessError(f"the liveliness seed must be 0 or more, got {live.seed}")
     armature, bone = str(value("head_armature")), str(value("head_bone"))
@@ -246,6 +264,7 @@ def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, sce
                           frame_start, "ADD", ob.name)  # over a rig solve's weights on the track below
             added.append(f"{curves.get('blinks', 0)} blinks" if "eyeBlinkLeft" in channels else "")
             added.append("gaze" if "eyeLookInLeft" in channels else "")
+            added.append(f"{curves.get('brow_raises', 0)} brow raises" if "browInnerUp" in channels else "")
     arm = bpy.data.objects.get(head_bone[0]) if head_bone is not None else None
     if curves.get("head") is not None and arm is not None and head_bone[1] in arm.pose.bones:
         # the bone turns in its rest frame (pose = rest @ rotation), about its head (the joint)
@@ -256,7 +275,7 @@ def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, sce
         path = f'pose.bones["{head_bone[1]}"].rotation_euler'
         _track_action(arm, f"ScanTalk_Head_{ob.name}", [(path, i, kt.key(i)) for i in range(3)], frame_start,
                       "ADD", ob.name)  # over the rig's own pose on the tracks below
-        added.append(f"head motion on bone {head_bone[1]}")
+        added.append(f"head motion on bone {head_bone[1]}" + (f" ({curves['nods']} nods)" if curves.get("nods") else ""))
     elif curves.get("head") is not None:
         angles = np.asarray(curves["head"], dtype=np.float64)
         rotation = np.array(ob.rotation_euler.to_matrix())
@@ -269,7 +288,7 @@ def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, sce
                       [("delta_rotation_euler", i, kt.key(i)) for i in range(3)]
                       + [("delta_location", i, kt.key(3 + i)) for i in range(3)], frame_start,
                       "REPLACE", ob.name)  # the whole delta: its resting value plus the turn
-        added.append("head motion")
+        added.append("head motion" + (f" ({curves['nods']} nods)" if curves.get("nods") else ""))
     if curves.get("gaze") is not None and eyes:
         angles = np.asarray(curves["gaze"], dtype=np.float64)
         for name in eyes:

@@ -181,10 +181,31 @@ def _draw_liveliness(layout: bpy.types.UILayout, ob) -> None:
         arm = bpy.data.objects.get(s.head_armature)
         if arm is not None and arm.type == "ARMATURE":
             row.prop_search(s, "head_bone", arm.data, "bones", text="")
+    _draw_prosody(box, ob)
     box.prop(s, "jaw_follow")
     if s.jaw_follow == "GROUP":
         box.prop_search(s, "jaw_follow_group", ob, "vertex_groups")
     box.prop(s, "liveliness_seed")
+
+
+def _draw_prosody(box: bpy.types.UILayout, ob) -> None:
+    """Brows and Nods (issue 26): brows greyed out without brow keys, nods without Head Motion."""
+    s = ob.scantalk
+    reason = liveliness.missing_reason(ob, "brows")
+    row = box.row()
+    row.enabled = reason is None
+    row.prop(s, "brows")
+    sub = row.row()
+    sub.enabled = reason is None and s.brows
+    sub.prop(s, "brow_strength", text="Strength")
+    if reason is not None:
+        box.label(text="No brow keys on this mesh", icon="INFO")
+    row = box.row()
+    row.enabled = s.head_motion
+    row.prop(s, "nods")
+    sub = row.row()
+    sub.enabled = s.head_motion and s.nods
+    sub.prop(s, "nod_strength", text="Strength")
 
 
 def _output(context: bpy.types.Context, s) -> str:

@@ -1,6 +1,7 @@
 """Issue 20 in Blender: blinks, gaze and head motion keyed on ScanTalk's own NLA tracks; jaw follow by group.
+Issue 26: brow raises and nods on the pitch accents ("prosody").
 
-One scenario ("liveliness") runs everything in one Blender process, to keep the suite short.
+One scenario per issue runs everything in one Blender process, to keep the suite short.
 """
 
 from __future__ import annotations
@@ -180,4 +181,71 @@ def s_liveliness(p: dict) -> dict:
     return out
 
 
-SCENARIOS = {"liveliness": s_liveliness}
+def s_prosody(p: dict) -> dict:
+    """Issue 26: the Brows and Nods checkboxes; brow raises on the Key's ScanTalk Liveliness track (blend Add),
+    nods in the head's delta rotation; strength 0 keys no raise; Clear removes exactly ScanTalk's tracks."""
+    sc = fresh_scene(30)
+    sc.frame_end = 600
+    ob = flame(p)
+    ob.shape_key_add(name="Basis", from_mix=False)
+    for i, name in enumerate(("browInnerUp", "browOuterUp_L", "browOuterUp_R", "Smile")):
+        kb = ob.shape_key_add(name=name, from_mix=False)
+        co = np.empty(len(kb.data) * 3, np.float32)
+        kb.data.foreach_get("co", co)
+        co = co.reshape(-1, 3)
+        co[i * 10:(i + 1) * 10, 1] += 0.002
+        kb.data.foreach_set("co", co.ravel())
+    smile = ob.data.shape_keys.key_blocks["Smile"]
+    smile.keyframe_insert("value", frame=1)
+    smile.value = 0.5
+    smile.keyframe_insert("value", frame=30)
+    artist = action_fcurves(ob.data.shape_keys)
+    out: dict = {}
+    ob.scantalk.show_liveliness = True
+    ob.scantalk.head_motion = False
+    log = draw_panel()
+    out["panel_props"] = sorted({n for kind, n in log if kind == "prop"} & {"brows", "brow_strength", "nods",
+                                                                           "nod_strength"})
+    activate(ob)
+    kw = dict(audio_path=p["voice"], blinks=False, gaze=False, brows=True, brow_strength=1.0, head_motion=True,
+              nods=True, liveliness_seed=5)
+    animate(p, **kw)
+    key_tracks, ob_tracks = _tracks(ob.data.shape_keys), _tracks(ob)
+    out["tracks"] = [len(key_tracks), len(ob_tracks)]
+    out["key_blend"] = key_tracks[0].strips[0].blend_type if key_tracks else None
+    curves = _strip_curves(key_tracks[0])
+    out["key_paths"] = sorted(curves)
+    inner = curves['key_blocks["browInnerUp"].value[0]']
+    out["brow_max"] = float(inner[:, 1].max())
+    left, right = np.r_[-1.0, inner[:-1, 1]], np.r_[inner[1:, 1], -1.0]
+    out["brow_peak_frames"] = [float(f) for f in inner[(inner[:, 1] > 0.02) & (inner[:, 1] > left)
+                                                      & (inner[:, 1] >= right), 0]]
+    peak = float(inner[int(np.argmax(inner[:, 1])), 0])
+    sc.frame_set(int(round(peak)))
+    out["brow_value_at_peak"] = float(ob.data.shape_keys.key_blocks["browInnerUp"].value)
+    head = _strip_curves(ob_tracks[0])
+    out["head_pitch_max_deg"] = float(np.degrees(np.abs(head["delta_rotation_euler[0]"][:, 1])).max())
+    out["artist_curves_same"] = action_fcurves(ob.data.shape_keys) == artist
+    # strength 0: no raise keyed (nothing moves the brows), the rest as before
+    animate(p, **dict(kw, brow_strength=0.0))
+    zero = _strip_curves(_tracks(ob.data.shape_keys)[0]) if _tracks(ob.data.shape_keys) else {}
+    out["zero_strength_brow_max"] = float(max((v[:, 1].max() for k, v in zero.items() if "brow" in k), default=0.0))
+    # nods without head motion, asked by a script: refused, nothing changed
+    before = snapshot(ob)
+    out["nods_refusal"] = expect_refusal(lambda: animate(p, **dict(kw, head_motion=False)), "head motion")
+    out["nods_refusal_unchanged"] = snapshot(ob) == before
+    # Clear: ScanTalk's tracks go, the artist's Smile stays
+    bpy.ops.scantalk.clear()
+    out["after_clear_tracks"] = [len(_tracks(ob.data.shape_keys)), len(_tracks(ob))]
+    out["artist_after_clear"] = action_fcurves(ob.data.shape_keys).get('key_blocks["Smile"].value') == \
+        artist['key_blocks["Smile"].value']
+    # a mesh without brow keys: the panel says so; a script asking for brows is refused
+    plain = flame(p, "Plain")
+    activate(plain)
+    plain.scantalk.show_liveliness = True
+    out["no_keys_panel"] = [text for kind, text in draw_panel() if kind == "label" and "No brow keys" in text]
+    out["no_keys_refusal"] = expect_refusal(lambda: animate(p, audio_path=p["voice"], brows=True), "brow keys")
+    return out
+
+
+SCENARIOS = {"liveliness": s_liveliness, "prosody": s_prosody}

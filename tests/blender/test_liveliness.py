@@ -31,3 +31,35 @@ def test_liveliness_keys_on_scantalks_own_tracks_and_clear_removes_only_them(ble
     assert info["after_clear_tracks"] == [0, 0, 0, 0, 0] and info["actions_removed"] >= 2 and info["artist_action_after_clear"]
     assert "eyeBlink" in info["no_keys_refusal"] and info["no_keys_unchanged"]
     assert info["no_keys_panel"]
+
+
+def test_brows_and_nods_key_on_scantalks_own_tracks_from_the_liveliness_box(blender, params, tmp_path):
+    """Issue 26: a voice with accents we placed (audio/voice_synth.py); the brow raises peak before them."""
+    import wave
+
+    import numpy as np
+
+    from scantalk_addon.audio.voice_synth import placed_voice
+
+    voice = placed_voice(12.0, seed=6)
+    path = tmp_path / "voice.wav"
+    with wave.open(str(path), "wb") as w:
+        w.setnchannels(1)
+        w.setsampwidth(2)
+        w.setframerate(voice.rate)
+        w.writeframes((np.clip(voice.samples, -1, 1) * 32767).astype("<i2").tobytes())
+    info = blender.run("prosody", voice=str(path), **params)
+    assert info["panel_props"] == ["brow_strength", "brows", "nod_strength", "nods"]
+    assert info["tracks"] == [1, 1] and info["key_blend"] == "ADD"
+    assert {'key_blocks["browInnerUp"].value[0]', 'key_blocks["browOuterUp_L"].value[0]',
+            'key_blocks["browOuterUp_R"].value[0]'} <= set(info["key_paths"])
+    assert not any("Smile" in k for k in info["key_paths"]) and info["artist_curves_same"]
+    assert info["brow_max"] > 0.05 and info["brow_value_at_peak"] > 0.5 * info["brow_max"]
+    # the raises lead the placed accents (frame 1 = time 0 at 30 fps)
+    rel = [min(((f - 1) / 30.0 - t for t in voice.accent_times), key=abs) for f in info["brow_peak_frames"]]
+    assert rel and sum(-0.3 <= r <= 0.15 for r in rel) >= 0.7 * len(rel)
+    assert 0 < info["head_pitch_max_deg"] <= 3.0 + 2 * 1.5 * 1.5 + 1e-6  # the head's cap plus the deepest nod
+    assert info["zero_strength_brow_max"] == 0.0
+    assert "head motion" in info["nods_refusal"].lower() and info["nods_refusal_unchanged"]
+    assert info["after_clear_tracks"] == [0, 0] and info["artist_after_clear"]
+    assert info["no_keys_panel"] and "brow keys" in info["no_keys_refusal"]
