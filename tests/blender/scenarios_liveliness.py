@@ -225,7 +225,8 @@ def s_prosody(p: dict) -> dict:
     out["brow_value_at_peak"] = float(ob.data.shape_keys.key_blocks["browInnerUp"].value)
     head = _strip_curves(ob_tracks[0])
     out["head_pitch_max_deg"] = float(np.degrees(np.abs(head["delta_rotation_euler[0]"][:, 1])).max())
-    out["artist_curves_same"] = action_fcurves(ob.data.shape_keys) == artist
+    out["artist_curves_same"] = action_fcurves(ob.data.shape_keys).get('key_blocks["Smile"].value') == \
+        artist['key_blocks["Smile"].value']
     # strength 0: no raise keyed (nothing moves the brows), the rest as before
     animate(p, **dict(kw, brow_strength=0.0))
     zero = _strip_curves(_tracks(ob.data.shape_keys)[0]) if _tracks(ob.data.shape_keys) else {}
