@@ -120,3 +120,16 @@ def test_brows_need_the_audio_and_the_rigs_brow_keys():
     with pytest.raises(LivelinessError, match="no brow keys"):
         check_rig_keys(LivelinessSettings(brows=True), ["jawOpen", "eyeBlinkLeft"])
     check_rig_keys(LivelinessSettings(brows=True), ["jawOpen", "browInnerUp_L", "browInnerUp_R"])  # ICT's split
+
+
+def test_the_workers_curves_carry_the_raises_and_the_nods(voice):
+    from scantalk_addon.live.job import curves_for_job
+
+    n = int(len(voice.samples) / voice.rate * FPS)
+    spec = {"brows": True, "brow_strength": 1.0, "head_motion": True, "nods": True, "nod_strength": 1.0, "seed": 2}
+    curves = curves_for_job(spec, n, FPS, voice.samples)
+    assert curves["accents"] > 0 and curves["brow_raises"] > 0 and curves["nods"] > 0
+    assert len(curves["channels"]["browInnerUp"]) == n and max(curves["channels"]["browInnerUp"]) > 0
+    assert len(curves["head"]) == n
+    with pytest.raises(LivelinessError, match="brow strength"):
+        curves_for_job(dict(spec, brow_strength=5), n, FPS, voice.samples)
