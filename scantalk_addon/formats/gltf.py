@@ -201,10 +201,11 @@ def split_glb(data: bytes) -> tuple[dict, bytes]:
 
 
 def with_turning_mesh(data: bytes, pivot: np.ndarray, quaternions: np.ndarray, name: str = "ScanTalk_head") -> bytes:
-    """A .glb (as glb_container writes it) whose meshes turn by `quaternions` (T, 4 xyzw, one per key time of
-    its last animation) about `pivot` (3,), in each mesh node's own coordinates.
+    """A .glb (as glb_container writes it) whose animated mesh turns by `quaternions` (T, 4 xyzw, one per key
+    time of its last animation) about `pivot` (3,), in each mesh node's own coordinates.
 
-    Each node N holding a mesh keeps its name, transform and children; its mesh (with its morph weights)
+    The nodes turned are those whose morph weights the last animation plays (the rig's head); other meshes of
+    the scene (a body) stay. Each such node N keeps its name, transform and children; its mesh (with its morph weights)
     moves down to a new child chain N -> `name` (translation = pivot, the animated rotation) ->
     `name`_offset (translation = -pivot) -> N's mesh node. So the mesh turns about the pivot and nothing
     else in the scene moves; the weights channels follow the mesh to its new node. The rotation is a
@@ -229,7 +230,8 @@ def with_turning_mesh(data: bytes, pivot: np.ndarray, quaternions: np.ndarray, n
     sampler = len(anim["samplers"]) - 1
     nodes = doc["nodes"]
     p = [float(v) for v in np.asarray(pivot, dtype=np.float64)]
-    for i in [i for i, node in enumerate(nodes) if "mesh" in node]:
+    played = {ch["target"].get("node") for ch in anim["channels"] if ch["target"]["path"] == "weights"}
+    for i in [i for i, node in enumerate(nodes) if "mesh" in node and i in played]:
         node = nodes[i]
         held = {k: node.pop(k) for k in ("mesh", "weights", "skin") if k in node}
         mesh_node = len(nodes)
