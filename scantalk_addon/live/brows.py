@@ -4,7 +4,8 @@ Brows rise with F0 rises in about 71 % of cases and tend to come just before the
 1996; Gast 2023); eyebrow beats come mostly with a focal accent, not with every one (Ambrazaitis & House).
 So not every accent gets a raise: each is drawn with a probability that grows with its F0 excursion over the
 speaker's local baseline (audio/prosody.find_accents), SHARE on average and never more than MAX_SHARE of the
-accents (the weakest drawn ones are dropped), with at least REFRACTORY_S between two raises (brows that
+accents (the weakest drawn ones are dropped; when the draw picks none, the largest accent is taken, so a
+short clip with accents is not left still), with at least REFRACTORY_S between two raises (brows that
 flap on every word read as a tic). A raise peaks LEAD_S before the accent's F0 peak (drawn per raise) and
 never in a speech pause: one that would is moved to where the speech starts again (still before the
 accent). Its height grows with the excursion (HEIGHT x excursion / REFERENCE_ST, clipped, a little seeded
@@ -78,6 +79,8 @@ def choose_accents(accents: Accents, rng: np.random.Generator, share: float, max
         if all(abs(accents.times[i] - accents.times[j]) >= refractory_s for j in kept):
             kept.append(int(i))
     most = int(np.floor(max_share * n))
+    if not kept and most >= 1:  # a clip with accents moves at least once: on its largest accent
+        kept = [int(np.argmax(exc))]
     kept = sorted(kept, key=lambda i: -exc[i])[:most]
     return np.array(sorted(kept), dtype=np.int64)
 

@@ -133,3 +133,13 @@ def test_the_workers_curves_carry_the_raises_and_the_nods(voice):
     assert len(curves["head"]) == n
     with pytest.raises(LivelinessError, match="brow strength"):
         curves_for_job(dict(spec, brow_strength=5), n, FPS, voice.samples)
+
+
+def test_a_short_clip_with_accents_gets_at_least_one_raise():
+    from scantalk_addon.audio.voice_synth import placed_voice as make
+
+    short = make(12.0, seed=6)
+    n = int(12 * FPS)
+    for seed in range(8):  # seed 5 draws none of its 9 accents: the largest is taken
+        live = make_liveliness(LivelinessSettings(brows=True, seed=seed), n, FPS, short.samples)
+        assert len(live.accents) >= 3 and 1 <= len(live.brow_peaks) <= 0.4 * len(live.accents)
