@@ -206,18 +206,30 @@ def read_pc2(path: str | os.PathLike[str]) -> tuple[np.ndarray, float, float]:
             if points < 1 or samples < 1:
                 raise OutputError(f"{p}: PC2 header declares {points} points and {samples} samples; the file is empty or corrupt")
             expected = points * samples * 12
-            body = fh.read(expected + 1)
+            held = os.fstat(fh.fileno()).st_size - PC2_HEADER.size
+            body = fh.read(expected + 1) if held == expected else b""  # never read a declared size it lacks
     except FileNotFoundError:
         raise OutputError(f"PC2 file not found: {p}; check the path") from None
     except OSError as exc:
         raise OutputError(f"cannot read {p}: {exc.strerror or exc}") from exc
-    if len(body) != expected:
+    if held != expected or len(body) != expected:
         raise OutputError(
             f"{p}: PC2 header declares {samples} frames of {points} points ({expected} bytes of data) but the "
-            f"file holds {len(body) if len(body) <= expected else 'more than that'} bytes; it is truncated or corrupt"
+            f"file holds {held} bytes; it is truncated or corrupt"
         )
     frames = np.frombuffer(body, dtype="<f4").reshape(samples, points, 3).astype(np.float32)
     return frames, float(start), float(rate)
+
+
+def first_nonfinite_frame(frames: np.ndarray, chunk: int = 256) -> int | None:
+    """The index of the first frame of (T, ...) `frames` holding a NaN or an infinity, or None (read in chunks,
+    so a memory-mapped clip is never copied whole)."""
+    for start in range(0, len(frames), chunk):
+        block = np.asarray(frames[start:start + chunk])
+        ok = np.isfinite(block.reshape(len(block), -1)).all(axis=1)
+        if not ok.all():
+            return start + int(np.flatnonzero(~ok)[0])
+    return None
 
 
 def _export_ply(fh: BinaryIO, vertices: np.ndarray, faces: np.ndarray | None) -> None:
