@@ -19,6 +19,7 @@ def _say(msg: str) -> None:
 def batch(args: argparse.Namespace, engine_version: str) -> int:
     from .manifest import read_manifest
     from .run import BatchError, run_batch
+    from ..formats.atomic import check_writable
     from ..paths import find_checkpoint
 
     for flag, value, least in (("--workers", args.workers, 1), ("--threads-per-worker", args.threads_per_worker, 1),
@@ -28,6 +29,7 @@ def batch(args: argparse.Namespace, engine_version: str) -> int:
     rows = read_manifest(args.manifest)
     checkpoint = find_checkpoint(args.checkpoint)
     out = Path(args.out).expanduser().resolve()
+    check_writable(out, "--out", folder=True)  # an --out under a file: one error line, not a traceback
     _say(f"batch: {len(rows)} row(s) from {args.manifest} into {out}; checkpoint {checkpoint}")
     try:
         summary = run_batch(rows, out, checkpoint, engine_version=engine_version, align=args.align,

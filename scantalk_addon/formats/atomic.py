@@ -42,6 +42,31 @@ def check_parent(path: Path, create: bool = True) -> Path:
     return parent
 
 
+def _nearest_existing(path: Path) -> Path:
+    existing = path
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    return existing
+
+
+def check_writable(path: Path, flag: str, folder: bool = False) -> None:
+    """Fail before any work if `path` (a file, or a folder when `folder`) could not be written; creates nothing.
+
+    The refusals a command must give up front rather than as a traceback after minutes of compute (or with an
+    empty folder left behind): the path is the wrong kind (a folder for a file, a file for a folder), one of its
+    parents is a file, or the nearest existing folder is not writable.
+    """
+    if folder and path.exists() and not path.is_dir():
+        raise OutputError(f"{flag} {path} is a file, not a folder; give a folder path (it is made if missing)")
+    if not folder and path.is_dir():
+        raise OutputError(f"{flag} {path} is a folder; give a file path")
+    existing = _nearest_existing(path if folder else (path.parent if str(path.parent) else Path(".")))
+    if not existing.is_dir():
+        raise OutputError(f"{flag} {path}: {existing} is a file, not a folder; choose another {flag}")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise OutputError(f"{flag} {path}: the folder {existing} is not writable; choose another {flag}")
+
+
 def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> Path:
     """Write via `write(fileobj)` into a temp file next to `path`, then `os.replace` it into place."""
     parent = check_parent(path)

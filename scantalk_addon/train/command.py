@@ -117,8 +117,11 @@ def _train(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from ..errors import DataError
-    from .evaluate import evaluate_checkpoint, evaluate_files, write_json
+    from ..formats.atomic import check_writable
+    from .evaluate import check_rates, evaluate_checkpoint, evaluate_files, write_json
 
+    check_writable(Path(args.out), "--out")  # before minutes of scoring, and before anything is read
+    check_rates(args.gt_fps, args.pred_fps, args.as_released)
     files = [args.pred, args.gt, args.template, args.lips, args.upper]
     if args.data:
         if any(files):

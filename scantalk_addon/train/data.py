@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import os
 import pickle
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -123,32 +124,71 @@ class Data:
 # ------------------------------------------------------------------------------ safe reading
 
 
+def _latin1_bytes(text: object = "", encoding: str = "latin1") -> bytes:
+    """What a protocol-2 pickle written by Python 3 calls as `_codecs.encode(text, 'latin1')` to carry a bytes
+    object (a numpy array's data): only that call, never another codec or argument."""
+    if not isinstance(text, str) or encoding not in ("latin1", "latin-1"):
+        raise pickle.UnpicklingError(f"_codecs.encode({type(text).__name__}, {encoding!r}) is not allowed "
+                                     "(only latin1 text, as pickle protocol 2 writes bytes)")
+    return text.encode("latin1")
+
+
+def _empty_bytes(*args: object) -> bytes:
+    """Protocol 2's `bytes()` for an empty bytes object (an empty array's data); any argument is refused."""
+    if args:
+        raise pickle.UnpicklingError("bytes(...) with arguments is not allowed (only the empty bytes object)")
+    return b""
+
+
 class _NumpyOnly(pickle.Unpickler):
-    """Unpickles plain containers and numpy arrays only: templates.pkl is data, never code."""
+    """Unpickles plain containers and numeric numpy arrays only: templates.pkl is data, never code.
+
+    Every protocol writes arrays through `numpy.core.multiarray._reconstruct`, `numpy.ndarray` and `numpy.dtype`
+    (numpy 2: `numpy._core`); protocol 2 from Python 3 also carries the array's bytes through
+    `_codecs.encode(text, 'latin1')` (and `bytes()` when empty), which resolve to the two narrow stand-ins above.
+    Any other global — os.system, builtins.eval, getattr — is refused before anything is called.
+    """
 
     _ALLOWED = {("numpy", "ndarray"), ("numpy", "dtype"), ("collections", "OrderedDict"),
                 ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
-                ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar")}
+                ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
+                ("numpy.core.numeric", "_frombuffer"), ("numpy._core.numeric", "_frombuffer")}  # protocol 5
+    _STAND_INS = {("_codecs", "encode"): _latin1_bytes, ("builtins", "bytes"): _empty_bytes,
+                  ("__builtin__", "bytes"): _empty_bytes}
 
     def find_class(self, module: str, name: str) -> object:
+        if (module, name) in self._STAND_INS:
+            return self._STAND_INS[(module, name)]
         if (module, name) in self._ALLOWED or (module.startswith("numpy.dtypes") and name.endswith("DType")):
             return super().find_class(module, name)
         raise pickle.UnpicklingError(f"{module}.{name} is not allowed (only numpy arrays and plain containers)")
 
 
 def read_templates_pkl(path: Path) -> dict[str, np.ndarray]:
-    """VOCA's templates.pkl (latin1 pickle of subject → (V, 3)), refusing anything but arrays."""
+    """VOCA's templates.pkl (latin1 pickle of subject → (V, 3)), refusing anything but numeric arrays."""
     try:
         with open(path, "rb") as fh:
             obj = _NumpyOnly(fh, encoding="latin1").load()
     except FileNotFoundError:
         raise DataError(f"{path} not found: the VOCA templates are needed; put templates.pkl there") from None
-    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError) as exc:
-        raise DataError(f"{path} cannot be read safely ({exc}); it must be a pickle of subject → vertex array") \
-            from None
+    except MemoryError:
+        raise
+    except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, KeyError,
+            IndexError, OverflowError, RecursionError, UnicodeError, struct.error) as exc:
+        # a damaged pickle fails in all of these ways; none of them ran anything outside the allowlist
+        raise DataError(f"{path} cannot be read safely ({type(exc).__name__}: {str(exc)[:200]}); it must be a "
+                        "pickle of subject → vertex array") from None
     if not isinstance(obj, dict) or not all(isinstance(v, np.ndarray) for v in obj.values()):
         raise DataError(f"{path} is not a dict of subject → (V, 3) vertex arrays")
-    return {str(k): v for k, v in obj.items()}
+    out = {}
+    for k, v in obj.items():
+        if v.dtype.kind not in "fiu" or v.size == 0 or v.size % 3:
+            raise DataError(f"{path}: the template of {k!r} is a {v.dtype} array of shape {v.shape}, "
+                            "not (V, 3) vertex positions")
+        if not np.isfinite(v).all():
+            raise DataError(f"{path}: the template of {k!r} has NaN or infinite coordinates")
+        out[str(k)] = v
+    return out
 
 
 def read_mesh(path: Path):
@@ -166,16 +206,37 @@ def vertex_indices(path: Path, what: str, n_vertices: int) -> np.ndarray:
         raise DataError(f"{path} not found: the {what} vertex indices are needed; put the file there")
     try:
         if path.suffix.lower() == ".mat":
-            import scipy.io
-
-            idx = np.asarray(scipy.io.loadmat(str(path))["lips_idx"], dtype=np.int64).reshape(-1) - 1
+            raw = _mat_lips(path)
         else:
-            idx = np.asarray(np.load(path, allow_pickle=False)).astype(np.int64).reshape(-1)
-    except (OSError, ValueError, KeyError) as exc:
-        raise DataError(f"{path} cannot be read as vertex indices ({exc})") from None
+            raw = np.load(path, allow_pickle=False)
+    except DataError:
+        raise
+    except MemoryError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - scipy's and numpy's readers fail on a damaged file in many ways
+        raise DataError(f"{path} cannot be read as vertex indices ({type(exc).__name__}: {str(exc)[:200]})") \
+            from None
+    if not isinstance(raw, np.ndarray) or raw.dtype.kind not in "iuf":
+        raise DataError(f"{path} holds {getattr(raw, 'dtype', 'no array')}, not the {what} vertex indices")
+    raw = raw.reshape(-1)
+    if raw.dtype.kind == "f" and not (np.isfinite(raw).all() and np.array_equal(raw, np.round(raw))):
+        raise DataError(f"{path}: the {what} indices must be whole numbers (found NaN, infinity or a fraction)")
+    if raw.size and (raw.min() < -2**62 or raw.max() > 2**62):
+        raise DataError(f"{path}: the {what} indices must lie in [0, {n_vertices - 1}]")
+    idx = raw.astype(np.int64) - (1 if path.suffix.lower() == ".mat" else 0)
     if idx.size == 0 or idx.min() < 0 or idx.max() >= n_vertices:
         raise DataError(f"{path}: the {what} indices must lie in [0, {n_vertices - 1}] (0-based .npy; 1-based .mat)")
     return idx
+
+
+def _mat_lips(path: Path) -> object:
+    """VOCA's FLAME_lips_idx.mat's `lips_idx` (1-based), as stored."""
+    import scipy.io
+
+    mat = scipy.io.loadmat(str(path))
+    if "lips_idx" not in mat:
+        raise DataError(f"{path} has no lips_idx variable (VOCA's FLAME_lips_idx.mat holds the 1-based lip indices)")
+    return mat["lips_idx"]
 
 
 # --------------------------------------------------------------------------- official layout
@@ -309,25 +370,48 @@ def read_motion(path: Path, n_vertices: int | None = None) -> np.ndarray:
         frames = sorted(p for p in path.iterdir() if p.suffix.lower() == ".ply")
         if not frames:
             raise DataError(f"{path} is a folder without .ply frames")
-        return np.stack([read_mesh(p).vertices for p in frames]).astype(np.float32)
+        verts = [read_mesh(p).vertices for p in frames]
+        odd = [p for p, v in zip(frames, verts) if len(v) != len(verts[0])]
+        if odd:
+            raise DataError(f"{odd[0]}: {len(verts[frames.index(odd[0])])} vertices, but {frames[0].name} has "
+                            f"{len(verts[0])}; every frame of {path} must be the same mesh")
+        arr = np.stack(verts).astype(np.float32)
+        _check_finite(arr, path)  # float64 coordinates beyond float32's range become infinite
+        return arr
     if not path.is_file():
         raise DataError(f"motion file not found: {path}")
     if path.suffix.lower() == ".pc2":
         from ..formats.frames import read_pc2
 
         try:
-            return read_pc2(path)[0]
+            arr = read_pc2(path)[0]
         except ScanTalkError as exc:
             raise DataError(str(exc)) from None
+        _check_finite(arr, path)
+        return arr
     try:
         arr = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
+    except MemoryError:
+        raise
+    except (OSError, ValueError, EOFError) as exc:
         raise DataError(f"{path} is not a readable .npy array ({exc})") from None
-    if arr.ndim == 2 and arr.shape[1] % 3 == 0:
+    if not isinstance(arr, np.ndarray):
+        raise DataError(f"{path} is not a .npy array (an .npz archive?); save one (T, V, 3) array with numpy.save")
+    if arr.ndim == 2 and arr.shape[1] % 3 == 0 and arr.shape[1]:
         arr = arr.reshape(arr.shape[0], -1, 3)
     if arr.ndim != 3 or arr.shape[2] != 3 or arr.dtype.kind != "f":
         raise DataError(f"{path} holds a {arr.dtype} array of shape {arr.shape}; (T, V, 3) or (T, 3V) floats expected")
-    return arr.astype(np.float32)
+    arr = arr.astype(np.float32)
+    _check_finite(arr, path)
+    return arr
+
+
+def _check_finite(frames: np.ndarray, path: Path) -> None:
+    from ..formats.frames import first_nonfinite_frame
+
+    bad = first_nonfinite_frame(frames)
+    if bad is not None:
+        raise DataError(f"{path}: NaN or infinite positions, first in frame {bad}; fix or re-export the motion")
 
 
 def ground_truth(sample: Sample) -> np.ndarray:

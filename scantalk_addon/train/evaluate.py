@@ -10,6 +10,7 @@ comparison of 30 fps predictions with 60 fps ground truth).
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,56 @@ def write_json(obj: dict, path: Path) -> None:
     """Atomic write (temp file + rename): a failed run leaves no half-written metrics."""
     from ..formats.atomic import atomic_write
 
-    atomic_write(path, lambda fh: fh.write(json.dumps(obj, indent=1).encode("utf-8")))
+    try:
+        text = json.dumps(obj, indent=1, allow_nan=False)  # NaN is not JSON: never write it
+    except ValueError:
+        raise DataError(f"the metrics are not finite numbers; {path} was not written (an earlier one is kept)") \
+            from None
+    atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
+
+
+def check_rates(gt_fps: float, pred_fps: float, as_released: bool = False) -> None:
+    """DataError unless both rates are positive and the ground truth's is a whole multiple of the predictions'
+    (60 → 30: every 2nd frame); `as_released` compares the frames as they are, so any two positive rates do."""
+    for flag, rate in (("--gt-fps", gt_fps), ("--pred-fps", pred_fps)):
+        if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
+            raise DataError(f"{flag} {rate!r} must be a positive frame rate (frames per second)")
+    if as_released or gt_fps == pred_fps:
+        return
+    step = gt_fps / pred_fps
+    if step != int(step):
+        raise DataError(f"--gt-fps {gt_fps:g} is not a whole multiple of --pred-fps {pred_fps:g}: the ground truth "
+                        "is taken every N-th frame to meet the predictions' rate (e.g. 60 and 30), so give rates "
+                        "where the predictions' divides the ground truth's, or resample one of them")
+
+
+def _finite(frames: np.ndarray, path: Path | str, what: str) -> None:
+    from ..formats.frames import first_nonfinite_frame
+
+    bad = first_nonfinite_frame(frames)
+    if bad is not None:
+        raise DataError(f"{what} {path}: frame {bad} holds NaN or infinite positions; nothing was scored "
+                        "(an earlier metrics file is kept)")
+
+
+def read_template(path: Path) -> np.ndarray:
+    """The neutral (V, 3) positions of --template: a mesh file or a .npy of (V, 3) / (3V,) numbers, finite."""
+    if path.suffix.lower() != ".npy":
+        return read_mesh(path).vertices
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise DataError(f"--template {path} not found; check the path") from None
+    except (OSError, ValueError, EOFError) as exc:
+        raise DataError(f"--template {path} is not a readable .npy array ({exc})") from None
+    if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "fiu" or arr.size == 0 or arr.size % 3:
+        raise DataError(f"--template {path} holds {getattr(arr, 'dtype', 'no')} values of shape "
+                        f"{getattr(arr, 'shape', '?')}; give (V, 3) vertex positions")
+    tpl = arr.reshape(-1, 3).astype(np.float64)
+    if not np.isfinite(tpl).all():
+        raise DataError(f"--template {path}: vertex {int(np.flatnonzero(~np.isfinite(tpl).all(axis=1))[0])} "
+                        "has NaN or infinite coordinates")
+    return tpl
 
 
 def evaluate_checkpoint(checkpoint: str | None, data_dir: str, subjects: list[str] | None = None,
@@ -48,6 +98,7 @@ def evaluate_checkpoint(checkpoint: str | None, data_dir: str, subjects: list[st
     for s in samples:
         item = load_sample(data, s, ops)
         pred = predict(model, item).cpu().numpy()
+        _finite(pred, s.name, "the checkpoint's prediction for")
         subject = data.subjects[s.subject]
         gt = _raw_gt(s) if as_released else item.target.cpu().numpy()
         report.add(_score(s, pred, gt, subject))
@@ -84,8 +135,9 @@ def _pairs(pred: Path, gt: Path) -> list[tuple[str, Path, Path]]:
 def evaluate_files(pred: str, gt: str, template: str, lips: str, upper: str, gt_fps: float = 30,
                    pred_fps: float = 30, as_released: bool = False) -> Report:
     """Score predictions against ground truth on one template (files matched by name in folders)."""
+    check_rates(gt_fps, pred_fps, as_released)
     tpath = Path(template)
-    tpl = np.load(tpath).reshape(-1, 3) if tpath.suffix == ".npy" else read_mesh(tpath).vertices
+    tpl = read_template(tpath)
     v = tpl.shape[0]
     lip_idx, upper_idx = vertex_indices(Path(lips), "lip", v), vertex_indices(Path(upper), "upper-face", v)
     report = Report()
@@ -94,9 +146,10 @@ def evaluate_files(pred: str, gt: str, template: str, lips: str, upper: str, gt_
             pr, gt_frames = read_motion(p), read_motion(g)
         except ScanTalkError as exc:
             raise DataError(str(exc)) from None
-        for arr, path in ((pr, p), (gt_frames, g)):
+        for arr, path, what in ((pr, p, "prediction"), (gt_frames, g, "ground truth")):
             if arr.shape[1] != v:
                 raise DataError(f"{path}: {arr.shape[1]} vertices, but the template {tpath} has {v}")
+            _finite(arr, path, what)
         report.add(score_sequence(name, pr, align_rate(gt_frames, gt_fps, pred_fps, as_released), tpl,
                                   lip_idx, upper_idx))
     return report

@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..errors import DataError, ScanTalkError
+from ..errors import DataError, OutputError, ScanTalkError
+from ..formats.atomic import check_writable
 from . import distributed as dist_
 from .data import Data, Sample, Subject, audio, ground_truth, open_data, validate
 from .log import CsvLog, EventWriter
@@ -280,8 +281,8 @@ def train(opts: Options) -> Position:
 
 def _train(opts: Options, device: torch.device, world: dist_.World) -> Position:
     run = Path(opts.out)
-    if world.main:
-        run.mkdir(parents=True, exist_ok=True)
+    if world.main:  # checked here, made last (just before the log): a refused run leaves nothing behind
+        check_writable(run, "--out", folder=True)
         if (run / CHECKPOINT).exists() and not opts.resume:
             raise TrainingError(f"{run} already holds a run ({CHECKPOINT}); pass --resume to continue it, "
                                 "or choose another --out")
@@ -317,6 +318,11 @@ def _train(opts: Options, device: torch.device, world: dist_.World) -> Position:
     if pos.step < total:
         pos.done = False  # a finished run resumed with more --steps / --epochs goes on
     ops = Operators(device, opts.use_cache)
+    if world.main:
+        try:
+            run.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"--out {run} cannot be made ({exc.strerror or exc}); choose another --out") from None
     log = CsvLog(run / LOG, spec.components(), resume_step=pos.step if opts.resume else None) if world.main else None
     events = EventWriter(run / "tensorboard") if world.main else None
     progress = _Progress(total, opts.progress and world.main)

@@ -349,3 +349,64 @@ def test_install_weights_then_animate_finds_them_without_checkpoint(inputs, tmp_
     assert names[0] == "frame_0000.ply" and len(names) == 29
     first = trimesh.load(str(out / names[0]), process=False)
     assert len(first.vertices) == 642 and len(first.faces) == 1280
+
+
+# ---------------------------------------------------------------- the newer surfaces (issue 24 part 4)
+
+
+def _broken_glb(path: Path) -> Path:
+    """A rig .glb whose morph target's accessor reaches past its bufferView (numpy's frombuffer crashed on it)."""
+    sys.path.insert(0, str(REPO / "tests" / "engine" / "solve"))
+    from gltf_rig import join_glb, rig_glb, split_glb
+
+    doc, binary = split_glb(rig_glb())
+    doc["accessors"][2]["byteOffset"] = 48
+    path.write_bytes(join_glb(doc, binary))
+    return path
+
+
+def test_solve_with_a_broken_glb_rig_is_one_error_line_naming_the_accessor(tmp_path, cache_dir):
+    rig = _broken_glb(tmp_path / "rig.glb")
+    np.save(tmp_path / "motion.npy", np.zeros((3, 5, 3), dtype=np.float32))
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    proc = run_cli(["solve", "--rig", str(rig), "--motion", str(tmp_path / "motion.npy"),
+                    "--output", str(out_dir / "w.json")], cache_dir)
+    assert "accessor 2" in assert_user_error(proc, out_dir, "bufferView 2")
+
+
+def test_animate_rig_with_a_broken_glb_is_one_error_line(inputs, tmp_path, cache_dir):
+    rig = _broken_glb(tmp_path / "rig.glb")
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    proc = run_cli(["animate", "--rig", str(rig), "--audio", str(inputs["audio"]), "--output",
+                    str(out_dir / "w.json"), "--checkpoint", str(inputs["oracle_ckpt"])], cache_dir)
+    assert_user_error(proc, out_dir, "accessor 2")
+
+
+def test_solve_with_a_nan_motion_names_the_file_and_frame(tmp_path, cache_dir):
+    sys.path.insert(0, str(REPO / "tests" / "engine" / "solve"))
+    from gltf_rig import rig_glb
+
+    (tmp_path / "rig.glb").write_bytes(rig_glb())
+    motion = np.zeros((6, 5, 3), dtype=np.float32)
+    motion[4, 1, 2] = np.inf
+    np.save(tmp_path / "motion.npy", motion)
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    proc = run_cli(["solve", "--rig", str(tmp_path / "rig.glb"), "--motion", str(tmp_path / "motion.npy"),
+                    "--output", str(out_dir / "w.json")], cache_dir)
+    assert "motion.npy" in assert_user_error(proc, out_dir, "frame 4")
+
+
+def test_batch_out_under_a_file_is_one_error_line(inputs, tmp_path, cache_dir):
+    (tmp_path / "m.csv").write_text(f"mesh,audio\n{inputs['mesh']},{inputs['audio']}\n")
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    (out_dir / "afile").write_text("x")
+    proc = run_cli(["batch", str(tmp_path / "m.csv"), "--out", str(out_dir / "afile" / "run"),
+                    "--checkpoint", str(inputs["oracle_ckpt"])], cache_dir)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert lines[-1].startswith("error: --out") and "not a folder" in lines[-1]
+    assert sorted(os.listdir(out_dir)) == ["afile"]
