@@ -17,6 +17,7 @@ import os
 import numpy as np
 
 from ..errors import LivelinessError
+from ..mesh.region import read_vertex_file
 from .blinks import BlinkSettings
 from .jaw_follow import fit_jaw, follow
 from .layer import Liveliness, LivelinessSettings, keys_for, make_liveliness
@@ -80,25 +81,16 @@ def for_rig(settings: LivelinessSettings, key_names: list[str] | tuple[str, ...]
 
 
 def load_followed(path: str | os.PathLike[str], n_vertices: int) -> np.ndarray:
-    """The --jaw-follow file as vertex indices (a .npy of indices or a per-vertex bool mask)."""
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise LivelinessError(f"--jaw-follow file not found: {path}; check the path") from None
-    except (OSError, ValueError) as exc:
-        raise LivelinessError(f"cannot read the --jaw-follow file {path} ({exc}); save a 1-D array of vertex "
-                              "indices with numpy.save") from exc
-    if not isinstance(arr, np.ndarray) or arr.ndim != 1 or len(arr) == 0:
-        raise LivelinessError(f"--jaw-follow {path}: give one 1-D array of vertex indices (the lower teeth and tongue)")
+    """The --jaw-follow file as vertex indices (a .npy of indices or a per-vertex bool mask), read by the same
+    checked loader as --region (mesh/region.read_vertex_file)."""
+    arr = read_vertex_file(path, n_vertices, "--jaw-follow", "vertex group", LivelinessError)
+    if arr.dtype.kind == "f":
+        raise LivelinessError(f"--jaw-follow {path}: the followed vertices move rigidly, so give vertex indices "
+                              f"(integers) or a bool mask, not {arr.dtype} weights")
     if arr.dtype == bool:
-        if len(arr) != n_vertices:
-            raise LivelinessError(f"--jaw-follow {path}: a mask needs one entry per vertex ({n_vertices}), got {len(arr)}")
         arr = np.flatnonzero(arr)
-    if not np.issubdtype(arr.dtype, np.integer):
-        raise LivelinessError(f"--jaw-follow {path}: vertex indices must be integers, not {arr.dtype}")
-    if arr.min() < 0 or arr.max() >= n_vertices:
-        raise LivelinessError(f"--jaw-follow {path}: indices must be 0..{n_vertices - 1}; the file was made for "
-                              "another mesh")
+        if len(arr) == 0:
+            raise LivelinessError(f"--jaw-follow {path}: the mask selects no vertex; mark the lower teeth and tongue")
     return np.unique(arr.astype(np.int64))
 
 

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import RegionError
+from ..errors import RegionError, ScanTalkError
+from .npyfile import read_npy
 
 #: Limits of `strength`: 0 = no motion, 1 = the network's own motion, 2 = twice as large.
 STRENGTH_RANGE: tuple[float, float] = (0.0, 2.0)
@@ -63,21 +64,48 @@ def region_weights(region: np.ndarray, n_vertices: int) -> np.ndarray:
     return weights
 
 
-def load_region(path: str | os.PathLike[str], n_vertices: int) -> np.ndarray:
+def read_vertex_file(path: str | os.PathLike[str], n_vertices: int, flag: str, what: str,
+                     error: type[ScanTalkError] = RegionError) -> np.ndarray:
+    """The one 1-D array of a per-vertex .npy a flag names (--region, --jaw-follow), checked against the mesh.
+
+    Integers are vertex indices (each in 0..V-1); a bool mask or floats are one value per vertex (V of them,
+    finite). `error` (the flag's own class) names the flag, the file and what is wrong; nothing in the file can
+    run code (allow_pickle=False). Used by `load_region` and live/options.load_followed alike.
+    """
+    label = f"{flag} {path}"
+    if not os.path.exists(path):
+        raise error(f"{flag} file not found: {path}; check the path")
+    arr = read_npy(path, error, f"{flag}: cannot read the {what} file")
+    if arr.ndim != 1 or len(arr) == 0:
+        raise error(f"{label}: give one 1-D array of vertex indices or of {n_vertices} per-vertex values, "
+                    f"not shape {arr.shape}")
+    kind = arr.dtype.kind
+    if kind in "iu":
+        bad = arr[(arr < 0) | (arr >= n_vertices)]
+        if bad.size:
+            raise error(f"{label}: {bad.size} {what} vertex indices are out of range (valid 0..{n_vertices - 1}, "
+                        f"found {int(bad[0])}); the file was made for another mesh")
+    elif kind in "bf":
+        if len(arr) != n_vertices:
+            raise error(f"{label}: the {what} has {len(arr)} {'weights' if kind == 'f' else 'mask entries'} but the "
+                        f"mesh has {n_vertices} vertices; give one per vertex (in the mesh's vertex order) or an "
+                        "integer array of vertex indices")
+        if kind == "f" and not np.isfinite(arr).all():
+            raise error(f"{label}: the value of vertex {int(np.flatnonzero(~np.isfinite(arr))[0])} is NaN or "
+                        "infinite")
+    else:
+        raise error(f"{label}: a {what} holds vertex indices (integers) or per-vertex values (floats, bools), "
+                    f"not {arr.dtype}")
+    return arr
+
+
+def load_region(path: str | os.PathLike[str], n_vertices: int, flag: str = "--region") -> np.ndarray:
     """Read a `.npy` region file (vertex indices or per-vertex weights) as (V,) weights."""
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise RegionError(f"region file not found: {path}; check the path") from None
-    except (OSError, ValueError) as exc:
-        raise RegionError(f"cannot read the region file {path} ({exc}); save it with numpy.save as a 1-D array "
-                          "of vertex indices or per-vertex weights") from exc
-    if not isinstance(arr, np.ndarray):
-        raise RegionError(f"the region file {path} holds several arrays; save one 1-D array with numpy.save")
+    arr = read_vertex_file(path, n_vertices, flag, "region")
     try:
         return region_weights(arr, n_vertices)
     except RegionError as exc:
-        raise RegionError(f"{path}: {exc}") from None
+        raise RegionError(f"{flag} {path}: {exc}") from None
 
 
 def check_strength(strength: float) -> float:

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import OutputError, RigError
 from ..formats.frames import first_nonfinite_frame, read_pc2
+from ..mesh.npyfile import read_npy, read_npz
 from ..formats.gltf import CHUNK_BIN, CHUNK_JSON
 from .solver import Rig
 
@@ -60,28 +61,42 @@ def load_rig(path: str | Path) -> RigFile:
 
 
 def _load_npz(path: Path) -> RigFile:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise RigError(f"rig file {path} is not a readable .npz ({exc})") from None
+    arrays = read_npz(path, RigError, "rig file")
     missing = [k for k in ("neutral", "names", "deltas") if k not in arrays]
     if missing:
         raise RigError(f"rig file {path} lacks {', '.join(missing)}; an .npz rig holds neutral (V, 3), "
                        "names (K,) and deltas (K, V, 3)")
-    rig = Rig.from_arrays(arrays["neutral"], arrays["deltas"], [str(n) for n in arrays["names"]])
+    for key in ("neutral", "deltas"):
+        if arrays[key].dtype.kind not in "fiu":
+            raise RigError(f"rig file {path}: {key} holds {arrays[key].dtype}, not numbers")
+    if arrays["names"].ndim != 1 or arrays["names"].dtype.kind not in "US":
+        raise RigError(f"rig file {path}: names must be a 1-D array of strings, not {arrays['names'].dtype} of shape "
+                       f"{arrays['names'].shape}")
+    names = [n.decode("utf-8", "replace") if isinstance(n, bytes) else str(n) for n in arrays["names"]]
+    rig = Rig.from_arrays(arrays["neutral"], arrays["deltas"], names)
     triangles = None
+    n = len(rig.neutral)
     if "poly_counts" in arrays and "poly_indices" in arrays:
-        triangles = _fan(arrays["poly_counts"], arrays["poly_indices"])
+        triangles = _fan(arrays["poly_counts"], arrays["poly_indices"], path)
     elif "triangles" in arrays or "faces" in arrays:
-        triangles = np.asarray(arrays.get("triangles", arrays.get("faces")), dtype=np.int64).reshape(-1, 3)
+        tris = arrays["triangles"] if "triangles" in arrays else arrays["faces"]
+        if tris.dtype.kind not in "iu" or tris.size % 3:
+            raise RigError(f"rig file {path}: triangles must be (F, 3) vertex indices, not {tris.dtype} of shape "
+                           f"{tris.shape}")
+        triangles = tris.astype(np.int64).reshape(-1, 3)
+    if triangles is not None and triangles.size and (triangles.min() < 0 or triangles.max() >= n):
+        raise RigError(f"rig file {path}: its faces use vertex indices outside 0..{n - 1}")
     return RigFile(rig, triangles, path)
 
 
-def _fan(counts: np.ndarray, flat: np.ndarray) -> np.ndarray:
+def _fan(counts: np.ndarray, flat: np.ndarray, path: Path) -> np.ndarray:
     """Polygons (a count per polygon, the indices in a row) as fans of triangles."""
-    counts = np.asarray(counts, dtype=np.int64)
-    flat = np.asarray(flat, dtype=np.int64)
+    if counts.ndim != 1 or flat.ndim != 1 or counts.dtype.kind not in "iu" or flat.dtype.kind not in "iu":
+        raise RigError(f"rig file {path}: poly_counts and poly_indices must be 1-D integer arrays")
+    counts = counts.astype(np.int64)
+    flat = flat.astype(np.int64)
+    if counts.size and (counts.min() < 3 or counts.sum() != len(flat)):
+        raise RigError(f"rig file {path}: poly_counts (each >= 3) must add up to the {len(flat)} poly_indices")
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     n_tris = np.maximum(counts - 2, 0)
     first = np.repeat(starts, n_tris)
@@ -428,10 +443,7 @@ def load_motion(path: str | Path) -> np.ndarray:
     if not path.is_file():
         raise RigError(f"motion file {path} not found; give a .npy (frames, vertices, 3) or a .pc2")
     if suffix == ".npy":
-        try:
-            frames = np.load(path, allow_pickle=False, mmap_mode="r")
-        except (OSError, ValueError, EOFError) as exc:
-            raise RigError(f"motion file {path} is not a readable .npy ({exc})") from None
+        frames = read_npy(path, RigError, "motion file", mmap=True)
         if not isinstance(frames, np.ndarray) or frames.dtype.kind not in "fiu" or frames.ndim != 3 \
                 or frames.shape[2] != 3:
             raise RigError(f"motion file {path} holds {getattr(frames, 'dtype', 'no')} array of shape "

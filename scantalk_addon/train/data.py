@@ -26,9 +26,11 @@ every problem at once, with the file named, before any training starts.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import pickle
+import pickletools
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError, ScanTalkError
+from ..mesh.npyfile import read_npy
 
 #: The official split lists (scantalk_train.py's defaults), all datasets together.
 OFFICIAL_SPLITS = {
@@ -167,8 +170,12 @@ class _NumpyOnly(pickle.Unpickler):
 def read_templates_pkl(path: Path) -> dict[str, np.ndarray]:
     """VOCA's templates.pkl (latin1 pickle of subject → (V, 3)), refusing anything but numeric arrays."""
     try:
-        with open(path, "rb") as fh:
-            obj = _NumpyOnly(fh, encoding="latin1").load()
+        data = Path(path).read_bytes()
+        # Every opcode parsed first, nothing run: a length (of bytes, a string, a frame) that claims more than
+        # the file holds is refused here instead of being allocated by the unpickler before it reads.
+        for _ in pickletools.genops(data):
+            pass
+        obj = _NumpyOnly(io.BytesIO(data), encoding="latin1").load()
     except FileNotFoundError:
         raise DataError(f"{path} not found: the VOCA templates are needed; put templates.pkl there") from None
     except MemoryError:
@@ -208,7 +215,7 @@ def vertex_indices(path: Path, what: str, n_vertices: int) -> np.ndarray:
         if path.suffix.lower() == ".mat":
             raw = _mat_lips(path)
         else:
-            raw = np.load(path, allow_pickle=False)
+            raw = read_npy(path, DataError, f"the {what} indices")
     except DataError:
         raise
     except MemoryError:
@@ -229,11 +236,22 @@ def vertex_indices(path: Path, what: str, n_vertices: int) -> np.ndarray:
     return idx
 
 
+#: A .mat of vertex indices is kilobytes; scipy failing to allocate while reading one this small means a
+#: damaged element header claims more than the file holds, not that the machine is out of memory.
+_SMALL_MAT = 64 << 20
+
+
 def _mat_lips(path: Path) -> object:
     """VOCA's FLAME_lips_idx.mat's `lips_idx` (1-based), as stored."""
     import scipy.io
 
-    mat = scipy.io.loadmat(str(path))
+    try:
+        mat = scipy.io.loadmat(str(path))
+    except MemoryError:
+        if path.stat().st_size > _SMALL_MAT:
+            raise
+        raise DataError(f"{path}: an element of this .mat claims more data than the file holds; it is corrupt, "
+                        "save the indices again") from None
     if "lips_idx" not in mat:
         raise DataError(f"{path} has no lips_idx variable (VOCA's FLAME_lips_idx.mat holds the 1-based lip indices)")
     return mat["lips_idx"]
@@ -389,14 +407,7 @@ def read_motion(path: Path, n_vertices: int | None = None) -> np.ndarray:
             raise DataError(str(exc)) from None
         _check_finite(arr, path)
         return arr
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except MemoryError:
-        raise
-    except (OSError, ValueError, EOFError) as exc:
-        raise DataError(f"{path} is not a readable .npy array ({exc})") from None
-    if not isinstance(arr, np.ndarray):
-        raise DataError(f"{path} is not a .npy array (an .npz archive?); save one (T, V, 3) array with numpy.save")
+    arr = read_npy(path, DataError, "motion file")
     if arr.ndim == 2 and arr.shape[1] % 3 == 0 and arr.shape[1]:
         arr = arr.reshape(arr.shape[0], -1, 3)
     if arr.ndim != 3 or arr.shape[2] != 3 or arr.dtype.kind != "f":

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError, ScanTalkError
+from ..mesh.npyfile import read_npy
 from .data import Sample, open_data, read_mesh, read_motion, validate, vertex_indices
 from .metrics import Report, align_rate, score_sequence
 
@@ -60,12 +61,7 @@ def read_template(path: Path) -> np.ndarray:
     """The neutral (V, 3) positions of --template: a mesh file or a .npy of (V, 3) / (3V,) numbers, finite."""
     if path.suffix.lower() != ".npy":
         return read_mesh(path).vertices
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise DataError(f"--template {path} not found; check the path") from None
-    except (OSError, ValueError, EOFError) as exc:
-        raise DataError(f"--template {path} is not a readable .npy array ({exc})") from None
+    arr = read_npy(path, DataError, "--template")
     if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "fiu" or arr.size == 0 or arr.size % 3:
         raise DataError(f"--template {path} holds {getattr(arr, 'dtype', 'no')} values of shape "
                         f"{getattr(arr, 'shape', '?')}; give (V, 3) vertex positions")
