@@ -261,10 +261,10 @@ def read_accessor(doc: dict, buffers: list[bytes], index: int, what: str = "") -
     label = f"accessor {index}" + (f" ({what})" if what else "")
     acc = _item(doc, "accessors", index, what or "the mesh")
     component, kind, count = acc.get("componentType"), acc.get("type"), acc.get("count")
-    if component not in _COMPONENTS or not _is_int(component):
+    if not _is_int(component) or component not in _COMPONENTS:
         raise RigError(f"{label}: componentType {component!r} is not a glTF component type "
                        f"({', '.join(map(str, _COMPONENTS))})")
-    if kind not in _WIDTH:
+    if not isinstance(kind, str) or kind not in _WIDTH:
         raise RigError(f"{label}: type {kind!r} is not one of {', '.join(_WIDTH)}")
     if not _is_int(count) or count < 1:
         raise RigError(f"{label}: count {count!r} must be a whole number >= 1")
@@ -332,8 +332,23 @@ def _apply_sparse(doc: dict, buffers: list[bytes], sparse: object, out: np.ndarr
     out[idx] = parts[1].astype(np.float64)
 
 
+def _check_document(path: Path, doc: dict, n_buffers: int) -> None:
+    """What the .glb output (solve/exports.py) rewrites must be well formed even where the rig does not read it:
+    every bufferView's buffer and offset, the nodes, the animations."""
+    for key in ("bufferViews", "accessors", "nodes", "animations", "meshes"):
+        items = doc.get(key, [])
+        if not isinstance(items, list) or not all(isinstance(x, dict) for x in items):
+            raise RigError(f"{path}: \"{key}\" is not a list of JSON objects; {_REEXPORT}")
+    for i, view in enumerate(doc.get("bufferViews", [])):
+        b, offset = view.get("buffer"), view.get("byteOffset", 0)
+        if not _is_int(b) or not 0 <= b < n_buffers or not _is_int(offset) or offset < 0:
+            raise RigError(f"{path}: bufferView {i} names buffer {b!r} at byteOffset {offset!r}, but the file has "
+                           f"{n_buffers} buffers; {_REEXPORT}")
+
+
 def _load_gltf(path: Path) -> RigFile:
     doc, buffers = parse_gltf(path)
+    _check_document(path, doc, len(buffers))
     meshes = doc.get("meshes", [])
     if not isinstance(meshes, list) or not all(isinstance(m, dict) for m in meshes):
         raise RigError(f"{path}: \"meshes\" is not a list of mesh objects; {_REEXPORT}")

@@ -22,6 +22,7 @@ import struct
 import sys
 import wave
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -39,6 +40,7 @@ from scantalk_addon.formats.frames import read_pc2, write_pc2
 from scantalk_addon.live.options import load_followed
 from scantalk_addon.mesh.meshio import load_mesh
 from scantalk_addon.mesh.region import load_region
+from scantalk_addon.solve.exports import _animated_copy
 from scantalk_addon.solve.rigfile import load_motion, load_rig
 from scantalk_addon.train.data import read_motion, read_templates_pkl, vertex_indices
 
@@ -360,16 +362,23 @@ def _glb_from(doc: object, binary: bytes) -> bytes:
                      struct.pack("<II", len(binary), 0x004E4942), binary])
 
 
+def load_and_write_back(path: Path) -> None:
+    """Read a rig .glb and, when it reads, write it back with a weights animation (what `solve -o x.glb` does with
+    the very same document: it rewrites parts of the file the rig itself never reads)."""
+    rig_file = load_rig(path)
+    _animated_copy(rig_file.gltf, SimpleNamespace(weights=np.zeros((3, len(rig_file.rig.names))), fps=30.0))
+
+
 @MANY
 @given(blob=corrupted(rig_glb()))
 def test_a_broken_glb_is_read_or_a_rig_error(work, blob):
-    reads_or_refuses(load_rig, work / "rig.glb", blob, RigError)
+    reads_or_refuses(load_and_write_back, work / "rig.glb", blob, RigError)
 
 
 @MANY
 @given(doc=retyped(split_glb(rig_glb())[0]))
 def test_a_glb_with_wrong_types_in_its_json_is_read_or_a_rig_error(work, doc):
-    reads_or_refuses(load_rig, work / "rig.glb", _glb_from(doc, split_glb(rig_glb())[1]), RigError)
+    reads_or_refuses(load_and_write_back, work / "rig.glb", _glb_from(doc, split_glb(rig_glb())[1]), RigError)
 
 
 @FUZZ
