@@ -36,9 +36,10 @@ def read_npy(path: str | os.PathLike[str], error: type[Exception], label: str, m
     p = Path(path)
     try:
         with open(p, "rb") as fh:
-            if fh.read(6) != b"\x93NUMPY":
-                if p.stat().st_size >= 4 and fh.seek(0) == 0 and fh.read(4) == b"PK\x03\x04":
-                    raise error(f"{label} {p} is an .npz archive of several arrays; save one array with numpy.save")
+            magic = fh.read(6)
+            if magic[:4] == b"PK\x03\x04":
+                raise error(f"{label} {p} is an .npz archive of several arrays; save one array with numpy.save")
+            if magic != b"\x93NUMPY":
                 raise error(f"{label} {p} is not a .npy file (no NUMPY header); save the array with numpy.save")
             fh.seek(0)
             shape, dtype = _npy_header(fh)
