@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
-from .errors import ScanTalkError
+from .errors import user_error
 from .net.styles import canonical_style
 
 if TYPE_CHECKING:
@@ -610,18 +610,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             return run_train_command(args)
         return _install_weights(args)
-    except ScanTalkError as exc:
-        _say(f"error: {_one_line(str(exc)) or type(exc).__name__}")
-        return 2
     except KeyboardInterrupt:
         _say("error: interrupted; nothing was written")
         return 130
-    except Exception as exc:  # MemoryError, or torch's RuntimeError for a failed allocation
-        from .errors import OUT_OF_MEMORY_HINT, is_out_of_memory
-
-        if not is_out_of_memory(exc):
+    except Exception as exc:  # a user error, or a failed allocation in any library, on any thread
+        shown = user_error(exc)
+        if shown is None:
             raise  # a bug: keep its traceback
-        _say(f"error: out of memory: {OUT_OF_MEMORY_HINT}")
+        _say(f"error: {_one_line(str(shown)) or type(shown).__name__}")
         return 2
 
 

@@ -24,7 +24,8 @@ import torch
 from .align.alignment import HeadFit, Similarity, closed_mouth_lip_line, resolve_alignment
 from .audio.waveform import MODEL_RATE, Waveform, load_audio
 from .net.diffusion_net import SpectralOperators
-from .errors import AudioError, CancelledError
+from .errors import AudioError, CancelledError, allocation_failures
+from .mesh.headroom import check_room, take_blas_buffers
 from .mesh.meshio import validate_mesh
 from .net.model import ScanTalk
 from .net.threads import ONE_TORCH_THREAD_EACH
@@ -118,8 +119,10 @@ class _Reporter:
     def __init__(self, progress: ProgressFn | None, should_cancel: CancelFn | None) -> None:
         self.progress = progress
         self.should_cancel = should_cancel
+        self.current = "set-up"
 
     def stage(self, name: str, within: float = 0.0) -> None:
+        self.current = f"the {name} stage"
         if self.should_cancel is not None and self.should_cancel():
             raise CancelledError("cancelled by the user; nothing was written")
         if self.progress is not None:
@@ -223,10 +226,17 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
         )
 
     workers = max(1, int(threads or torch.get_num_threads()))
-    with _single_threaded_torch(), ThreadPoolExecutor(max_workers=workers, **ONE_TORCH_THREAD_EACH) as pool:
+    # Before HuBERT starts beside the operators: OpenBLAS's buffers while they fit (it hangs, not fails,
+    # when one cannot be mapped later), and the arrays this job surely holds against what is left.
+    take_blas_buffers()
+    need = _surely_held_bytes(wave.shape[0] / MODEL_RATE * fps, len(vertices), sink is None)
+    check_room(need, "this clip's frames and HuBERT states")
+    stop = threading.Event()  # set when this thread fails: HuBERT stops at its next chunk instead of finishing
+    with allocation_failures(need, lambda: report.current), _single_threaded_torch(), \
+            ThreadPoolExecutor(max_workers=workers, **ONE_TORCH_THREAD_EACH) as pool, _stop_on_error(stop):
         # HuBERT runs on a pool thread while this thread computes the mesh operators.
         t0 = time.perf_counter()
-        latent_future = pool.submit(model.audio_latent, torch.from_numpy(wave), fps)
+        latent_future = pool.submit(model.audio_latent, torch.from_numpy(wave), fps, stop=stop)
         del wave  # the task holds it until HuBERT is done (60 min: 230 MB no longer held while decoding)
         px = None
         if n_proxy is not None:  # operators and network on the proxy; its motion is carried back below
@@ -282,6 +292,22 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     moved = apply_motion(disp, motion.timing_only())  # the defaults return disp itself
     frames = _direct_finish(vertices, sub_vertices, sub, transform)(moved)
     return Animation(frames=np.ascontiguousarray(frames, dtype=np.float32), fps=fps, n_frames=len(frames), **info)
+
+
+def _surely_held_bytes(n_frames: float, n_vertices: int, frames_held: bool) -> int:
+    """Bytes a job holds at once at the least: HuBERT's hidden states (T, 768) float32, and the (T, V, 3)
+    float32 frames when they are returned rather than streamed (more goes on top: a lower bound)."""
+    t = int(n_frames) + 1
+    return 4 * t * (768 + (3 * n_vertices if frames_held else 0))
+
+
+@contextlib.contextmanager
+def _stop_on_error(stop: threading.Event) -> Iterator[None]:
+    try:
+        yield
+    except BaseException:
+        stop.set()
+        raise
 
 
 def _scale(strength: float, weights: np.ndarray | None, moving: np.ndarray) -> np.float32 | np.ndarray | None:

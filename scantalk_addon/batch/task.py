@@ -4,8 +4,8 @@ Runs in the worker's long-lived process, so the checkpoint is loaded once per pr
 (`pipeline.load_model` keeps it) and a mesh's operators come from the on-disk cache (`opcache`,
 keyed by content hash; the workers of one machine share the user cache, a cluster's share the
 folder $SCANTALK_CACHE_DIR names on them) after the first row on that mesh. A user error (missing or
-corrupt file, a mesh `--align auto` cannot place) comes back as a failed `Result`, not as an
-exception: it would fail the same way on any worker, so Dask must not retry it.
+corrupt file, a mesh `--align auto` cannot place) or an out-of-memory comes back as a failed `Result`,
+not as an exception: it would fail the same way on any worker, so Dask must not retry it.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 from .allocator import keep_freed_memory
 from .plan import Task, write_record
-from ..errors import ScanTalkError
+from ..errors import user_error
 
 
 @dataclass
@@ -70,6 +70,9 @@ def run_task(task: Task) -> Result:
         write_record(task, {"id": task.id, "frames": result.frames, "fps": result.fps, "seconds": seconds,
                             "worker": worker, "warnings": result.warnings, "finished": time.time()})
         return result
-    except ScanTalkError as exc:
-        return Result(id=task.id, status="failed", error=one_line(exc) or type(exc).__name__, output=task.output_name,
-                      seconds={"wall": round(time.perf_counter() - t0, 4)}, worker=worker)
+    except Exception as exc:  # a user error or a failed allocation (errors.user_error) fails the row; a bug raises
+        shown = user_error(exc)
+        if shown is None:
+            raise
+        return Result(id=task.id, status="failed", error=one_line(shown) or type(shown).__name__,
+                      output=task.output_name, seconds={"wall": round(time.perf_counter() - t0, 4)}, worker=worker)

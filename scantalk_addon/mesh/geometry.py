@@ -41,7 +41,7 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
-from ..errors import MeshError
+from ..errors import MeshError, is_out_of_memory
 
 #: Reference constants (spec §4). Changing any of them changes the network's output.
 LAPLACIAN_DENOM_EPS = 1e-10
@@ -235,8 +235,10 @@ def _eig_once(a: scipy.sparse.csc_matrix, mass: np.ndarray, k: int) -> tuple[np.
         if np.isfinite(sigma) and sigma > EIG_EPS:
             try:
                 w, phi = scipy.sparse.linalg.eigsh(a, k=k, M=m, sigma=sigma, v0=_v0(n), tol=_EIG_TOL)
-            except (RuntimeError, ValueError, scipy.sparse.linalg.ArpackError):
-                pass  # e.g. A − σM singular to working precision: the reference's own solve decides
+            except (RuntimeError, ValueError, scipy.sparse.linalg.ArpackError) as exc:
+                if is_out_of_memory(exc):  # SuperLU words a failed malloc as a RuntimeError: no retry
+                    raise
+                # e.g. A − σM singular to working precision: the reference's own solve decides
             else:
                 if np.all(np.isfinite(w)) and w.max() >= 2.0 * sigma:
                     return w, phi
@@ -266,6 +268,8 @@ def laplacian_eigenbasis(
             evals, evecs = _eig_once(a, mass, k)
         except (RuntimeError, ValueError, np.linalg.LinAlgError,
                 scipy.sparse.linalg.ArpackError) as exc:  # ArpackNoConvergence is an ArpackError
+            if is_out_of_memory(exc):  # not a degenerate mesh: a larger shift would fail the same way
+                raise
             last_error = exc
             continue
         if np.all(np.isfinite(evals)) and np.all(np.isfinite(evecs)):

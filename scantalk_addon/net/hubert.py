@@ -27,6 +27,7 @@ would be spread over several files.
 from __future__ import annotations
 
 import math
+import threading
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -36,7 +37,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ..errors import AudioError, CheckpointError
+from ..errors import AudioError, CancelledError, CheckpointError
 from .threads import ONE_TORCH_THREAD_EACH
 
 __all__ = ["Hubert", "frame_count", "resample_features", "attention", "window_frames", "window_starts",
@@ -357,7 +358,8 @@ class Hubert(nn.Module):
 
     # ------------------------------------------------------------------------------- forward
     @torch.no_grad()
-    def extract_features(self, wave: Tensor, chunk: int = FEATURE_CHUNK, workers: int = 1) -> Tensor:
+    def extract_features(self, wave: Tensor, chunk: int = FEATURE_CHUNK, workers: int = 1,
+                         stop: threading.Event | None = None) -> Tensor:
         """Conv feature extractor: float32 waveform (N,) at 16 kHz -> features (T50, C) float32.
 
         T50 = number of 50 Hz frames (for 7 layers: floor((N - 400) / 320) + 1); the result is
@@ -368,7 +370,8 @@ class Hubert(nn.Module):
         frames times the total stride plus the receptive field), every start is a multiple of the
         total stride so every layer's frames line up with the whole clip's, and layer 0's
         GroupNorm statistics (over the whole clip) are accumulated first, chunk by chunk.
-        `workers` > 1 computes that many chunks at once on threads.
+        `workers` > 1 computes that many chunks at once on threads. `stop` set ends it at the next
+        chunk (CancelledError): the caller failed and waits for this thread to end.
         """
         x = torch.as_tensor(wave, dtype=torch.float32).contiguous()
         if x.ndim != 1:
@@ -389,7 +392,7 @@ class Hubert(nn.Module):
             b = min(t50, a + chunk)
             out[a:b] = self._conv_stack(x[a * stride:(b - 1) * stride + self.receptive_field], w_fold, b_fold)
 
-        _run_all(run, range(0, t50, chunk), workers)
+        _run_all(_unless(stop, run), range(0, t50, chunk), workers)
         return out
 
     def _conv0_frames(self, x: Tensor) -> Tensor:
@@ -444,7 +447,8 @@ class Hubert(nn.Module):
         return y
 
     @torch.no_grad()
-    def encode(self, features: Tensor, window: int | None = None, overlap: int = 0, workers: int = 1) -> Tensor:
+    def encode(self, features: Tensor, window: int | None = None, overlap: int = 0, workers: int = 1,
+               stop: threading.Event | None = None) -> Tensor:
         """Feature projection + transformer: features (T, C) float32 -> hidden states (T, D=768) float32.
 
         T is whatever frame count the caller chose (the pipeline passes features already
@@ -454,7 +458,7 @@ class Hubert(nn.Module):
         overlapping by at least `overlap` frames, and cross-faded (see `window_starts`,
         `window_weights`). Memory is bounded either way: attention is computed block-wise (no
         T x T matrix) and the feed-forward layers in row blocks. `workers` > 1 encodes that many
-        windows at once on threads.
+        windows at once on threads; `stop` set ends it at the next window (CancelledError).
         """
         x = torch.as_tensor(features, dtype=torch.float32)
         if x.ndim != 2 or x.shape[1] != self.conv_dim:
@@ -467,7 +471,8 @@ class Hubert(nn.Module):
         out = torch.zeros((t, self.hidden_size))
         total = torch.zeros((t, 1))
         # Results are blended on this thread, in order, as they come (at most 2 * workers in flight).
-        for a, w, hidden in _ordered(lambda a: self._encode_window(x[a:a + window]), starts, weights, workers):
+        one = _unless(stop, lambda a: self._encode_window(x[a:a + window]))
+        for a, w, hidden in _ordered(one, starts, weights, workers):
             out[a:a + window].addcmul_(hidden, w[:, None])
             total[a:a + window, 0] += w
         return out.div_(total)
@@ -558,6 +563,19 @@ def window_weights(n: int, window: int, overlap: int) -> Tensor:
     w[0, : window // 2] = 1.0
     w[-1, window // 2:] = 1.0
     return w
+
+
+def _unless(stop: threading.Event | None, fn: Callable[[int], _R]) -> Callable[[int], _R]:
+    """fn, which first raises CancelledError once `stop` is set."""
+    if stop is None:
+        return fn
+
+    def call(item: int) -> _R:
+        if stop.is_set():
+            raise CancelledError("stopped: another stage of the job failed")
+        return fn(item)
+
+    return call
 
 
 def _in_callers_mode(fn: Callable[[int], _R]) -> Callable[[int], _R]:

@@ -8,6 +8,7 @@ displacement_t = decoder(cat[f, a_t]); output = vertices + displacement. The dec
 from __future__ import annotations
 
 import os
+import threading
 from concurrent.futures import Executor
 from pathlib import Path
 from typing import Callable
@@ -49,18 +50,20 @@ class ScanTalk:
         return cls(load_checkpoint(path))
 
     @torch.inference_mode()
-    def audio_latent(self, wave: torch.Tensor, fps: int, workers: int | None = None) -> torch.Tensor:
+    def audio_latent(self, wave: torch.Tensor, fps: int, workers: int | None = None,
+                     stop: threading.Event | None = None) -> torch.Tensor:
         """(N,) normalised 16 kHz samples → (T, h) per-frame latents at `fps`.
 
         The conv features (50 Hz) are interpolated to T = int(T50 / 50 · fps) frames *before*
         the transformer, as in the reference. Clips up to `hubert.EXACT_SECONDS` get attention
         over the whole clip (exact); longer ones windows of that length, cross-faded. Memory is
         O(T) either way. `workers` (default: the CPUs this process may use) is how many feature
-        chunks / windows run at once on threads; a short clip is one of each.
+        chunks / windows run at once on threads; a short clip is one of each. `stop` set (the caller
+        failed) ends it at the next chunk or window with CancelledError.
         """
         if workers is None:
             workers = _usable_cpus()
-        features = self.hubert.extract_features(wave, workers=workers)
+        features = self.hubert.extract_features(wave, workers=workers, stop=stop)
         n_frames = frame_count(int(features.shape[0]), fps)
         if n_frames < 1:
             seconds = wave.shape[0] / 16000
@@ -70,7 +73,7 @@ class ScanTalk:
             )
         features = resample_features(features, n_frames)
         window, overlap = window_frames(fps)
-        hidden = self.hubert.encode(features, window, overlap, workers=workers)  # (T, 768)
+        hidden = self.hubert.encode(features, window, overlap, workers=workers, stop=stop)  # (T, 768)
         del features
         embedded = torch.addmm(self.embed_b, hidden, self.embed_w)  # (T, h)
         latent, _ = self.lstm(embedded[None])

@@ -40,6 +40,8 @@ Protocol: one JSON object per line on stdout (anything else the libraries print 
     {"type": "cancelled"}                                        exit code 3
     {"type": "error", "kind": "AudioError", "message": "..."}     exit code 2 (ScanTalkError, message verbatim)
     {"type": "error", "kind": "InternalError", "message": "..."}  exit code 1 (a bug; traceback on stderr)
+    {"type": "error", "kind": "OutOfMemoryError", "message": "out of memory ..."}  exit code 1 (errors.user_error:
+                   a failed allocation in any library; the one-line message says how much and what to change)
 
 Warm mode, `python -m scantalk_addon.worker --serve [--idle-timeout S]` (jobs.WarmWorker): one
 process serves many jobs, one at a time, so torch stays imported, the checkpoint stays loaded
@@ -50,8 +52,8 @@ It writes {"type": "ready", "pid": P}, then reads one JSON object per line on st
     {"type": "preload", "checkpoint": path or null}       import the engine (torch) and load the
                                                           checkpoint ahead of a job: {"type": "preloaded"}
     {"type": "quit"}                                      exit 0
-A cancelled job or a ScanTalkError leaves the process serving; after an InternalError or a
-MemoryError it exits with that code (its state is not to be trusted), and the next job starts a
+A cancelled job or a ScanTalkError leaves the process serving; after an InternalError or an
+OutOfMemoryError it exits with that code (its state is not to be trusted), and the next job starts a
 fresh one. It also exits, with {"type": "bye", "reason": ...}, when stdin closes, when its parent
 goes away, or after `idle_timeout` seconds without a job (0: no limit).
 """
@@ -69,7 +71,7 @@ import warnings
 from pathlib import Path
 from typing import IO, Any
 
-from ..errors import OUT_OF_MEMORY_HINT, CancelledError, ScanTalkError, is_out_of_memory
+from ..errors import CancelledError, OutOfMemoryError, ScanTalkError, user_error
 
 PROTOCOL = 1
 EXIT_OK, EXIT_INTERNAL, EXIT_USER_ERROR, EXIT_CANCELLED = 0, 1, 2, 3
@@ -291,13 +293,14 @@ def _run_one(job_file: str, emit: Emitter, t_start: float, **started: Any) -> in
     except CancelledError as exc:
         emit.send(type="cancelled", message=str(exc))
         return EXIT_CANCELLED
-    except ScanTalkError as exc:
-        emit.send(type="error", kind=type(exc).__name__, message=str(exc))
-        return EXIT_USER_ERROR
-    except Exception as exc:  # a bug: keep the traceback for the console, send a summary
-        if is_out_of_memory(exc):  # MemoryError, or torch's RuntimeError for a failed allocation
-            emit.send(type="error", kind="MemoryError", message=f"the ScanTalk worker ran out of memory: {OUT_OF_MEMORY_HINT}")
+    except Exception as exc:  # a user error, a failed allocation (any library, any thread), or a bug
+        shown = user_error(exc)
+        if isinstance(shown, OutOfMemoryError):  # Blender shows it; this process exits (its memory goes back)
+            emit.send(type="error", kind="OutOfMemoryError", message=str(shown))
             return EXIT_INTERNAL
+        if shown is not None:
+            emit.send(type="error", kind=type(shown).__name__, message=str(shown))
+            return EXIT_USER_ERROR
         traceback.print_exc(file=sys.stderr)
         emit.send(type="error", kind="InternalError",
                   message=f"internal error in the ScanTalk worker: {type(exc).__name__}: {exc} "

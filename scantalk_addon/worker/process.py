@@ -30,8 +30,8 @@ def error_from(kind: str, message: str) -> ScanTalkError:
     cls = getattr(errors, kind, None)
     if isinstance(cls, type) and issubclass(cls, ScanTalkError):
         return cls(message)
-    if kind == "MemoryError":
-        return WorkerCrashedError(message)
+    if kind == "MemoryError":  # a worker from before OutOfMemoryError (an Engine Python with an older engine)
+        return errors.OutOfMemoryError(message)
     return ScanTalkError(message)
 
 

@@ -6,6 +6,7 @@ transformers' HubertModel is the oracle for "equals global attention" (as in tes
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import textwrap
@@ -221,6 +222,7 @@ def test_windowed_clip_has_no_seam_at_the_joins(oracle_dir, speech, monkeypatch,
 
 
 # ------------------------------------------------------------------------------ out of memory
+# (every library's failed allocation and every entry point: tests/engine/test_out_of_memory.py)
 def test_failed_torch_allocation_counts_as_out_of_memory() -> None:
     try:
         torch.empty(1 << 42)  # 16 TiB: the kernel refuses it at once
@@ -241,9 +243,11 @@ _LIMITED = textwrap.dedent("""
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
     sys.exit(main(sys.argv[3:]))
 """)
-# Address space left after the imports. Below ~400 MB SuperLU (the eigensolve's factorisation)
-# can spin instead of failing when HuBERT holds memory beside it; 500 MB gets past the operators.
-SPARE_MB = "500"
+# Address space left after the imports. Before issue 24, 200 MB hung for ever: OpenBLAS (under SuperLU, in
+# the eigensolve) retries a buffer it cannot map in a loop (mesh/headroom.py). A limit only turns a hang
+# into a failure here: the subprocess timeout is generous and no test asserts a duration.
+SPARE_MB = (50, 200, 500)
+_HANG_S = 420
 
 
 @pytest.fixture(scope="module")
@@ -255,39 +259,68 @@ def six_minutes(speech, tmp_path_factory) -> Path:
     return audio
 
 
-def test_cli_out_of_memory_is_one_error_line_exit_2_and_nothing_written(oracle_dir, six_minutes, tmp_path) -> None:
-    # The compact output needs the whole (T, V, 3) array, so the allocation fails for real here; a .npy
-    # or .pc2 is streamed and would not run out (its stops midway are in test_streaming.py).
+def _limited(module: str, spare_mb: int, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", _LIMITED, module, str(spare_mb), *args],
+                          capture_output=True, text=True, cwd=REPO, timeout=_HANG_S,
+                          env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "2"})
+
+
+@pytest.mark.parametrize("spare_mb", SPARE_MB)
+def test_cli_out_of_memory_is_one_error_line_exit_2_and_nothing_written(oracle_dir, six_minutes, tmp_path,
+                                                                       spare_mb) -> None:
+    # The compact output needs the whole (T, V, 3) array (650 MB), more than any of these limits leave:
+    # the job fails, at the room check or at an allocation in whichever library, never hangs.
     out = tmp_path / "out" / "anim.npz"
     out.parent.mkdir()
-    args = ["animate", "--mesh", str(oracle_dir / "FLAME_sample.ply"), "--audio", str(six_minutes),
-            "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "-o", str(out), "--no-cache"]
-    proc = subprocess.run([sys.executable, "-c", _LIMITED, "scantalk_addon.cli", SPARE_MB, *args],
-                          capture_output=True, text=True, cwd=REPO, timeout=300,
-                          env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "2"})
+    proc = _limited("scantalk_addon.cli", spare_mb, "animate", "--mesh", str(oracle_dir / "FLAME_sample.ply"),
+                    "--audio", str(six_minutes), "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"),
+                    "-o", str(out), "--no-cache")
     last = proc.stderr.strip().splitlines()[-1]
     assert proc.returncode == 2, proc.stderr[-3000:]
-    assert last.startswith("error: out of memory: ") and "nothing was written" in last
+    assert last.startswith("error: out of memory") and "nothing was written" in last, last
+    assert re.search(r"needed [0-9,]+ MB", last), last  # how much it needed
     assert "Traceback" not in proc.stderr
     assert list(out.parent.iterdir()) == []
 
 
-def test_worker_out_of_memory_is_a_clean_error_event(oracle_dir, six_minutes, tmp_path) -> None:
-    from scantalk_addon.worker import jobs
-    from scantalk_addon.mesh.meshio import load_mesh
-
-    mesh = load_mesh(oracle_dir / "FLAME_sample.ply")
+@pytest.mark.parametrize("spare_mb", (150, 300))
+def test_streamed_output_under_any_limit_ends_done_or_in_the_one_error(oracle_dir, six_minutes, tmp_path,
+                                                                      spare_mb) -> None:
+    # A .pc2 is streamed: no (T, V, 3) array, so whether it fits depends on where HuBERT, the operators and
+    # the decoder stand when the limit is reached. Either it is done, or it is the one error; never a hang,
+    # never a traceback, never a partial file.
     out = tmp_path / "out" / "anim.pc2"
     out.parent.mkdir()
+    proc = _limited("scantalk_addon.cli", spare_mb, "animate", "--mesh", str(oracle_dir / "FLAME_sample.ply"),
+                    "--audio", str(six_minutes), "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"),
+                    "-o", str(out), "--no-cache")
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    if proc.returncode == 0:
+        assert [p.name for p in out.parent.iterdir()] == ["anim.pc2"]
+    else:
+        last = proc.stderr.strip().splitlines()[-1]
+        assert proc.returncode == 2 and last.startswith("error: out of memory") and "nothing was written" in last
+        assert list(out.parent.iterdir()) == []
+
+
+def test_worker_out_of_memory_is_a_clean_error_event(oracle_dir, six_minutes, tmp_path) -> None:
+    from scantalk_addon.errors import OutOfMemoryError
+    from scantalk_addon.mesh.meshio import load_mesh
+    from scantalk_addon.worker import jobs
+
+    mesh = load_mesh(oracle_dir / "FLAME_sample.ply")
+    out = tmp_path / "out" / "anim.npz"
+    out.parent.mkdir()
     spec = {"audio": str(six_minutes), "checkpoint": str(oracle_dir / "scantalk_random.pth.tar"),
-            "style": "vocaset", "align": "none", "use_cache": False, "threads": 2, "output": str(out)}
+            "style": "vocaset", "align": "none", "use_cache": False, "threads": 2, "output": str(out),
+            "output_format": "compact"}
     job = jobs.WorkerJob(spec, workdir=tmp_path / "job",
-                         argv=[sys.executable, "-c", _LIMITED, "scantalk_addon.worker.child", SPARE_MB])
+                         argv=[sys.executable, "-c", _LIMITED, "scantalk_addon.worker.child", "200"])
     job.stage_arrays(mesh.vertices, mesh.triangles)
     job.start()
     try:
-        with pytest.raises(jobs.WorkerCrashedError, match="ran out of memory: the clip is too long"):
-            job.wait(timeout=300)
+        with pytest.raises(OutOfMemoryError, match=r"^out of memory.*needed [0-9,]+ MB.*nothing was written"):
+            job.wait(timeout=_HANG_S)
     finally:
         job.cleanup()
     assert list(out.parent.iterdir()) == []
