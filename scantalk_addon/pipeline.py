@@ -203,9 +203,11 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
 
     report.stage("load")
     t0 = time.perf_counter()
+    held = list(_model_cache.values())
     model = load_model(checkpoint_path)
     warnings.extend(model.warnings)
-    timings["load"] = time.perf_counter() - t0
+    # 0 when this process already held the checkpoint: nothing was read (batch reports rely on it, not on a time)
+    timings["load"] = 0.0 if any(m is model for m in held) else time.perf_counter() - t0
 
     report.stage("operators")
     net_vertices = transform.to_network(vertices).astype(np.float32)  # the reference rounds to float32

@@ -157,7 +157,8 @@ def test_windows_cover_the_clip_with_the_overlap_and_weights_sum_to_one_in_joins
         window_starts(5000, 100, 50)
 
 
-def test_windows_on_threads_give_the_same_result_and_one_window_is_global_attention(hub) -> None:
+def test_windows_on_threads_give_the_same_result_and_one_window_is_global_attention(hub, one_thread) -> None:
+    # one torch thread here as on the pool's threads: bit-for-bit equality must not hang on MKL's split
     feats = torch.randn(700, 64, generator=torch.Generator().manual_seed(5))
     one = hub.encode(feats, workers=1)
     torch.testing.assert_close(hub.encode(feats, window=700, overlap=100), one, rtol=0, atol=0)

@@ -245,7 +245,8 @@ def test_local_cluster_sigkilled_then_rerun_equals_animate_and_reports_bad_rows(
     assert len(list((out / ".batch").glob("[!.]*.json"))) == len(expected), "one record per finished row"
     done = [row for row in rep["rows"] if row["status"] == "done"]
     workers = {row["worker"] for row in done}
-    assert sum(row["seconds"]["load"] > 0.05 for row in done) <= len(workers), "the checkpoint loads once per worker"
+    # "load" is 0 exactly when the worker already held the checkpoint (pipeline.animate), whatever the load
+    assert sum(row["seconds"]["load"] > 0 for row in done) <= len(workers), "the checkpoint loads once per worker"
     assert len(list((tmp_path / "c" / "operators").glob("*.npz"))) == 2, "one operator file per mesh"
     csv_lines = (out / "report.csv").read_text().splitlines()
     assert len(csv_lines) == 1 + len(rep["rows"]) and csv_lines[0].startswith("id,line,status,error,output,frames")

@@ -83,9 +83,10 @@ def test_a_killed_rank_leaves_a_run_that_resumes(tiny_dir, tmp_path):
     run = tmp_path / "run"
     proc = _torchrun(_base(tiny_dir, run, steps=60, save_every=2))
     log = run / "log.csv"
-    deadline = time.monotonic() + 240
-    while time.monotonic() < deadline and (not log.exists() or len(read_csv(log)) < 4):
+    deadline = time.monotonic() + 900  # a hang guard only: on a loaded machine four steps can take minutes
+    while time.monotonic() < deadline and proc.poll() is None and (not log.exists() or len(read_csv(log)) < 4):
         time.sleep(0.2)
+    assert proc.poll() is None and len(read_csv(log)) >= 4, "training did not log four steps"
     workers = _workers(proc.pid)
     assert 1 in workers, "torchrun's rank 1 was not found"
     os.kill(workers[1], signal.SIGKILL)

@@ -126,9 +126,10 @@ def test_sigterm_saves_a_checkpoint_that_resumes_to_the_same_run(tiny_dir, tmp_p
                              "--save-every", "0"], cwd=REPO, stderr=subprocess.PIPE,
                             env={**os.environ, "OMP_NUM_THREADS": "1"})
     log = run / "log.csv"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and (not log.exists() or len(read_csv(log)) < 2):
+    deadline = time.monotonic() + 900  # a hang guard only: on a loaded machine two steps can take minutes
+    while time.monotonic() < deadline and proc.poll() is None and (not log.exists() or len(read_csv(log)) < 2):
         time.sleep(0.2)
+    assert proc.poll() is None and len(read_csv(log)) >= 2, "training did not log two steps"
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130

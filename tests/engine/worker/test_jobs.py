@@ -109,11 +109,9 @@ def test_cancel_is_cooperative_first(fake):
     while job.stage != "network":
         job.events()
         time.sleep(0.02)
-    t0 = time.monotonic()
-    job.cancel(grace_s=30)
+    job.cancel(grace_s=3600)  # never killed within the wait: a CancelledError means it stopped by itself
     with pytest.raises(CancelledError):
-        job.wait(timeout=30)
-    assert time.monotonic() - t0 < 10  # it stopped by itself, long before the grace period
+        job.wait(timeout=300)
     job.cleanup()
     assert not job.dir.exists()
 

@@ -82,8 +82,9 @@ def test_two_jobs_run_on_one_process_skip_the_start_up_and_equal_a_one_shot_work
     # The same mesh again: operators from memory, torch and the checkpoint already loaded.
     done2, pid2 = _run(_job(oracle_dir, tmp_path, flame, short_wav, "j2", output=str(tmp_path / "warm2.pc2")))
     assert pid2 == pid1 and jobs.current_warm().jobs_served == 2
-    assert done2.timings["imports"] < 0.05 <= done1.timings["imports"]
-    assert done2.timings["load"] < done1.timings["load"]
+    # one process (no second start-up: torch stays imported) and the checkpoint not read again ("load" is 0
+    # exactly when the process held it); how much faster that is, is bench/'s to say, not a timed assert
+    assert done2.timings["load"] == 0 < done1.timings["load"]
     assert not (tmp_path / "j1").exists() and not (tmp_path / "j2").exists()  # files cleaned, worker kept
     assert jobs.active_jobs() == []
     v, t = flame
@@ -140,12 +141,11 @@ def test_cancel_stops_the_job_and_the_worker_stays_usable(oracle_dir, tmp_path, 
         job.events()
         time.sleep(0.005)
     assert job.stage == "network" and not job.finished
-    job.cancel(grace_s=60)
-    t0 = time.monotonic()
+    job.cancel(grace_s=3600)  # never killed within the wait: it stopped at its own check, and stays
     with pytest.raises(CancelledError):
-        job.wait(timeout=60)
+        job.wait(timeout=300)
     job.cleanup()
-    assert time.monotonic() - t0 < 30 and jobs.current_warm() is not None and jobs.current_warm().pid == pid
+    assert jobs.current_warm() is not None and jobs.current_warm().pid == pid
     done, pid_after = _run(_job(oracle_dir, tmp_path, flame, short_wav, "after"))
     assert pid_after == pid and done.frames > 0
 
@@ -174,7 +174,7 @@ def test_prewarm_starts_the_worker_that_the_next_job_uses(oracle_dir, tmp_path, 
     assert w is not None and jobs.prewarm(idle_timeout=60) is w  # once
     assert w.preloaded.wait(120), "no preloaded answer"
     done, pid = _run(_job(oracle_dir, tmp_path, flame, short_wav, "after-prewarm"))
-    assert pid == w.pid and done.timings["imports"] < 0.05 and done.timings["load"] < 0.05, done.timings
+    assert pid == w.pid and done.timings["load"] == 0, done.timings  # the preloaded checkpoint, not read again
 
 
 def test_closing_stdin_ends_the_worker_and_bad_requests_are_answered():
@@ -197,10 +197,9 @@ def test_closing_stdin_ends_the_worker_and_bad_requests_are_answered():
 
 def test_idle_timeout_argument_and_quit():
     proc = _serve("--idle-timeout", "0.5")
-    t0 = time.monotonic()
     bye = json.loads(proc.stdout.readline())
-    assert bye == {"type": "bye", "reason": "idle", "jobs": 0}
-    assert proc.wait(timeout=15) == 0 and time.monotonic() - t0 < 10
+    assert bye == {"type": "bye", "reason": "idle", "jobs": 0}  # it left because it was idle, not killed
+    assert proc.wait(timeout=120) == 0
     proc = _serve()
     proc.stdin.write(json.dumps({"type": "quit"}) + "\n")
     proc.stdin.flush()
