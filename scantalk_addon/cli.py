@@ -593,6 +593,10 @@ def main(argv: Sequence[str] | None = None) -> int:
              "train or evaluate")
         return 2
     try:
+        if args.command not in ("install-weights", "inspect-checkpoint"):
+            from .mesh.headroom import take_blas_buffers  # before any command's first BLAS call: it cannot hang
+
+            take_blas_buffers()
         if args.command == "animate":
             return _animate(args)
         if args.command == "align":

@@ -162,6 +162,9 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     (teeth, tongue, sockets, lashes, tear strips) are found and left out of the AUTO fit and of the network
     (multiplied into the region); `Animation.left_out` says what was.
     """
+    # First, before any BLAS call (the shells pass, the fit): OpenBLAS's buffers while they fit; it hangs,
+    # not fails, when one cannot be mapped later (mesh/headroom.py)
+    take_blas_buffers()
     report = _Reporter(progress, should_cancel)
     timings: dict[str, float] = {}
     warnings: list[str] = []
@@ -228,9 +231,7 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
         )
 
     workers = max(1, int(threads or torch.get_num_threads()))
-    # Before HuBERT starts beside the operators: OpenBLAS's buffers while they fit (it hangs, not fails,
-    # when one cannot be mapped later), and the arrays this job surely holds against what is left.
-    take_blas_buffers()
+    # Before HuBERT starts beside the operators: the arrays this job surely holds against what is left.
     need = _surely_held_bytes(wave.shape[0] / MODEL_RATE * fps, len(vertices), sink is None)
     check_room(need, "this clip's frames and HuBERT states")
     stop = threading.Event()  # set when this thread fails: HuBERT stops at its next chunk instead of finishing

@@ -286,6 +286,9 @@ def _run_one(job_file: str, emit: Emitter, t_start: float, **started: Any) -> in
     try:
         job = read_job(job_file)
         emit.send(type="started", pid=os.getpid(), **started)
+        from ..mesh.headroom import take_blas_buffers  # before the job's first BLAS call (the rig solve too)
+
+        take_blas_buffers()
         result = run_job(job, emit)
         result["timings"]["worker_total"] = time.perf_counter() - t_start
         emit.send(type="done", **result)
