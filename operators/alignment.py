@@ -1,8 +1,8 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Show Alignment: an Empty where Auto puts the network's space, so the artist sees the fit first.
 
-The fit is the engine's `alignment.fit_head`, which is numpy only, so it runs here in Blender's
-process in well under a second (torch stays in the worker). The Empty is what Alignment 'EMPTY'
+The fit is the engine's `head.place_head`, the one placement every entry point uses (inner shells out of
+the fit), numpy and scipy only, so it runs here in Blender's process (torch stays in the worker). The Empty is what Alignment 'EMPTY'
 reads: the artist can move it and switch to 'EMPTY' when Auto is not quite right.
 """
 
@@ -12,7 +12,7 @@ import bpy
 from mathutils import Matrix
 
 from ..scantalk_addon.align import placement
-from ..scantalk_addon.align.alignment import fit_head
+from ..scantalk_addon.align.head import place_head
 from ..scantalk_addon.errors import ScanTalkError
 from . import request
 
@@ -54,7 +54,7 @@ class SCANTALK_OT_show_alignment(bpy.types.Operator):
                 raise ScanTalkError(f"the mesh '{ob.name}' has no faces: ScanTalk needs a surface")
             region = request.region_of(ob, s.vertex_group)
             vertices, triangles = request.mesh_arrays(ob)
-            fit = fit_head(vertices, triangles, region)
+            fit = place_head(vertices, triangles, region)
             context.view_layer.update()
             world = placement.empty_for_fit(fit.transform, ob.matrix_world, ob.name)
         except ScanTalkError as exc:

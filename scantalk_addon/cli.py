@@ -323,7 +323,7 @@ def _animate(args: argparse.Namespace) -> int:
             inner_shells=not args.keep_inner_shells,
         )
         if anim.left_out:
-            _say(f"shells: {anim.left_out} (--keep-inner-shells to animate them too)")
+            _say(f"shells: {anim.left_out} (--keep-inner-shells keeps every part)")
         if followed is not None:
             anim.frames = live_options.jaw_followed(anim.frames, mesh.vertices, followed, anim.transform)
             _say(f"jaw follow: {len(followed)} vertices follow the jaw fitted from the chin")
@@ -373,7 +373,8 @@ def _fit_summary(fit: HeadFit) -> str:
 
 
 def _align_command(args: argparse.Namespace) -> int:
-    from .align.alignment import fit_head, write_alignment
+    from .align.alignment import write_alignment
+    from .align.head import place_head
     from .errors import OutputError
     from .mesh.meshio import load_mesh
 
@@ -387,7 +388,7 @@ def _align_command(args: argparse.Namespace) -> int:
     if out.is_dir() or not out.parent.is_dir():
         raise OutputError(f"cannot write {out}: " + ("it is a folder" if out.is_dir() else
                           f"the folder {out.parent} does not exist") + "; give a .json file path in an existing folder")
-    fit = fit_head(mesh.vertices, mesh.triangles, region)
+    fit = place_head(mesh.vertices, mesh.triangles, region)  # the placement animate uses (align/head.py)
     try:
         write_alignment(out, fit)
     except OSError as exc:
@@ -500,7 +501,7 @@ def _rig_solve_and_write(args: argparse.Namespace, rig_file, frames, fps: float,
 
 
 def _solve_command(args: argparse.Namespace) -> int:
-    from .align.alignment import resolve_alignment
+    from .align.head import resolve_placement
     from .errors import AlignmentError
     from .mesh.region import load_region
     from .solve.exports import check_weights_output
@@ -517,7 +518,7 @@ def _solve_command(args: argparse.Namespace) -> int:
     mm_per_unit = None
     if rig_file.triangles is not None and len(rig_file.triangles):
         try:
-            transform, _ = resolve_alignment(args.align, rig_file.rig.neutral, rig_file.triangles, region)
+            transform, _ = resolve_placement(args.align, rig_file.rig.neutral, rig_file.triangles, region)
             mm_per_unit = 1000.0 * float(transform.scale)
         except AlignmentError as exc:
             _say(f"warning: the residual is in the rig's units only: {_one_line(str(exc))}")
@@ -565,7 +566,7 @@ def _animate_rig(args: argparse.Namespace, motion) -> int:
                    align=args.align, progress=_Progress(), use_cache=not args.no_cache, region=region,
                    motion=motion, proxy=args.proxy, inner_shells=not args.keep_inner_shells)
     if anim.left_out:
-        _say(f"shells: {anim.left_out} (--keep-inner-shells to animate them too)")
+        _say(f"shells: {anim.left_out} (--keep-inner-shells keeps every part)")
     if anim.alignment is not None:
         _say(_fit_summary(anim.alignment))
     for warning in anim.warnings:

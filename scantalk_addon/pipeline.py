@@ -21,7 +21,8 @@ import numpy as np
 import scipy.sparse
 import torch
 
-from .align.alignment import HeadFit, Similarity, closed_mouth_lip_line, resolve_alignment
+from .align.alignment import HeadFit, Similarity, closed_mouth_lip_line
+from .align.head import head_parts, resolve_placement
 from .audio.waveform import MODEL_RATE, Waveform, load_audio
 from .net.diffusion_net import SpectralOperators
 from .errors import AudioError, CancelledError
@@ -32,8 +33,7 @@ from .motion.controls import MotionControls, MotionStream, apply_motion
 from .mesh.opcache import load_or_compute
 from .mesh.proxy import Proxy, proxy_size, small_pages
 from .mesh.proxy import load_or_build as load_or_build_proxy
-from .mesh.region import check_strength, region_weights, submesh
-from .mesh.shells import find_inner_shells
+from .mesh.region import check_strength, submesh
 from .net.styles import canonical_style, style_fps
 
 ProgressFn = Callable[[str, float], None]
@@ -155,25 +155,23 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     (motion.MotionStream). An exception (cancel, out of memory) stops it midway: the caller
     discards what the sink got.
 
-    `inner_shells` (mesh/shells.py): on a mesh of several shells, the ones an outside viewer never sees
-    (teeth, tongue, sockets, lashes, tear strips) are found and left out of the AUTO fit and of the network
-    (multiplied into the region); `Animation.left_out` says what was.
+    `inner_shells` (mesh/shells.py, align/head.py): on a mesh of several shells, the parts an outside viewer
+    never sees (teeth, tongue, sockets, lashes, tear strips) are found and left out of the AUTO fit; out of
+    the network (multiplied into the region) only on a production head, one with separate hidden shells
+    (teeth, tongue, gums). Every other mesh, FLAME-like heads and scans, runs whole, as the reference runs
+    it. `Animation.left_out` says what was left out of what.
     """
     report = _Reporter(progress, should_cancel)
     timings: dict[str, float] = {}
     warnings: list[str] = []
     mesh = validate_mesh(vertices, triangles)
     vertices, triangles = mesh.vertices, mesh.triangles
-    weights = None if region is None else region_weights(region, len(vertices))
-    fit_weights, left_out = weights, None
-    if inner_shells:  # issue 20: inner shells out of the fit and the network
-        t0 = time.perf_counter()
-        shells = find_inner_shells(vertices, triangles)
-        if shells is not None and shells.inner.any():
-            fit_weights = shells.fit_mask * (1.0 if weights is None else weights)
-            weights = shells.network_weights * (1.0 if weights is None else weights)
-            left_out = shells.describe()
+    # inner shells out of the fit always, out of the network on a production head only (align/head.py)
+    t0 = time.perf_counter()
+    parts = head_parts(vertices, triangles, region, inner_shells)
+    if inner_shells:
         timings["shells"] = time.perf_counter() - t0
+    weights = parts.network_weights
     if motion is None:
         motion = MotionControls(strength=check_strength(strength))
     elif check_strength(strength) != 1.0 and strength != motion.strength:
@@ -182,7 +180,8 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     sub = submesh(triangles, len(vertices), weights)
     n_proxy = proxy_size(proxy, int(sub.moving.sum()))
     # "auto" fits the region only; a mesh it cannot place raises AlignmentError before any compute
-    transform, fit = resolve_alignment(align, vertices, triangles, fit_weights)
+    transform, fit = resolve_placement(align, vertices, triangles, parts=parts)
+    left_out = parts.left_out(fitted=fit is not None)
     if fit is not None:
         warnings.extend(fit.warnings)
     style = canonical_style(style)

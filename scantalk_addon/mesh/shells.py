@@ -19,9 +19,20 @@ its own guess. So they are found here, from the geometry alone (no part names):
 * **eyeball**: a closed shell close to a sphere (its mean distance off its best-fitting sphere under
   `EYEBALL_SPREAD` of the radius) stays in even where the eyelids hide most of it, as FLAME has eyeballs.
 
-The network's region (`network_weights`) is 1 on what is kept, 0 on inner shells, and on an inner patch of
-the skin it falls off over `FALLOFF` of the head's diagonal from the kept skin, so the lips' inner sides
-follow the lips instead of tearing from them; the fit (`fit_mask`) uses the kept part only.
+What is found is left out of two things, on two rules (issue 24):
+
+* **the fit** (`fit_mask`) leaves out every inner part found, always: the AUTO fit only places the head,
+  and an inner part can only pull it off (ICT's whole head pitched 16 degrees).
+* **the network** (`network_weights`) leaves parts out only on a production head: a mesh whose separate
+  hidden shells (teeth, tongue, gums as their own components) cover at least `HIDDEN_SHELLS_AREA` of the
+  skin's area (`Shells.production`). There the region is 1 on what is kept, 0 on inner shells, and on an
+  inner patch of the skin (mouth bag, eye sockets) it falls off over `FALLOFF` of the head's diagonal from
+  the kept skin, so the lips' inner sides follow the lips instead of tearing from them. On any other mesh
+  (FLAME-like heads with eyeballs, scans with holes, specks, loose pieces and lash-like strips: what the
+  network was trained on) the network gets every vertex, as the reference code runs it: leaving out a
+  strip or a fold of the skin changes the operators' eigenbasis and so the motion of the whole face (a
+  subdivided FLAME with one strip: 8.6 mm off the reference's output). A speck inside a scan is hidden
+  but far under the area it takes to make a production head.
 """
 
 from __future__ import annotations
@@ -43,6 +54,13 @@ RESOLUTION = 160
 #: teeth behind FLAME's open lips 0.03-0.07; a separate back of the head or a beard would be seen about as
 #: often as the skin)
 HIDDEN_SHELL_VIEWS = 0.15
+#: the separate hidden shells together must cover this share of the skin's area for the mesh to count as a
+#: production head, whose inner parts (hidden shells, strips, the skin's hidden patches) are left out of the
+#: network too; below it only the fit leaves them out and the network gets every vertex, exactly as the
+#: reference code does (ICT: 33 hidden shells, 19 % of the skin's area, the gums and tongue alone 11 %; eight
+#: 4 mm teeth behind FLAME's lips 3 %; a speck of a scan inside the head: well under 0.1 %). A mesh without
+#: separate hidden shells is never cut for the network: its skin keeps every vertex.
+HIDDEN_SHELLS_AREA = 0.01
 #: an unseen patch of the skin counts as inner from this share of the skin's area (ICT: mouth bag 9.6 %, eye
 #: sockets 1.3 % each, nostrils 0.32 %: out, which lifts the fit's confidence from 0.547 to 0.577, its skin's
 #: 0.593). FLAME, VOCASET and thanos have folds of 0.5 % (a mouth corner, an eye rim) but never get here:
@@ -67,7 +85,14 @@ class Shells:
     kinds: tuple[str, ...]  # per shell: "skin" (the largest), "visible", "eyeball", "hidden" or "strip"
     shell_sizes: tuple[int, ...]  # vertices per shell
     inner: np.ndarray  # (V,) bool: left out of the fit (inner shells and inner patches of the skin)
-    network_weights: np.ndarray  # (V,) float64 in [0, 1]: the network's region (see FALLOFF)
+    network_weights: np.ndarray  # (V,) float64 in [0, 1]: the network's region (see FALLOFF); 1 on every vertex
+    #                              in a face unless `production`
+    production: bool = False  # separate hidden shells of HIDDEN_SHELLS_AREA: the inner parts leave the network too
+
+    @property
+    def cuts_network(self) -> bool:
+        """Whether the network's region leaves anything out (a production head with inner parts)."""
+        return bool(self.production and self.inner.any())
 
     @property
     def fit_mask(self) -> np.ndarray:
@@ -83,11 +108,13 @@ class Shells:
         return out
 
     def describe(self) -> str:
-        """One line for a report: what was left out."""
+        """One line for a report: what was left out, and of what (the fit only, or the fit and the network)."""
         s = self.summary()
         if not s["inner_vertices"]:
             return "no inner shells found"
-        return (f"left out of the fit and the network: {s['hidden']} hidden shells (teeth, tongue, gums...), "
+        where = ("left out of the fit and the network" if self.production else
+                 "left out of the fit only (no separate hidden shells: the network moves every vertex)")
+        return (f"{where}: {s['hidden']} hidden shells (teeth, tongue, gums...), "
                 f"{s['strip']} thin strips (lashes, tear lines...), {s['skin_inner_vertices']} hidden vertices of "
                 f"the skin (mouth bag, eye sockets); {s['inner_vertices']} vertices in all")
 
@@ -252,13 +279,18 @@ def find_shells(vertices: np.ndarray, triangles: np.ndarray) -> Shells:
     inner[used] = inner_shell[shell_of_vertex[used]]
     patch = _hidden_patches(f, face_shell == skin, ~seen, area, shell_area[skin], n_v)
     inner |= patch
-    weights = np.where(inner | ~used, 0.0, 1.0)
-    if patch.any():
-        weights[patch] = _falloff(v, f, keep=~inner & used & (shell_of_vertex == skin), patch=patch,
-                                  reach=FALLOFF * diagonal)
+    hidden_area = shell_area[[s for s, k in enumerate(kinds) if k == "hidden"]].sum()
+    production = bool(hidden_area >= HIDDEN_SHELLS_AREA * shell_area[skin])
+    if production:
+        weights = np.where(inner | ~used, 0.0, 1.0)
+        if patch.any():
+            weights[patch] = _falloff(v, f, keep=~inner & used & (shell_of_vertex == skin), patch=patch,
+                                      reach=FALLOFF * diagonal)
+    else:  # the network's own kind of mesh: every vertex in a face, as the reference runs it
+        weights = np.where(used, 1.0, 0.0)
     return Shells(shell_of_vertex=shell_of_vertex.astype(np.int64), kinds=tuple(kinds),
                   shell_sizes=tuple(int(n) for n in np.bincount(shell_of_vertex[used], minlength=n_shells)),
-                  inner=inner, network_weights=weights)
+                  inner=inner, network_weights=weights, production=production)
 
 
 def _is_sphere(points: np.ndarray) -> bool:

@@ -66,7 +66,7 @@ def write_rig_output(job: dict[str, Any], vertices: np.ndarray, region, frames: 
 
 def run_solve_job(job: dict[str, Any], region, align) -> dict[str, Any]:
     """Task "solve": the "done" message's fields (no network ran). `align`: child.job_alignment's."""
-    from ..align.alignment import resolve_alignment
+    from ..align.head import resolve_placement
 
     vertices = np.load(job["vertices"], allow_pickle=False)
     triangles = np.load(job["triangles"], allow_pickle=False)
@@ -78,7 +78,7 @@ def run_solve_job(job: dict[str, Any], region, align) -> dict[str, Any]:
     warnings: list[str] = []
     scale = None
     try:
-        transform, _fit = resolve_alignment(align, vertices, triangles, region)
+        transform, _fit = resolve_placement(align, vertices, triangles, region)
         scale = float(transform.scale)
     except AlignmentError as exc:
         warnings.append(f"the residual is in the object's units only ({exc})")

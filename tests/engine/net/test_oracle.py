@@ -1,7 +1,10 @@
-"""The engine reproduces the official ScanTalk output (../shared/oracle) through the CLI.
+"""The engine reproduces the official ScanTalk output (../shared/oracle) through the CLI, with its defaults.
 
 Tolerance from oracle/README.md: max |Δ| ≤ 1e-5 m and RMS ≤ 1e-6 m, with operators computed by
-the engine itself from the mesh file.
+the engine itself from the mesh file. Every run here uses `animate`'s default options, the inner-shell pass
+included (issue 24: on a FLAME scan with a strip it had cut the network's input and moved it 8.6 mm). Besides
+../shared/oracle's cases, scan-like FLAME heads (scanlike.py: holes, noise, a lash-like strip, specks, a loose
+piece) are built here and compared with the official code's displacements in tests/engine/data/.
 """
 
 from __future__ import annotations
@@ -16,10 +19,13 @@ import numpy as np
 import pytest
 import trimesh
 
+import scanlike
+
 MAX_TOL = 1e-5
 RMS_TOL = 1e-6
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
+DATA = REPO_ROOT / "tests" / "engine" / "data"
 
 
 def _cases() -> list[dict]:
@@ -109,3 +115,25 @@ def test_pc2_output_holds_the_same_frames_as_npy(oracle_dir: Path, tmp_path: Pat
     frames, start, rate = read_pc2(tmp_path / "a.pc2")
     assert (start, rate) == (0.0, 1.0)
     assert_close(frames, np.load(oracle_dir / "decimated_speech_a_expected.npy"))
+
+
+@pytest.mark.parametrize("name", sorted(scanlike.CASES))
+def test_default_animate_on_a_scan_like_flame_gives_the_official_output(name: str, oracle_dir: Path, cut_wav,
+                                                                        tmp_path: Path) -> None:
+    """Holes, noise, a lash-like strip, specks and a loose piece around FLAME's skin and eyeballs: the network's
+    own kind of mesh, so the defaults (inner-shell pass on) feed it whole, as the official code does."""
+    mesh_name, subdivided, audio, seconds, style, seed = scanlike.CASES[name]
+    flame = trimesh.load(oracle_dir / mesh_name, process=False)
+    v, f = scanlike.scan_like(np.asarray(flame.vertices), np.asarray(flame.faces), subdivided, seed)
+    trimesh.Trimesh(v, f, process=False).export(tmp_path / "scan.ply")
+    wav = cut_wav(oracle_dir / audio, seconds, out=tmp_path / "clip.wav")
+    out = tmp_path / "out.npy"
+    proc = run_cli(["animate", "--mesh", str(tmp_path / "scan.ply"), "--audio", wav, "--checkpoint",
+                    str(oracle_dir / "scantalk_random.pth.tar"), "--style", style, "--output", str(out)],
+                   tmp_path / "cache")
+    assert proc.returncode == 0, proc.stderr
+    disp = np.load(DATA / f"{name}_official_displacements.npz")["displacements"]
+    rest = v.astype(np.float32)  # the official code feeds float32 vertices
+    assert_close(np.load(out), rest[None] + disp)
+    # the shells were looked into (a strip and specks beside the eyeballs) and nothing was cut for the network
+    assert "shells:" not in proc.stderr
