@@ -58,9 +58,9 @@ HIDDEN_SHELL_VIEWS = 0.15
 #: production head, whose inner parts (hidden shells, strips, the skin's hidden patches) are left out of the
 #: network too; below it only the fit leaves them out and the network gets every vertex, exactly as the
 #: reference code does (ICT: 33 hidden shells, 19 % of the skin's area, the gums and tongue alone 11 %; eight
-#: 4 mm teeth behind FLAME's lips 3 %; a speck of a scan inside the head: well under 0.1 %). A mesh without
-#: separate hidden shells is never cut for the network: its skin keeps every vertex.
-HIDDEN_SHELLS_AREA = 0.01
+#: 4 mm teeth behind FLAME's lips 1.3 %; a 1.6 mm speck inside FLAME's skull 0.009 %). A mesh without
+#: separate hidden shells of that much is never cut for the network: its skin keeps every vertex.
+HIDDEN_SHELLS_AREA = 0.005
 #: an unseen patch of the skin counts as inner from this share of the skin's area (ICT: mouth bag 9.6 %, eye
 #: sockets 1.3 % each, nostrils 0.32 %: out, which lifts the fit's confidence from 0.547 to 0.577, its skin's
 #: 0.593). FLAME, VOCASET and thanos have folds of 0.5 % (a mouth corner, an eye rim) but never get here:

@@ -61,9 +61,23 @@ def flame_character(oracle_dir) -> dict:
 
 
 def _spy(monkeypatch, stop: list[bool]) -> list:
-    """Record every HeadFit the head fit returns; raise _Placed after it while stop[0] is True."""
+    """Record every HeadFit the head fit returns; raise _Placed after it while stop[0] is True. The shells of one
+    mesh are found once (the visibility pass takes seconds on ICT) and handed to every entry point that asks for
+    the same arrays: what each does with them is under test, not the pass."""
+    from scantalk_addon.mesh import shells
+
     fits = []
     real = headfit.fit_head
+    found: dict[bytes, object] = {}
+    real_shells = shells.find_inner_shells
+
+    def find_once(vertices, triangles):
+        key = np.ascontiguousarray(vertices, np.float64).tobytes() + np.ascontiguousarray(triangles, np.int64).tobytes()
+        if key not in found:
+            found[key] = real_shells(vertices, triangles)
+        return found[key]
+
+    monkeypatch.setattr(shells, "find_inner_shells", find_once)
 
     def spy(*args, **kwargs):
         fit = real(*args, **kwargs)
@@ -138,23 +152,29 @@ def _every_entry_point(head: dict, tmp: Path, short_wav: str, oracle_dir: Path, 
     return placed
 
 
+@pytest.fixture(scope="module")
+def placements(request, tmp_path_factory, short_wav, oracle_dir) -> dict:
+    """{head: {entry point: matrix}}, each head's entry points run once for the module."""
+    out = {}
+    for which in ("ict_character", "flame_character"):
+        with pytest.MonkeyPatch.context() as monkeypatch:
+            out[which] = _every_entry_point(request.getfixturevalue(which), tmp_path_factory.mktemp(which), short_wav,
+                                            oracle_dir, monkeypatch)
+    return out
+
+
 @pytest.mark.parametrize("which", ["ict_character", "flame_character"])
-def test_every_entry_point_places_a_head_with_the_same_transform(which, request, tmp_path, short_wav, oracle_dir,
-                                                                  monkeypatch):
-    head = request.getfixturevalue(which)
-    placed = _every_entry_point(head, tmp_path, short_wav, oracle_dir, monkeypatch)
+def test_every_entry_point_places_a_head_with_the_same_transform(which, placements):
+    placed = placements[which]
     reference = placed["align"]
     for name, matrix in placed.items():
-        # the Blender-side entry points read the mesh as float32 (the PLY, the worker's arrays)
         np.testing.assert_allclose(matrix, reference, rtol=0, atol=1e-9 * np.abs(reference).max(), err_msg=name)
 
 
-def test_the_transform_align_writes_for_an_ict_character_is_its_skins(ict_character, tmp_path):
+def test_the_transform_align_writes_for_an_ict_character_is_its_skins(ict_character, placements):
     """The issue's figure: `align` put the whole ICT-based character 17.2 mm / 11.4 degrees from its skin alone."""
     v, f = ict_character["vertices"], ict_character["triangles"]
-    trimesh.Trimesh(v, f, process=False).export(tmp_path / "head.ply")
-    assert main(["align", "--mesh", str(tmp_path / "head.ply"), "--output", str(tmp_path / "T.json")]) == 0
-    written = np.array(json.loads((tmp_path / "T.json").read_text())["matrix"])
+    written = placements["ict_character"]["align"]
     alone = headfit.fit_head(v, f, ict_character["skin"]).transform.matrix
     pts = v[ict_character["skin"] > 0]
     offset_mm = 1000 * np.linalg.norm((pts @ written[:3, :3].T + written[:3, 3]) - (pts @ alone[:3, :3].T + alone[:3, 3]),
@@ -164,3 +184,23 @@ def test_the_transform_align_writes_for_an_ict_character_is_its_skins(ict_charac
     angle = np.degrees(np.arccos(np.clip((np.trace(ra.T @ rb) - 1) / 2, -1, 1)))
     print(f"\n[scantalk] ICT character (mm, Z up): align vs its skin alone {offset_mm:.3f} mm, {angle:.3f} deg")
     assert offset_mm <= 1.0 and angle <= 0.5
+
+
+def test_show_alignments_placement_in_blenders_process_loads_no_torch(oracle_dir):
+    """Show Alignment calls place_head inside Blender: the shells pass (numpy, scipy) must not pull torch in.
+    FLAME with a strip added, so the pass looks into it rather than taking the quick way out."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import numpy as np; import trimesh; from scantalk_addon.align.head import place_head; "
+            "m = trimesh.load(%r, process=False); v, f = np.asarray(m.vertices), np.asarray(m.faces); "
+            "xs = np.linspace(0.02, 0.05, 12); "
+            "s = np.concatenate([np.stack([xs, np.full(12, 0.035), np.full(12, 0.09)], 1), "
+            "np.stack([xs, np.full(12, 0.036), np.full(12, 0.091)], 1)]); "
+            "sf = np.array([[i, i + 1, 12 + i] for i in range(11)] + [[i + 1, 13 + i, 12 + i] for i in range(11)]); "
+            "place_head(np.concatenate([v, s]), np.concatenate([f, sf + len(v)])); "
+            "print('torch' in sys.modules)" % str(oracle_dir / "FLAME_sample.ply"))
+    repo = Path(__file__).resolve().parents[3]
+    proc = subprocess.run([sys.executable, "-c", code], cwd=repo, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "False"

@@ -192,3 +192,57 @@ def test_teeth_behind_open_lips_are_hidden_and_flame_with_teeth_and_lashes_is_pl
     offset_mm = 1000 * np.linalg.norm(alone.transform.to_network(pts) - found.transform.to_network(pts), axis=1).mean()
     angle = np.degrees(np.arccos(np.clip((np.trace(alone.transform.rotation.T @ found.transform.rotation) - 1) / 2, -1, 1)))
     assert offset_mm <= 1.0 and angle <= 0.5 and abs(found.confidence - alone.confidence) <= 0.05
+
+
+def _flame_with(shared_dir, teeth: bool) -> tuple[np.ndarray, np.ndarray, int]:
+    """FLAME (skin, two eyeballs) with a lash strip, specks outside and one inside the skull; with `teeth`, eight
+    teeth behind its lips too. Returns vertices, triangles and FLAME's vertex count (its vertices come first)."""
+    from scantalk_addon.mesh.meshio import load_mesh
+
+    flame = load_mesh(shared_dir / "oracle" / "FLAME_sample.ply")
+    parts = [(flame.vertices, flame.triangles)]
+    xs = np.linspace(0.02, 0.05, 12)
+    parts.append((np.concatenate([np.stack([xs, np.full(12, 0.035), np.full(12, 0.09)], 1),
+                                  np.stack([xs, np.full(12, 0.036), np.full(12, 0.091)], 1)]),
+                  np.array([[i, i + 1, 12 + i] for i in range(11)] + [[i + 1, 13 + i, 12 + i] for i in range(11)])))
+    for centre in ([0.03, 0.0, 0.1], [-0.04, 0.05, 0.09], [0.0, 0.02, -0.04]):  # two outside, one inside
+        parts.append(_box(np.subtract(centre, 0.0008), np.add(centre, 0.0008)))
+    if teeth:
+        for x in np.linspace(-0.018, 0.018, 8):
+            depth = 0.01 * (1 - abs(x) / 0.02)
+            parts.append(_box((x - 0.002, -0.052, 0.035 + depth), (x + 0.002, -0.040, 0.041 + depth)))
+    offsets = np.cumsum([0] + [len(p[0]) for p in parts])
+    return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] + o for p, o in zip(parts, offsets)]),
+            len(flame.vertices))
+
+
+def test_a_flame_scan_with_a_strip_and_specks_leaves_them_out_of_the_fit_only(shared_dir):
+    """Issue 24: no separate hidden shells of any size (a speck inside the skull is hidden but tiny), so the
+    network's region is every vertex, as the official code runs it, while the fit leaves the strip, the specks
+    and FLAME's hidden folds out."""
+    from scantalk_addon.mesh.shells import find_inner_shells
+
+    v, f, n_flame = _flame_with(shared_dir, teeth=False)
+    shells = find_inner_shells(v, f)
+    assert shells is not None and "strip" in shells.kinds and "hidden" in shells.kinds
+    assert not shells.production and not shells.cuts_network
+    assert (shells.network_weights == 1.0).all()
+    assert shells.inner[n_flame:n_flame + 24].all()  # the strip is out of the fit
+    assert "fit only" in shells.describe()
+
+
+def test_teeth_of_their_own_make_a_production_head_whose_inner_parts_leave_the_network(shared_dir):
+    """The same FLAME with eight teeth behind its lips (1.3 % of its skin's area): now the teeth, the strip and
+    the skin's hidden folds leave the network too, as on ICT."""
+    from scantalk_addon.mesh.shells import HIDDEN_SHELLS_AREA, find_inner_shells
+
+    v, f, n_flame = _flame_with(shared_dir, teeth=True)
+    shells = find_inner_shells(v, f)
+    assert shells.production and shells.cuts_network
+    assert shells.network_weights[-64:].max() == 0.0 and shells.network_weights[n_flame:n_flame + 24].max() == 0.0
+    assert "fit and the network" in shells.describe()
+    # the rule's margin: the teeth cover twice the threshold's share of the skin's area
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    shell_area = np.bincount(shells.shell_of_vertex[f[:, 0]], weights=area)
+    hidden = [s for s, k in enumerate(shells.kinds) if k == "hidden"]
+    assert shell_area[hidden].sum() >= 2 * HIDDEN_SHELLS_AREA * shell_area[shells.kinds.index("skin")]
