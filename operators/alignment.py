@@ -2,8 +2,9 @@
 """Show Alignment: an Empty where Auto puts the network's space, so the artist sees the fit first.
 
 The fit is the engine's `head.place_head`, the one placement every entry point uses (inner shells out of
-the fit), numpy and scipy only, so it runs here in Blender's process (torch stays in the worker). The Empty is what Alignment 'EMPTY'
-reads: the artist can move it and switch to 'EMPTY' when Auto is not quite right.
+the fit), numpy and scipy only, so it runs here in Blender's process (torch stays in the worker). The
+Empty is what Alignment 'EMPTY' reads: the artist can move it and switch to 'EMPTY' when Auto is not
+quite right.
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ stays exactly where it was), scales the displacements, and maps the result back.
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 import time
 from collections.abc import Iterator
@@ -168,7 +169,8 @@ def animate(vertices: np.ndarray, triangles: np.ndarray, audio_path: str | Path 
     vertices, triangles = mesh.vertices, mesh.triangles
     # inner shells out of the fit always, out of the network on a production head only (align/head.py)
     t0 = time.perf_counter()
-    parts = head_parts(vertices, triangles, region, inner_shells)
+    auto = isinstance(align, (str, os.PathLike)) and os.fspath(align).lower() == "auto"
+    parts = head_parts(vertices, triangles, region, inner_shells, fitted=auto)
     if inner_shells:
         timings["shells"] = time.perf_counter() - t0
     weights = parts.network_weights

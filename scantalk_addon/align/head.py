@@ -48,14 +48,18 @@ class HeadParts:
 
 
 def head_parts(vertices: np.ndarray, triangles: np.ndarray, region: np.ndarray | None = None,
-               inner_shells: bool = True) -> HeadParts:
+               inner_shells: bool = True, fitted: bool = True) -> HeadParts:
     """The fit's and the network's weights: `region` (weights or indices, mesh/region.py) times the shells'
-    (mesh/shells.py); `inner_shells=False` keeps every part in both (`--keep-inner-shells`)."""
+    (mesh/shells.py); `inner_shells=False` keeps every part in both (`--keep-inner-shells`). `fitted=False`
+    (no AUTO fit will read them) skips the visibility pass where the shells' areas alone rule out a production
+    head: a scan's strips and specks under `--align none` cost milliseconds, not seconds."""
     weights = None if region is None else region_weights(region, len(vertices))
     if not inner_shells:
         return HeadParts(weights, weights, None)
-    from ..mesh.shells import find_inner_shells  # scipy: only when a head is placed
+    from ..mesh.shells import find_inner_shells, may_be_production  # scipy: only when a head is placed
 
+    if not fitted and not may_be_production(vertices, triangles):
+        return HeadParts(weights, weights, None)
     shells = find_inner_shells(vertices, triangles)
     if shells is None or not shells.inner.any():
         return HeadParts(weights, weights, shells)

@@ -205,21 +205,35 @@ def shell_count(triangles: np.ndarray, n_vertices: int) -> int:
     return len(np.unique(_labels(triangles, n_vertices)))
 
 
+def _other_shell_areas(v: np.ndarray, f: np.ndarray) -> tuple[float, list[float]]:
+    """(the skin's area, the areas of the shells beside it that are not eyeballs), without the visibility pass."""
+    face_label = _labels(f, len(v))
+    shells = np.unique(face_label)
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    shell_area = {s: float(area[face_label == s].sum()) for s in shells}
+    skin = max(shell_area, key=shell_area.__getitem__)
+    others = [shell_area[s] for s in shells if s != skin and not (
+        _is_closed(f[face_label == s]) and _is_sphere(v[np.unique(f[face_label == s])]))]
+    return shell_area[skin], others
+
+
 def find_inner_shells(vertices: np.ndarray, triangles: np.ndarray) -> Shells | None:
     """`find_shells` where there can be something to find, else None: a single shell (a scan, a mask) or a skin
     whose other shells are all eyeballs (FLAME, VOCASET) is taken as it is, in milliseconds, without the
     visibility pass (1 s on FLAME)."""
     v, f = _triangles(vertices, triangles)
-    face_label = _labels(f, len(v))
-    shells = np.unique(face_label)
-    if len(shells) <= 1:
-        return None
-    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
-    skin = shells[np.argmax([area[face_label == s].sum() for s in shells])]
-    others = [s for s in shells if s != skin]
-    if all(_is_closed(f[face_label == s]) and _is_sphere(v[np.unique(f[face_label == s])]) for s in others):
+    if not _other_shell_areas(v, f)[1]:
         return None
     return find_shells(v, f)
+
+
+def may_be_production(vertices: np.ndarray, triangles: np.ndarray) -> bool:
+    """Whether the mesh could be a production head (`HIDDEN_SHELLS_AREA`), from the shells' areas alone: False
+    when the shells beside the skin that are not eyeballs, hidden or not, cover less than that share of the
+    skin's area (a scan's strips and specks), so the network's region needs no visibility pass."""
+    v, f = _triangles(vertices, triangles)
+    skin, others = _other_shell_areas(v, f)
+    return sum(others) >= HIDDEN_SHELLS_AREA * skin
 
 
 def _is_closed(faces: np.ndarray) -> bool:

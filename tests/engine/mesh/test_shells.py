@@ -220,9 +220,10 @@ def test_a_flame_scan_with_a_strip_and_specks_leaves_them_out_of_the_fit_only(sh
     """Issue 24: no separate hidden shells of any size (a speck inside the skull is hidden but tiny), so the
     network's region is every vertex, as the official code runs it, while the fit leaves the strip, the specks
     and FLAME's hidden folds out."""
-    from scantalk_addon.mesh.shells import find_inner_shells
+    from scantalk_addon.mesh.shells import find_inner_shells, may_be_production
 
     v, f, n_flame = _flame_with(shared_dir, teeth=False)
+    assert not may_be_production(v, f)  # the areas alone say so: `--align none` needs no visibility pass
     shells = find_inner_shells(v, f)
     assert shells is not None and "strip" in shells.kinds and "hidden" in shells.kinds
     assert not shells.production and not shells.cuts_network
@@ -234,9 +235,10 @@ def test_a_flame_scan_with_a_strip_and_specks_leaves_them_out_of_the_fit_only(sh
 def test_teeth_of_their_own_make_a_production_head_whose_inner_parts_leave_the_network(shared_dir):
     """The same FLAME with eight teeth behind its lips (1.3 % of its skin's area): now the teeth, the strip and
     the skin's hidden folds leave the network too, as on ICT."""
-    from scantalk_addon.mesh.shells import HIDDEN_SHELLS_AREA, find_inner_shells
+    from scantalk_addon.mesh.shells import HIDDEN_SHELLS_AREA, find_inner_shells, may_be_production
 
     v, f, n_flame = _flame_with(shared_dir, teeth=True)
+    assert may_be_production(v, f)
     shells = find_inner_shells(v, f)
     assert shells.production and shells.cuts_network
     assert shells.network_weights[-64:].max() == 0.0 and shells.network_weights[n_flame:n_flame + 24].max() == 0.0
