@@ -28,7 +28,8 @@ def add_command(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..errors import OutputError
     from ..mesh.meshio import load_mesh
-    from .alignment import fit_head, write_alignment
+    from .alignment import write_alignment
+    from .head import place_head
 
     mesh = load_mesh(args.mesh)
     region = None
@@ -40,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     if out.is_dir() or not out.parent.is_dir():
         raise OutputError(f"cannot write {out}: " + ("it is a folder" if out.is_dir() else
                           f"the folder {out.parent} does not exist") + "; give a .json file path in an existing folder")
-    fit = fit_head(mesh.vertices, mesh.triangles, region)
+    fit = place_head(mesh.vertices, mesh.triangles, region)  # the placement animate uses (align/head.py)
     try:
         write_alignment(out, fit)
     except OSError as exc:

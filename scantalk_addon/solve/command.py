@@ -77,7 +77,7 @@ def solve_and_write(args: argparse.Namespace, rig_file, frames, fps: float, mm_p
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..align.alignment import resolve_alignment
+    from ..align.head import resolve_placement
     from ..errors import AlignmentError
     from ..mesh.region import load_region
     from .exports import check_weights_output
@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     mm_per_unit = None
     if rig_file.triangles is not None and len(rig_file.triangles):
         try:
-            transform, _ = resolve_alignment(args.align, rig_file.rig.neutral, rig_file.triangles, region)
+            transform, _ = resolve_placement(args.align, rig_file.rig.neutral, rig_file.triangles, region)
             mm_per_unit = 1000.0 * float(transform.scale)
         except AlignmentError as exc:
             say(f"warning: the residual is in the rig's units only: {one_line(str(exc))}")
