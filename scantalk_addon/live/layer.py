@@ -19,6 +19,7 @@ from ..solve.names import match_rig
 from .blinks import BlinkSettings, blink_curve, blink_starts
 from .gaze import LOOK_KEYS, GazeSettings, gaze_angles, gaze_key_weights
 from .head_motion import HeadSettings, head_rotation
+from .mood_timeline import MoodSettings, mood_layer
 
 BLINK_KEYS: tuple[str, ...] = ("eyeBlinkLeft", "eyeBlinkRight")
 
@@ -34,10 +35,11 @@ class LivelinessSettings:
     blink: BlinkSettings = field(default_factory=BlinkSettings)
     eyes: GazeSettings = field(default_factory=GazeSettings)
     head: HeadSettings = field(default_factory=HeadSettings)
+    mood: MoodSettings | None = None  # issue 26: moods over the clip (live/mood_timeline.py)
 
     @property
     def anything(self) -> bool:
-        return self.blinks or self.gaze or self.head_motion
+        return self.blinks or self.gaze or self.head_motion or self.mood is not None
 
 
 @dataclass(frozen=True)
@@ -51,6 +53,7 @@ class Liveliness:
     gaze: np.ndarray | None  # (T, 2) yaw, pitch in degrees, or None
     blink_starts: np.ndarray  # (B,) seconds
     pauses: tuple[tuple[float, float], ...]  # speech pauses found, [start, end) seconds
+    added: dict[str, np.ndarray] = field(default_factory=dict)  # ARKit name -> (T,) mood weight, added on top
 
     def live_link_columns(self) -> dict[str, np.ndarray]:
         """The Live Link Face head and eye columns this layer fills, in radians (T,) each."""
@@ -69,16 +72,25 @@ class Liveliness:
         channels = match_rig(list(key_names), mapping).channel_keys()
         return {k: self.channels[name] for name, keys in channels.items() if name in self.channels for k in keys}
 
+    def added_weights(self, key_names: list[str] | tuple[str, ...],
+                      mapping: dict[str, str | None] | None = None) -> dict[int, np.ndarray]:
+        """Key index -> (T,) mood weight for the rig's keys that feed the mood's ARKit channels."""
+        channels = match_rig(list(key_names), mapping).channel_keys()
+        return {k: self.added[name] for name, keys in channels.items() if name in self.added for k in keys}
+
     def onto_weights(self, weights: np.ndarray, key_names: list[str] | tuple[str, ...],
                      mapping: dict[str, str | None] | None = None) -> np.ndarray:
         """A copy of solved weights (T, K) with this layer's channels laid over their keys: the larger of the
-        solved weight and the layer's (a blink closes the eye whatever the solve read there)."""
+        solved weight and the layer's (a blink closes the eye whatever the solve read there); then the mood,
+        added and clipped to [0, 1] (as Blender's Add strip does: a smile on top of what the speech does)."""
         w = np.array(weights, dtype=np.float64, copy=True)
         if w.ndim != 2 or w.shape != (self.n_frames, len(key_names)):
             raise LivelinessError(f"liveliness for {self.n_frames} frames cannot go onto weights of shape {w.shape} "
                                   f"for {len(key_names)} keys")
         for k, curve in self.key_weights(key_names, mapping).items():
             w[:, k] = np.maximum(w[:, k], curve)
+        for k, curve in self.added_weights(key_names, mapping).items():
+            w[:, k] = np.clip(w[:, k] + curve, 0.0, 1.0)
         return w
 
 
@@ -114,5 +126,7 @@ def make_liveliness(settings: LivelinessSettings, n_frames: int, fps: float, sam
         if speech is None:
             raise LivelinessError("head motion follows the speech: give the audio (the clip's waveform)")
         head = head_rotation(speech.energy, fps, settings.head, head_rng)
+    added = {} if settings.mood is None else \
+        mood_layer(settings.mood, n_frames, fps, None if speech is None else ~speech.pause)
     return Liveliness(fps=float(fps), n_frames=int(n_frames), channels=channels, head=head, gaze=gaze,
-                      blink_starts=starts, pauses=pauses)
+                      blink_starts=starts, pauses=pauses, added=added)

@@ -18,8 +18,12 @@ import numpy as np
 
 from ..errors import LivelinessError
 from .blinks import BlinkSettings
+from ..solve.names import match_rig
 from .jaw_follow import fit_jaw, follow
 from .layer import Liveliness, LivelinessSettings, keys_for, make_liveliness
+from .mood_timeline import TRANSITION_DEFAULT_S, TRANSITION_RANGE, MoodSettings, check_transition, combine, load_moods, \
+    parse_mood
+from .moods import MOOD_NAMES, signature
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,21 +40,46 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="a .npy of vertex indices (lower teeth, tongue) that follow the jaw, rigidly")
     g.add_argument("--seed", type=int, default=0, metavar="N",
                    help="seed of the blinks, gaze and head motion: the same seed, the same curves (default: 0)")
+    add_mood_arguments(g)
     parser.add_argument("--keep-inner-shells", action="store_true",
                         help="animate every shell: by default the ones an outside viewer never sees (teeth, tongue, "
                              "sockets, lashes, tear strips) are left out of --align auto and of the network")
 
 
+# --- moods (issue 26): --mood NAME[:INTENSITY], --moods FILE.json, --mood-transition S -------------------------
+def add_mood_arguments(g) -> None:
+    """The mood flags (live/moods.py presets, live/mood_timeline.py over time)."""
+    g.add_argument("--mood", metavar="NAME[:I]", default=None,
+                   help=f"the clip's mood from the start, intensity I in 0-1.5 (default 1): {', '.join(MOOD_NAMES)}")
+    g.add_argument("--moods", metavar="FILE", default=None,
+                   help='timed mood changes: a JSON list of {"time": s, "mood": name, "intensity": 0-1.5}, in time order')
+    g.add_argument("--mood-transition", type=float, default=None, metavar="S",
+                   help=f"seconds a change of mood takes, {TRANSITION_RANGE[0]:g}-{TRANSITION_RANGE[1]:g} "
+                        f"(default: {TRANSITION_DEFAULT_S:g}; stretched where a change is too large for it)")
+
+
+def mood_from(args: argparse.Namespace) -> MoodSettings | None:
+    """The moods the flags ask for, checked (LivelinessError), or None."""
+    mood, moods, transition = getattr(args, "mood", None), getattr(args, "moods", None), getattr(args, "mood_transition", None)
+    if transition is not None:
+        check_transition(transition)
+    if mood is None and moods is None:
+        return None
+    changes = combine(None if mood is None else parse_mood(mood), () if moods is None else load_moods(moods))
+    return MoodSettings(changes, TRANSITION_DEFAULT_S if transition is None else float(transition)).checked()
+
+
 def settings_from(args: argparse.Namespace, rig_output: bool) -> LivelinessSettings:
     """The settings the flags ask for, checked; LivelinessError when they need a rig output and there is none."""
     settings = LivelinessSettings(blinks=args.blinks, gaze=args.gaze, head_motion=args.head_motion, seed=args.seed,
-                                  blink=BlinkSettings(interval_s=args.blink_interval))
+                                  blink=BlinkSettings(interval_s=args.blink_interval), mood=mood_from(args))
     if settings.blinks:
         settings.blink.checked()
     if args.seed < 0:
         raise LivelinessError(f"--seed must be 0 or more, got {args.seed}")
     asked = [flag for flag, on in (("--blinks", args.blinks), ("--gaze", args.gaze),
-                                   ("--head-motion", args.head_motion)) if on]
+                                   ("--head-motion", args.head_motion),
+                                   ("--mood/--moods", settings.mood is not None)) if on]
     if asked and not rig_output:
         raise LivelinessError(f"{', '.join(asked)} drive a rig's own keys and the head's rotation, not vertices: "
                               "animate with --rig RIG (shape keys named eyeBlink..., eyeLook...) and a .json, .csv "
@@ -68,6 +97,12 @@ def check_rig_keys(settings: LivelinessSettings, key_names: list[str] | tuple[st
     if settings.gaze and not found["gaze"]:
         raise LivelinessError("--gaze: the rig has no eyeLook keys (eyeLookInLeft, eyeLookUp_L, ...); "
                               "name them so or give a --map, or leave --gaze out")
+    if settings.mood is not None:
+        found = match_rig(list(key_names), mapping).channel_keys()
+        wanted = {k for c in settings.mood.changes for k in signature(c.mood, 1.0)}
+        if wanted and not wanted & set(found):
+            raise LivelinessError("--mood: the rig has none of the moods' keys (browInnerUp, mouthSmileLeft, "
+                                  "cheekSquint_L, ...); name them after ARKit or give a --map, or leave the mood out")
 
 
 def for_rig(settings: LivelinessSettings, key_names: list[str] | tuple[str, ...], n_frames: int, fps: float,
