@@ -63,7 +63,8 @@ def solve_and_write(args: argparse.Namespace, rig_file, frames, fps: float, mm_p
                                          .astype(result.weights.dtype))
             head_and_eyes = live.live_link_columns()
             say(f"liveliness: {len(live.blink_starts)} blinks, gaze {'on' if live.gaze is not None else 'off'}, "
-                 f"head motion {'on' if live.head is not None else 'off'} (seed {args.seed})")
+                 f"head motion {'on' if live.head is not None else 'off'} (seed {args.seed})"
+                 + (f", mood on {len(live.added)} ARKit keys" if live.added else ""))
     written, warnings = write_weights(args.output, result, rig_file, head_and_eyes)
     for warning in [*rig_file.warnings, *result.warnings, *warnings]:
         say(f"warning: {one_line(warning)}")

@@ -1,0 +1,99 @@
+"""`animate --mood/--moods/--mood-transition`: bad input is one error line before any compute, nothing written;
+on the ICT rig the mood lands in the .json and Live Link .csv weights."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from scantalk_addon.live.moods import signature
+
+REPO = Path(__file__).resolve().parents[3]
+
+
+def _cli(args: list[str], tmp_path: Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ, SCANTALK_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("SCANTALK_CHECKPOINT", None)
+    return subprocess.run([sys.executable, "-m", "scantalk_addon", "animate", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=600, env=env)
+
+
+def _moods_file(tmp_path: Path, content) -> str:
+    path = tmp_path / "moods.json"
+    path.write_text(content if isinstance(content, str) else json.dumps(content))
+    return str(path)
+
+
+BAD = [
+    ("unknown mood", lambda p: ["--mood", "grumpy"], "unknown mood 'grumpy'; choose one of neutral, happy"),
+    ("intensity above 1.5", lambda p: ["--mood", "happy:1.7"], "must be from 0 (none) to 1.5"),
+    ("intensity not a number", lambda p: ["--mood", "happy:much"], "must be a number from 0 to 1.5"),
+    ("negative transition", lambda p: ["--mood", "sad", "--mood-transition", "-0.5"], "from 0.1 to 2 s"),
+    ("file not a list", lambda p: ["--moods", _moods_file(p, {"time": 0, "mood": "sad"})], "is not a non-empty list"),
+    ("entry without intensity", lambda p: ["--moods", _moods_file(p, [{"time": 0, "mood": "sad"}])],
+     "must have exactly time, mood and intensity"),
+    ("times out of order", lambda p: ["--moods", _moods_file(p, [{"time": 2, "mood": "sad", "intensity": 1},
+                                                                 {"time": 1, "mood": "happy", "intensity": 1}])],
+     "is not after the one before"),
+    ("unknown mood in the file", lambda p: ["--moods", _moods_file(p, [{"time": 0, "mood": "Elated", "intensity": 1}])],
+     "unknown mood 'Elated'"),
+    ("file not JSON", lambda p: ["--moods", _moods_file(p, "[{time: 0}]")], "cannot read the moods file"),
+    ("intensity out of range in the file",
+     lambda p: ["--moods", _moods_file(p, [{"time": 0, "mood": "sad", "intensity": -1}])], "entry 1's intensity"),
+]
+
+
+@pytest.mark.parametrize("case, flags, fragment", BAD, ids=[b[0] for b in BAD])
+def test_bad_mood_input_is_one_error_line_exit_2_and_nothing_written(case, flags, fragment, tmp_path, testdata_dir,
+                                                                     oracle_dir, short_wav):
+    out = tmp_path / "out.json"
+    proc = _cli(["--rig", str(testdata_dir / "ict_facekit" / "ict_face_arkit.npz"), "--audio", short_wav,
+                 "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(out), *flags(tmp_path)],
+                tmp_path)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
+    assert proc.returncode == 2 and len(lines) == 1 and fragment in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr and "shape keys; checkpoint" not in proc.stderr  # before any set-up
+    assert not out.exists()
+
+
+def test_a_mood_on_a_vertex_output_is_refused_saying_it_needs_a_rig(tmp_path, oracle_dir, short_wav):
+    out = tmp_path / "out.npy"
+    proc = _cli(["--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", short_wav, "--checkpoint",
+                 str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(out), "--mood", "happy"], tmp_path)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
+    assert proc.returncode == 2 and len(lines) == 1 and "--mood/--moods drive a rig's own keys" in lines[0]
+    assert not out.exists()
+
+
+def test_animate_rig_carries_the_timed_moods_in_the_json_and_live_link_csv(testdata_dir, oracle_dir, tmp_path,
+                                                                          cut_wav):
+    """A clip that starts happy and turns sad at 1 s: the brows of the .csv and .json follow (the upper face is
+    never capped), both outputs carry the same weights, and the mood is laid over the rig's own split keys."""
+    audio = cut_wav(oracle_dir / "speech_b_16k.wav", 2.5, out=tmp_path / "speech.wav")
+    moods = _moods_file(tmp_path, [{"time": 1.0, "mood": "sad", "intensity": 1.0}])
+    common = ["--rig", str(testdata_dir / "ict_facekit" / "ict_face_arkit.npz"), "--audio", audio, "--checkpoint",
+              str(oracle_dir / "scantalk_random.pth.tar"), "--align", "auto", "--mood", "happy:0.8", "--moods", moods,
+              "--mood-transition", "0.4"]
+    proc = _cli([*common, "--output", str(tmp_path / "out.csv")], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    with open(tmp_path / "out.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    inner = np.array([float(r["BrowInnerUp"]) for r in rows])
+    cheek = np.array([float(r["CheekSquintLeft"]) for r in rows])
+    assert cheek[:20].min() >= 0.8 * signature("happy")["cheekSquintLeft"] - 1e-6  # happy from the start
+    assert inner[-15:].min() >= signature("sad")["browInnerUp"] - 1e-6  # sad at the end: the inner brows up
+    assert cheek[-15:].max() <= cheek[:20].min() - 0.3  # and the happy cheeks gone
+    proc = _cli([*common, "--output", str(tmp_path / "out.json")], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((tmp_path / "out.json").read_text())
+    w = np.array(doc["weights"])
+    for key in ("browInnerUp_L", "browInnerUp_R"):
+        assert w[-15:, doc["names"].index(key)].min() >= signature("sad")["browInnerUp"] - 1e-6
+    np.testing.assert_allclose(w[:, doc["names"].index("cheekSquint_L")], cheek, atol=1e-5)
