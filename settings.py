@@ -14,10 +14,12 @@ neither), so data flows one way: settings -> operators -> ui.
 from __future__ import annotations
 
 import bpy
-from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, IntVectorProperty, PointerProperty,
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty, IntVectorProperty, PointerProperty,
                        StringProperty)
 
 from . import compat
+from .scantalk_addon.live.mood_timeline import TRANSITION_DEFAULT_S, TRANSITION_RANGE
+from .scantalk_addon.live.moods import INTENSITY_RANGE, MOOD_NAMES, PRESETS
 from .scantalk_addon.worker import enginepy, jobs
 from .scantalk_addon.motion.compact import DEFAULT_MAX_K, MAX_K_LIMIT
 from .scantalk_addon.motion.controls import BLEND_MAX, OFFSET_MAX, SMOOTHING_MAX
@@ -93,6 +95,24 @@ HEAD_BONE_DESCRIPTION = ("Turn this armature's bone (its rotation, blend Add on 
 EYE_BONE_DESCRIPTION = "Eye bones of this armature the gaze turns (their rotation, blend Add); empty: none"
 EYE_DESCRIPTION = ("An eye object the gaze turns (its delta rotation, about its own origin: put it at the eye's "
                    "centre); empty: the eyeLook keys only")
+
+# --- moods (issue 26): a mood on the object's own ARKit keys, its keyable intensity, timed changes ---
+MOOD_ITEMS = [(n.upper(), n.capitalize(), f"{n.capitalize()}: {PRESETS[n].source}") for n in MOOD_NAMES]
+MOOD_DESCRIPTION = ("The character's mood from the start frame, on its own ARKit keys (brows, lids, cheeks at full "
+                    "strength; the mouth only in the speech pauses); keyed in ScanTalk's Liveliness NLA track")
+MOOD_INTENSITY_DESCRIPTION = ("How strong the mood is (1 = the preset as written, up to 1.5); key it to change "
+                              "it over time: the run reads it at every frame")
+MOOD_TRANSITION_DESCRIPTION = ("Seconds a change of mood takes (longer where a change is too large for it, so no "
+                               "weight jumps)")
+
+
+class ScanTalkTimedMood(bpy.types.PropertyGroup):
+    """One change of mood: from `frame` on, `mood` at `intensity` (reached after the transition)."""
+
+    frame: IntProperty(name="Frame", description="The scene frame the change of mood starts at", default=1)
+    mood: EnumProperty(name="Mood", items=MOOD_ITEMS, default="NEUTRAL")
+    intensity: FloatProperty(name="Intensity", default=1.0, min=INTENSITY_RANGE[0], max=INTENSITY_RANGE[1])
+
 
 _PATH_OPTIONS = compat.PATH_OPTIONS  # `//`-relative paths, where the running Blender knows the option
 
@@ -307,6 +327,16 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
     jaw_follow_group: StringProperty(name="Jaw Group", description="Vertex group that follows the jaw "
                                      "(lower teeth, tongue)")
     liveliness_seed: IntProperty(name="Seed", description=SEED_DESCRIPTION, default=0, min=0)
+    # --- moods (issue 26) ---
+    show_mood: BoolProperty(name="Mood", description="Show the mood settings", default=False)
+    mood: EnumProperty(name="Mood", description=MOOD_DESCRIPTION, items=MOOD_ITEMS, default="NEUTRAL")
+    mood_intensity: FloatProperty(name="Intensity", description=MOOD_INTENSITY_DESCRIPTION, default=1.0,
+                                  min=INTENSITY_RANGE[0], max=INTENSITY_RANGE[1])
+    mood_transition: FloatProperty(name="Transition", description=MOOD_TRANSITION_DESCRIPTION,
+                                   default=TRANSITION_DEFAULT_S, min=TRANSITION_RANGE[0], max=TRANSITION_RANGE[1],
+                                   unit="TIME_ABSOLUTE")
+    timed_moods: CollectionProperty(type=ScanTalkTimedMood, name="Timed Moods")
+    timed_moods_index: IntProperty(name="Timed Mood", default=0, min=0)
     last_left_out: StringProperty(name="Left Out", description="The inner shells the last run left out of the "
                                   "fit and the network")
 
@@ -324,7 +354,7 @@ class ScanTalkJobState(bpy.types.PropertyGroup):
     preview_cancel_requested: BoolProperty(name="Preview Cancel Requested")
 
 
-CLASSES = (ScanTalkPreferences, ScanTalkObjectSettings, ScanTalkJobState)
+CLASSES = (ScanTalkPreferences, ScanTalkTimedMood, ScanTalkObjectSettings, ScanTalkJobState)
 
 
 def register() -> None:

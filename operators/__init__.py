@@ -4,9 +4,10 @@
 import bpy
 
 from ..scantalk_addon.worker import jobs
-from . import alignment, animate, checkpoint, mouth, preview, request, results, rig, warm
+from . import alignment, animate, checkpoint, liveliness, mouth, preview, request, results, rig, warm
 
-CLASSES = animate.CLASSES + alignment.CLASSES + mouth.CLASSES + checkpoint.CLASSES + preview.CLASSES + rig.CLASSES
+CLASSES = animate.CLASSES + alignment.CLASSES + mouth.CLASSES + checkpoint.CLASSES + preview.CLASSES + rig.CLASSES + \
+    liveliness.CLASSES
 
 
 def register() -> None:
@@ -26,5 +27,5 @@ def unregister() -> None:
         bpy.utils.unregister_class(cls)
 
 
-__all__ = ["alignment", "animate", "checkpoint", "mouth", "preview", "request", "results", "rig", "warm", "register",
+__all__ = ["alignment", "animate", "checkpoint", "liveliness", "mouth", "preview", "request", "results", "rig", "warm", "register",
            "unregister"]

@@ -376,7 +376,7 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
         try:
             given = self._given()
             req = request.gather(context, given)
-            run = Run(req, self.report, liveliness.gather(context.active_object, given, req.output))
+            run = Run(req, self.report, liveliness.gather(context.active_object, given, req.output, req.frame_start))
             run.start(context)
         except ScanTalkError as exc:
             self.report({"ERROR"}, f"ScanTalk: {exc}")

@@ -8,7 +8,9 @@ What ScanTalk owns here, and nothing else is changed or removed:
   keys: the artist's action, keyframes and drivers stay untouched and keep playing on top;
 * the same track on the object, whose action keys its delta rotation and delta location (head motion about
   the top of the neck): the artist's rotation and location keep their own values and curves;
-* the same track on the eye objects the artist picked for the gaze (their delta rotation).
+* the same track on the eye objects the artist picked for the gaze (their delta rotation);
+* the mood (issue 26) on the Key's same track and action: the worker's mood weights, added there to the
+  blink and look curves of the same keys (blend Add lays them over the speech below).
 Every such action is tagged with the face object's name, so Clear finds them wherever they are.
 Blinks and gaze only act where the keys exist; with none the option is off (the panel says why), and no
 geometry is ever added. Clear and a re-run remove exactly these.
@@ -28,6 +30,7 @@ from ..scantalk_addon.live.blinks import BlinkSettings
 from ..scantalk_addon.live.gaze import eye_deltas, eye_frame
 from ..scantalk_addon.live.head_motion import euler_xyz, object_deltas, turn_in_frame
 from ..scantalk_addon.live.layer import keys_for
+from ..scantalk_addon.live.moods import signature
 from ..scantalk_addon.motion import timing
 from ..scantalk_addon.solve.names import match_rig
 from ..settings import LIVELINESS_PROPERTIES
@@ -71,14 +74,16 @@ class LiveRequest:
     eyes: tuple[str, ...] = ()  # eye objects the gaze turns
     head_bone: tuple[str, str] | None = None  # (armature object, bone) the head motion turns; None: the object
     eye_bones: tuple[tuple[str, str], ...] = ()  # (armature object, bone) pairs the gaze turns
+    mood: dict[str, Any] | None = None  # the job's "mood" (live/job.mood_of), or None
     notes: list[str] = field(default_factory=list)  # what was skipped and why (reported as warnings)
 
     def job(self) -> dict[str, Any]:
         """The worker job's liveliness entries (the jaw-follow file is staged by the caller)."""
-        if not (self.blinks or self.gaze or self.head_motion):
+        if not (self.blinks or self.gaze or self.head_motion or self.mood):
             return {}
         return {"liveliness": {"blinks": self.blinks, "gaze": self.gaze, "head_motion": self.head_motion,
-                               "blink_interval": self.blink_interval, "seed": self.seed}}
+                               "blink_interval": self.blink_interval, "seed": self.seed,
+                               **({"mood": self.mood} if self.mood else {})}}
 
 
 def key_names(ob: bpy.types.Object) -> list[str]:
@@ -130,7 +135,44 @@ def missing_reason(ob: bpy.types.Object, part: str, given: Mapping[str, Any] | N
     return f"'{ob.name}' has no {keys}: ScanTalk never adds geometry, it drives the object's own keys"
 
 
-def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str) -> LiveRequest:
+MOOD_PATH = "scantalk.mood_intensity"
+
+
+def mood_keys_reason(ob: bpy.types.Object) -> str | None:
+    """Why a mood cannot act on `ob` (none of the moods' ARKit keys), or None."""
+    found = set(match_rig(key_names(ob)).channel_keys())
+    if found & {k for m in ("happy", "sad", "surprised", "angry") for k in signature(m)}:
+        return None
+    return (f"'{ob.name}' has none of the moods' ARKit keys (browInnerUp, mouthSmile_L, ...): ScanTalk never adds "
+            "geometry, it drives the object's own keys")
+
+
+def _intensity_keys(ob: bpy.types.Object, frame_start: int) -> list[list[float]]:
+    """The artist's keyed Intensity read at every scene frame from `frame_start` to the scene's end (or its
+    last keyframe), as [frame, value] pairs; [] when it is not animated."""
+    ad = ob.animation_data
+    coll = compat.fcurves(ad.action, ob) if ad is not None and ad.action is not None else None
+    fc = coll.find(MOOD_PATH) if coll is not None else None
+    if fc is None or not len(fc.keyframe_points):
+        return []
+    last = max(int(bpy.context.scene.frame_end), int(max(k.co[0] for k in fc.keyframe_points)) + 1, frame_start + 1)
+    return [[float(f), float(fc.evaluate(f))] for f in range(int(frame_start), last + 1)]
+
+
+def mood_request(ob: bpy.types.Object, frame_start: int) -> dict[str, Any] | None:
+    """The job's mood from the object's Mood box (live/job.mood_of reads it), or None when it adds nothing."""
+    s = ob.scantalk
+    keys = _intensity_keys(ob, frame_start)
+    timed = [{"frame": int(t.frame), "mood": t.mood.lower(), "intensity": float(t.intensity)} for t in s.timed_moods]
+    if s.mood == "NEUTRAL" and not timed:
+        return None
+    scene = bpy.context.scene
+    return {"mood": s.mood.lower(), "intensity": float(s.mood_intensity), "transition": float(s.mood_transition),
+            "timed": timed, "intensity_keys": keys, "frame_start": int(frame_start),
+            "scene_fps": timing.scene_rate(scene.render.fps, scene.render.fps_base)}
+
+
+def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str, frame_start: int = 1) -> LiveRequest:
     """The liveliness of a run from the operator's given properties and the object's settings. Blinks or gaze
     asked for explicitly (a script) on an object without the keys is an error; from the settings they are
     skipped (the panel shows them disabled). Raises LivelinessError / RegionError, changing nothing."""
@@ -167,6 +209,17 @@ def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str) -> LiveR
     if live.gaze:
         live.eyes = eyes
         live.eye_bones = tuple(_bone(eye_armature, b, "Eye Armature") for b in eye_bones)
+    mood = mood_request(ob, frame_start)
+    if mood is not None and mood_keys_reason(ob) is not None:
+        live.notes.append(f"mood skipped: {mood_keys_reason(ob)}")
+    elif mood is not None and output == "MESH_CACHE":
+        live.notes.append("mood skipped: the Mesh Cache output overwrites the shape keys it drives; use Shape Keys, "
+                          "Compact Shape Keys or Character's Shape Keys")
+    elif mood is not None:
+        from ..scantalk_addon.live.job import mood_of
+
+        mood_of(mood)  # checked now (LivelinessError), not after the network
+        live.mood = mood
     if live.blinks:
         BlinkSettings(interval_s=live.blink_interval).checked()
     if live.seed < 0:
@@ -235,10 +288,16 @@ def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, sce
     added: list[str] = []
     fps = float(curves["fps"])
     channels = {k: np.asarray(v, dtype=np.float64) for k, v in dict(curves.get("channels") or {}).items()}
-    if channels:
+    moods = {k: np.asarray(v, dtype=np.float64) for k, v in dict(curves.get("moods") or {}).items()}
+    if channels or moods:
         names = key_names(ob)
         by_channel = match_rig(names).channel_keys()
-        rows = [(names[k], channels[c]) for c, keys in by_channel.items() if c in channels for k in keys]
+        per_key: dict[str, np.ndarray] = {}
+        for layer in (channels, moods):  # one curve per key: the blink or look, plus the mood (both Add)
+            for c, keys in by_channel.items():
+                for k in (keys if c in layer else ()):
+                    per_key[names[k]] = per_key[names[k]] + layer[c] if names[k] in per_key else layer[c]
+        rows = list(per_key.items())
         if rows:
             kt = timing.weight_keyframes(np.stack([w for _, w in rows], axis=1), frame_start, scene_fps, fps)
             _track_action(ob.data.shape_keys, f"ScanTalk_Live_{ob.name}",
@@ -246,6 +305,8 @@ def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, sce
                           frame_start, "ADD", ob.name)  # over a rig solve's weights on the track below
             added.append(f"{curves.get('blinks', 0)} blinks" if "eyeBlinkLeft" in channels else "")
             added.append("gaze" if "eyeLookInLeft" in channels else "")
+            added.append(f"mood on {sum(1 for c, ks in by_channel.items() if c in moods for _ in ks)} keys"
+                         if moods else "")
     arm = bpy.data.objects.get(head_bone[0]) if head_bone is not None else None
     if curves.get("head") is not None and arm is not None and head_bone[1] in arm.pose.bones:
         # the bone turns in its rest frame (pose = rest @ rotation), about its head (the joint)
@@ -322,3 +383,55 @@ def clear(ob: bpy.types.Object) -> list[str]:
                 if action.users == 0:
                     bpy.data.actions.remove(action)
     return ["the liveliness tracks"] if removed else []
+
+
+# ----------------------------------------------------------------------------- the list of timed moods
+
+
+class SCANTALK_OT_mood_add(bpy.types.Operator):
+    """Add a change of mood at the current frame (the Mood box's list)"""
+
+    bl_idname = "scantalk.mood_add"
+    bl_label = "Add Timed Mood"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        ob = context.active_object
+        if ob is None or ob.type != "MESH":
+            cls.poll_message_set("Select the mesh object whose mood changes")
+            return False
+        return True
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        s = context.active_object.scantalk
+        item = s.timed_moods.add()
+        item.frame = int(context.scene.frame_current)
+        item.mood = s.mood
+        s.timed_moods_index = len(s.timed_moods) - 1
+        return {"FINISHED"}
+
+
+class SCANTALK_OT_mood_remove(bpy.types.Operator):
+    """Remove the selected change of mood from the list"""
+
+    bl_idname = "scantalk.mood_remove"
+    bl_label = "Remove Timed Mood"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        ob = context.active_object
+        if ob is None or ob.type != "MESH" or not len(ob.scantalk.timed_moods):
+            cls.poll_message_set("The list of timed moods is empty")
+            return False
+        return True
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        s = context.active_object.scantalk
+        s.timed_moods.remove(min(s.timed_moods_index, len(s.timed_moods) - 1))
+        s.timed_moods_index = max(0, min(s.timed_moods_index, len(s.timed_moods) - 1))
+        return {"FINISHED"}
+
+
+CLASSES = (SCANTALK_OT_mood_add, SCANTALK_OT_mood_remove)

@@ -75,6 +75,7 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             if not from_strip:
                 col.prop(s, "add_sound_strip")
             _draw_liveliness(col, ob)
+            _draw_mood(col, ob)
 
             if mouth.lip_line(ob) is not None:
                 box = layout.box()
@@ -187,6 +188,41 @@ def _draw_liveliness(layout: bpy.types.UILayout, ob) -> None:
     box.prop(s, "liveliness_seed")
 
 
+class SCANTALK_UL_timed_moods(bpy.types.UIList):
+    """The Mood box's timed changes: frame, mood, intensity per row."""
+
+    bl_idname = "SCANTALK_UL_timed_moods"
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
+        row = layout.row(align=True)
+        row.prop(item, "frame", text="", emboss=False)
+        row.prop(item, "mood", text="")
+        row.prop(item, "intensity", text="", slider=True)
+
+
+def _draw_mood(layout: bpy.types.UILayout, ob) -> None:
+    """The collapsible Mood box (issue 26): mood, keyable intensity, transition and the timed changes."""
+    s = ob.scantalk
+    box = layout.box()
+    box.prop(s, "show_mood", icon="TRIA_DOWN" if s.show_mood else "TRIA_RIGHT", emboss=False)
+    if not s.show_mood:
+        return
+    reason = liveliness.mood_keys_reason(ob)
+    col = box.column()
+    col.enabled = reason is None
+    col.prop(s, "mood")
+    col.prop(s, "mood_intensity", slider=True)  # keyable: the run reads it at every frame
+    col.prop(s, "mood_transition")
+    col.label(text="Changes of mood")
+    row = col.row()
+    row.template_list("SCANTALK_UL_timed_moods", "", s, "timed_moods", s, "timed_moods_index", rows=3)
+    ops = row.column(align=True)
+    ops.operator("scantalk.mood_add", icon="ADD", text="")
+    ops.operator("scantalk.mood_remove", icon="REMOVE", text="")
+    if reason is not None:
+        box.label(text="No ARKit keys for a mood on this mesh", icon="INFO")
+
+
 def _output(context: bpy.types.Context, s) -> str:
     """The output a run would use: the object's setting, or the preferences' default."""
     if s.output != "DEFAULT":
@@ -246,7 +282,7 @@ def _wrap(text: str, width: int) -> list[str]:
     return lines
 
 
-CLASSES = (SCANTALK_PT_animate,)
+CLASSES = (SCANTALK_UL_timed_moods, SCANTALK_PT_animate)
 
 
 def register() -> None:

@@ -45,6 +45,7 @@ def main() -> int:
         import scenarios
         import scenarios_outputs
         import scenarios_liveliness
+        import scenarios_moods
         import scenarios_platform
         import scenarios_rig
 
@@ -53,6 +54,7 @@ def main() -> int:
         scenarios.SCENARIOS.update(scenarios_platform.SCENARIOS)
         scenarios.SCENARIOS.update(scenarios_outputs.SCENARIOS)
         scenarios.SCENARIOS.update(scenarios_liveliness.SCENARIOS)
+        scenarios.SCENARIOS.update(scenarios_moods.SCENARIOS)
         result = {**audio_scenarios.SCENARIOS, **scenarios.SCENARIOS}[name](params)
     print("SCANTALK_RESULT " + json.dumps(result), flush=True)
     return 0

@@ -241,6 +241,11 @@ class FakeLayout:
     def label(self, text="", **kw):
         self._log.append(("label", text))
 
+    def template_list(self, listtype, list_id, dataptr, propname, active_dataptr, active_propname, **kw):
+        assert hasattr(bpy.types, listtype), f"draw() shows an unregistered UIList {listtype!r}"
+        assert propname in dataptr.bl_rna.properties and active_propname in active_dataptr.bl_rna.properties
+        self._log.append(("template_list", listtype))
+
     def operator(self, idname, **kw):
         getattr(bpy.ops, idname.split(".")[0]).__getattr__(idname.split(".")[1]).get_rna_type()
         self._log.append(("operator", idname))
