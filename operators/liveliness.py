@@ -280,6 +280,33 @@ def _track_action(id_data: bpy.types.ID, name: str, curves: list[tuple[str, int,
     return action
 
 
+def _paths_below(id_data: bpy.types.ID) -> set[str]:
+    """Data paths the NLA tracks of `id_data` (not ScanTalk's liveliness, not muted) animate."""
+    ad = id_data.animation_data
+    paths: set[str] = set()
+    for track in ad.nla_tracks if ad is not None else ():
+        if track.name == TRACK_NAME or track.mute:
+            continue
+        for strip in track.strips:
+            act = strip.action
+            if act is None:
+                continue
+            if hasattr(act, "layers") and len(act.layers):
+                paths.update(fc.data_path for layer in act.layers for st in layer.strips for bag in st.channelbags
+                             for fc in bag.fcurves)
+            elif hasattr(act, "fcurves"):
+                paths.update(fc.data_path for fc in act.fcurves)
+    return paths
+
+
+def _add_base(key: bpy.types.Key, path: str, below: set[str]) -> float:
+    """What an Add strip adds to where nothing beneath animates `path`: NLA starts from the property's RNA default,
+    which for a shape key's value is 0 up to Blender 4.5 and 1 from 5.0 on (so a blink of 0.3 would read 1)."""
+    if path in below:
+        return 0.0
+    return float(type(key.key_blocks[0]).bl_rna.properties["value"].default) if len(key.key_blocks) else 0.0
+
+
 def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, scene_fps: float,
           network_matrix: list, eyes: tuple[str, ...] = (), head_bone: tuple[str, str] | None = None,
           eye_bones: tuple[tuple[str, str], ...] = ()) -> list[str]:
@@ -299,9 +326,12 @@ def write(ob: bpy.types.Object, curves: Mapping[str, Any], frame_start: int, sce
                     per_key[names[k]] = per_key[names[k]] + layer[c] if names[k] in per_key else layer[c]
         rows = list(per_key.items())
         if rows:
-            kt = timing.weight_keyframes(np.stack([w for _, w in rows], axis=1), frame_start, scene_fps, fps)
-            _track_action(ob.data.shape_keys, f"ScanTalk_Live_{ob.name}",
-                          [(f'key_blocks["{name}"].value', 0, kt.key(i)) for i, (name, _) in enumerate(rows)],
+            key = ob.data.shape_keys
+            below = _paths_below(key)
+            paths = [f'key_blocks["{name}"].value' for name, _ in rows]
+            base = np.array([_add_base(key, path, below) for path in paths])
+            kt = timing.weight_keyframes(np.stack([w for _, w in rows], axis=1) - base, frame_start, scene_fps, fps)
+            _track_action(key, f"ScanTalk_Live_{ob.name}", [(path, 0, kt.key(i)) for i, path in enumerate(paths)],
                           frame_start, "ADD", ob.name)  # over a rig solve's weights on the track below
             added.append(f"{curves.get('blinks', 0)} blinks" if "eyeBlinkLeft" in channels else "")
             added.append("gaze" if "eyeLookInLeft" in channels else "")

@@ -177,7 +177,7 @@ def mood_layer(settings: MoodSettings, n_frames: int, fps: float,
     t = np.arange(n_frames) / fps
     step = MAX_RATE / fps
     poses = [signature(c.mood, c.intensity) for c in s.changes]
-    names = sorted({k for p in poses for k in p})
+    names = sorted({k for c in s.changes for k in signature(c.mood, 1.0)})  # a keyed curve may start at 0
     if not names:
         return {}
     targets = np.array([[p.get(k, 0.0) for k in names] for p in poses])  # (C, K)

@@ -86,7 +86,9 @@ def s_liveliness(p: dict) -> dict:
     curves = _strip_curves(key_tracks[0])
     out["key_paths"] = sorted(curves)
     blink = curves['key_blocks["eyeBlink_L"].value[0]']
-    out["blink_max"] = float(blink[:, 1].max())
+    # the strip adds to the RNA default of a key's value where nothing beneath animates it (0 before 5.0, 1 from
+    # 5.0): ScanTalk's curve is the blink less that base
+    out["blink_max"] = float(blink[:, 1].max()) + float(bpy.types.ShapeKey.bl_rna.properties["value"].default)
     out["artist_action_kept"] = ob.data.shape_keys.animation_data.action.name == artist_action or \
         artist_action in bpy.data.actions
     out["artist_smile_curve_same"] = action_fcurves(ob.data.shape_keys).get('key_blocks["Smile"].value') == \

@@ -68,13 +68,18 @@ def s_moods(p: dict) -> dict:
     out["paths"] = sorted(curves)
     cheek = curves['key_blocks["cheekSquint_L"].value[0]']
     brow = curves['key_blocks["browInnerUp_L"].value[0]']
-    out["cheek_at"] = {f: float(np.interp(f, cheek[:, 0], cheek[:, 1])) for f in (1, 15, 30, 55, 110)}
-    out["brow_at"] = {f: float(np.interp(f, brow[:, 0], brow[:, 1])) for f in (30, 55, 110)}
     out["largest_step"] = max(float(np.abs(np.diff(c[:, 1])).max()) for c in curves.values())
     out["frame_spacing"] = float(np.diff(cheek[:, 0]).max())
-    # blend Add: the evaluated key is the curve (nothing below it here)
-    sc.frame_set(110)
-    out["brow_evaluated_110"] = float(ob.data.shape_keys.key_blocks["browInnerUp_L"].value)
+    # what Blender evaluates (blend Add over nothing beneath: the curve is the mood less the RNA default)
+    kbs = ob.data.shape_keys.key_blocks
+    out["cheek_at"], out["brow_at"] = {}, {}
+    for f in (1, 15, 30, 55, 110):
+        sc.frame_set(f)
+        out["cheek_at"][f] = float(kbs["cheekSquint_L"].value)
+        out["brow_at"][f] = float(kbs["browInnerUp_L"].value)
+    out["brow_curve_110"] = float(np.interp(110, brow[:, 0], brow[:, 1]))
+    out["add_base"] = float(bpy.types.ShapeKey.bl_rna.properties["value"].default)
+    sc.frame_set(1)
     out["artist_kept"] = ob.data.shape_keys.animation_data.action is not None and \
         ob.data.shape_keys.animation_data.action.name == artist_action
     out["artist_curve_same"] = action_fcurves(ob.data.shape_keys).get('key_blocks["Smile"].value') == \

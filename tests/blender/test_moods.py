@@ -19,7 +19,7 @@ def test_mood_box_keys_scantalks_liveliness_track_follows_keyed_intensity_and_cl
     assert cheek["110"] < 0.02 and brow["110"] >= 0.69  # sad from frame 60: the cheeks gone, the inner brows up
     assert brow["30"] < 0.02
     assert info["largest_step"] <= 0.05 and info["frame_spacing"] <= 1.0001  # one key per frame, no pops
-    assert abs(info["brow_evaluated_110"] - brow["110"]) < 1e-4
+    assert abs(info["brow_curve_110"] + info["add_base"] - brow["110"]) < 1e-4  # Add over the RNA default (5.0: 1)
     assert info["artist_kept"] and info["artist_curve_same"]
     assert info["rerun_tracks"] == 1
     assert info["after_clear_tracks"] == 0 and info["owned_left"] == [] and info["artist_after_clear"]

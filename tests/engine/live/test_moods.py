@@ -103,7 +103,9 @@ def test_a_change_during_a_transition_starts_from_where_the_face_is():
 def test_a_keyed_intensity_curve_is_followed_and_eased_where_it_jumps():
     n = 90
     keyed = ((0.0, 0.0), (1.0, 0.0), (1.0001, 1.0), (3.0, 1.0))  # a jump at 1 s
-    layer = mood_layer(MoodSettings((MoodChange(0, "happy"),), first_intensity=keyed), n, FPS, np.zeros(n, bool))
+    # the constant intensity is the property's value where the run started (0 here): the keyed curve wins
+    layer = mood_layer(MoodSettings((MoodChange(0, "happy", 0.0),), first_intensity=keyed), n, FPS,
+                       np.zeros(n, bool))
     smile = layer["mouthSmileLeft"]
     assert smile[0] == 0 and smile[-1] == pytest.approx(signature("happy")["mouthSmileLeft"])
     assert largest_step(layer) <= MAX_RATE / FPS + 1e-12
