@@ -9,7 +9,7 @@ With the bpy module (python with `import bpy`), open the file with --blend:
 
 With a manifest (the CLI batch's format, `blend, object` columns instead of `mesh`; see README):
     python tools/batch_animate.py --manifest shots.csv --out animated/ [--in-place]
-    manifest columns: blend, object, audio [, style, align, output, strength, id]; paths relative to
+    manifest columns: blend, object, audio [, style, align, output, strength, id, mood, moods, mood_transition]; paths relative to
     the manifest; `output` is the output mode (SHAPE_KEYS or MESH_CACHE, default: --output or the
     preference), `align` one of auto, none, blender, empty. Each .blend is opened once, its rows run,
     and it is saved as animated/<stem>/<name>.blend (Mesh Cache files in animated/<stem>/scantalk/),
@@ -100,6 +100,8 @@ def run_one(job: dict, args: argparse.Namespace) -> dict:
         props["checkpoint_path"] = args.checkpoint
     if "frame_start" in job:
         props["frame_start"] = job["frame_start"]
+    if job.get("mood"):
+        set_mood(ob, job["mood"], props.get("frame_start", bpy.context.scene.frame_start))
     view_layer = bpy.context.view_layer
     t0 = time.perf_counter()
     try:
@@ -119,6 +121,23 @@ def run_one(job: dict, args: argparse.Namespace) -> dict:
     return rec
 
 
+def set_mood(ob, mood: dict, frame_start: int) -> None:
+    """The row's mood columns onto the object's Mood box: the mood from the start, the timed changes at the
+    scene frames of their times (frame_start + time x the scene's frame rate), the transition."""
+    s = ob.scantalk
+    if mood.get("mood"):
+        name, _, level = mood["mood"].partition(":")
+        s.mood, s.mood_intensity = name.strip().upper(), float(level) if level else 1.0
+    if mood.get("timed"):
+        fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
+        s.timed_moods.clear()
+        for t, name, level in mood["timed"]:
+            item = s.timed_moods.add()
+            item.frame, item.mood, item.intensity = int(round(frame_start + t * fps)), name.upper(), level
+    if mood.get("transition") is not None:
+        s.mood_transition = mood["transition"]
+
+
 def row_job(row) -> tuple[dict, str | None]:
     """A manifest row as a run_one job, or the reason the row cannot run in Blender."""
     job: dict = {"object": row.object, "audio": str(row.audio), "style": row.style.upper()}
@@ -135,6 +154,9 @@ def row_job(row) -> tuple[dict, str | None]:
         job["output"] = row.output.upper()
     if row.strength is not None:
         job["strength"] = row.strength
+    if row.mood or row.moods or row.mood_transition is not None:  # issue 26: set on the object before the run
+        job["mood"] = {"mood": row.mood, "timed": [(c.time_s, c.mood, c.intensity) for c in row.moods],
+                       "transition": row.mood_transition}
     return job, None
 
 

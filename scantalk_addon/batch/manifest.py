@@ -29,7 +29,9 @@ from ..errors import ScanTalkError
 from ..net.styles import canonical_style
 
 #: The columns of a mesh manifest; `mesh` is replaced by `blend, object` in a Blender one.
-COMMON_COLUMNS = ("audio", "style", "align", "output", "strength", "id")
+#: moods (issue 26) drive a rig's own keys: a Blender manifest's objects (the mesh batch writes vertex outputs)
+MOOD_COLUMNS = ("mood", "moods", "mood_transition")
+COMMON_COLUMNS = ("audio", "style", "align", "output", "strength", "id", *MOOD_COLUMNS)
 SOURCES = {"mesh": ("mesh",), "blend": ("blend", "object")}
 #: Names under the output folder the batch itself writes (a row may not take them).
 RESERVED_OUTPUTS = ("report.json", "report.csv", ".batch")
@@ -53,6 +55,9 @@ class Row:
     align: str = ""  # as written: a mode name, or a .json path made absolute; "" = the caller's default
     output: str = ""  # as written (relative to the output folder); "" = the caller's default
     strength: float | None = None  # None = the caller's default
+    mood: str = ""  # "happy" or "happy:0.8" (live/mood_timeline.parse_mood), "" = none
+    moods: tuple = ()  # timed changes (live/mood_timeline.MoodChange), read from the row's moods file
+    mood_transition: float | None = None  # seconds, None = the default
     error: str | None = None
 
     @property
@@ -128,6 +133,31 @@ def _strength(text: str) -> float:
     return x
 
 
+def _moods(rec: dict[str, str], base: Path, source: str, problems: list[str]) -> dict[str, object]:
+    """The row's mood columns, checked by the liveliness room's own checks; a problem is the row's error."""
+    from ..live.mood_timeline import check_transition, load_moods, parse_mood
+
+    cells = {c: rec.get(c, "") for c in MOOD_COLUMNS}
+    if not any(cells.values()):
+        return {}
+    if source == "mesh":
+        problems.append("the mood columns drive a rig's own keys, and the mesh batch writes vertex outputs; give the "
+                        "moods in a Blender manifest (blend, object) or use animate --rig --mood")
+        return {}
+    out: dict[str, object] = {}
+    try:
+        if cells["mood"]:
+            parse_mood(cells["mood"])
+            out["mood"] = cells["mood"]
+        if cells["moods"]:
+            out["moods"] = load_moods(_path(base, cells["moods"]))
+        if cells["mood_transition"]:
+            out["mood_transition"] = check_transition(cells["mood_transition"])
+    except ScanTalkError as exc:
+        problems.append(str(exc))
+    return out
+
+
 def _row(n: int, rec: dict[str, str], base: Path, source: str) -> Row:
     problems: list[str] = []
     rid = rec.get("id", "")
@@ -163,13 +193,15 @@ def _row(n: int, rec: dict[str, str], base: Path, source: str) -> Row:
             strength = _strength(rec["strength"])
         except ValueError as exc:
             problems.append(str(exc))
+    mood_fields = _moods(rec, base, source, problems)
     output = rec.get("output", "")
     if output and source == "mesh":
         problem = _output_error(output)
         if problem:
             problems.append(problem)
     return Row(line=n, id=rid, audio=_path(base, audio_text) if audio_text else None, style=style, align=align,
-               output=output, strength=strength, error="; ".join(problems) or None, **fields)  # type: ignore[arg-type]
+               output=output, strength=strength, error="; ".join(problems) or None, **fields,  # type: ignore[arg-type]
+               **mood_fields)
 
 
 def read_manifest(path: str | os.PathLike[str], source: str = "mesh") -> list[Row]:
