@@ -185,3 +185,25 @@ def test_the_thirteen_moods_are_told_apart_by_the_upper_face_of_the_ict_rig_outp
     assert all(means[m][0] == m for m in MOOD_NAMES), means
     frames = nearest_centroid(clips[0], clips[1])
     assert np.mean([np.mean(frames[m] == m) for m in MOOD_NAMES]) >= 0.9
+
+
+def test_the_blender_jobs_mood_turns_scene_frames_into_the_clips_seconds(speech):
+    """Blender sends frames (its timed list, its keyed Intensity read per frame): frame f of a 24 fps scene that
+    starts at 10 is (f - 10) / 24 s into the clip; the curves come back as plain lists."""
+    from scantalk_addon.live.job import curves_for_job, mood_of
+
+    spec = {"mood": "happy", "intensity": 0.0, "transition": 0.3, "frame_start": 10, "scene_fps": 24.0,
+            "timed": [{"frame": 58, "mood": "sad", "intensity": 1.0}],
+            "intensity_keys": [[10, 0.0], [34, 1.0], [200, 1.0]]}
+    mood = mood_of(spec)
+    assert mood.changes == (MoodChange(0.0, "happy", 0.0), MoodChange(2.0, "sad", 1.0))
+    assert mood.first_intensity[1] == (1.0, 1.0)
+    n = 90
+    out = curves_for_job({"mood": spec}, n, FPS, np.zeros(int(n / FPS * 16000)))
+    cheek = np.array(out["moods"]["cheekSquintLeft"])
+    assert cheek[0] == 0 and cheek[30] == pytest.approx(signature("happy")["cheekSquintLeft"], abs=0.02)
+    assert cheek[-1] == 0 and out["moods"]["browInnerUp"][-1] == pytest.approx(signature("sad")["browInnerUp"])
+    with pytest.raises(LivelinessError, match="unknown mood"):
+        mood_of(dict(spec, mood="grumpy"))
+    with pytest.raises(LivelinessError, match="before the animation's first frame"):
+        mood_of(dict(spec, timed=[{"frame": 3, "mood": "sad", "intensity": 1.0}]))
