@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Sequence
 
 from .console.output import one_line, say
-from .errors import ScanTalkError
+from .errors import user_error
 
 PROG = "python -m scantalk_addon"
 
@@ -127,6 +127,10 @@ def main(argv: Sequence[str] | None = None) -> int:
              "train or evaluate")
         return 2
     try:
+        if args.command not in ("install-weights", "inspect-checkpoint"):
+            from .mesh.headroom import take_blas_buffers  # before any command's first BLAS call: it cannot hang
+
+            take_blas_buffers()
         if args.command == "animate":
             from .animate.command import run as run_animate
 
@@ -150,18 +154,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             return run_train_command(args)
         return _install_weights(args)
-    except ScanTalkError as exc:
-        say(f"error: {one_line(str(exc)) or type(exc).__name__}")
-        return 2
     except KeyboardInterrupt:
         say("error: interrupted; nothing was written")
         return 130
-    except Exception as exc:  # MemoryError, or torch's RuntimeError for a failed allocation
-        from .errors import OUT_OF_MEMORY_HINT, is_out_of_memory
-
-        if not is_out_of_memory(exc):
+    except Exception as exc:  # a user error, or a failed allocation in any library, on any thread
+        shown = user_error(exc)
+        if shown is None:
             raise  # a bug: keep its traceback
-        say(f"error: out of memory: {OUT_OF_MEMORY_HINT}")
+        say(f"error: {one_line(str(shown)) or type(shown).__name__}")
         return 2
 
 

@@ -162,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
             inner_shells=not args.keep_inner_shells,
         )
         if anim.left_out:
-            say(f"shells: {anim.left_out} (--keep-inner-shells to animate them too)")
+            say(f"shells: {anim.left_out} (--keep-inner-shells keeps every part)")
         if followed is not None:
             anim.frames = live_options.jaw_followed(anim.frames, mesh.vertices, followed, anim.transform)
             say(f"jaw follow: {len(followed)} vertices follow the jaw fitted from the chin")
@@ -247,7 +247,7 @@ def _animate_rig(args: argparse.Namespace, motion) -> int:
                    align=args.align, progress=StageProgress(), use_cache=not args.no_cache, region=region,
                    motion=motion, proxy=args.proxy, inner_shells=not args.keep_inner_shells)
     if anim.left_out:
-        say(f"shells: {anim.left_out} (--keep-inner-shells to animate them too)")
+        say(f"shells: {anim.left_out} (--keep-inner-shells keeps every part)")
     if anim.alignment is not None:
         say(fit_summary(anim.alignment))
     for warning in anim.warnings:

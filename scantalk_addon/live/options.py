@@ -18,10 +18,15 @@ import os
 import numpy as np
 
 from ..errors import LivelinessError
+from ..mesh.region import read_vertex_file
 from .blinks import BlinkSettings
+from ..solve.names import match_rig
 from .brows import BrowSettings
 from .jaw_follow import fit_jaw, follow
 from .layer import Liveliness, LivelinessSettings, keys_for, make_liveliness
+from .mood_timeline import TRANSITION_DEFAULT_S, TRANSITION_RANGE, MoodSettings, check_transition, combine, load_moods, \
+    parse_mood
+from .moods import MOOD_NAMES, signature
 from .nods import NodSettings
 
 
@@ -39,12 +44,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="a .npy of vertex indices (lower teeth, tongue) that follow the jaw, rigidly")
     g.add_argument("--seed", type=int, default=0, metavar="N",
                    help="seed of the blinks, gaze and head motion: the same seed, the same curves (default: 0)")
+    add_mood_arguments(g)
     add_prosody_arguments(g)
     parser.add_argument("--keep-inner-shells", action="store_true",
                         help="animate every shell: by default the ones an outside viewer never sees (teeth, tongue, "
                              "sockets, lashes, tear strips) are left out of --align auto and of the network")
 
 
+# --- moods (issue 26): --mood NAME[:INTENSITY], --moods FILE.json, --mood-transition S -------------------------
+def add_mood_arguments(g) -> None:
+    """The mood flags (live/moods.py presets, live/mood_timeline.py over time)."""
+    g.add_argument("--mood", metavar="NAME[:I]", default=None,
+                   help=f"the clip's mood from the start, intensity I in 0-1.5 (default 1): {', '.join(MOOD_NAMES)}")
+    g.add_argument("--moods", metavar="FILE", default=None,
+                   help='timed mood changes: a JSON list of {"time": s, "mood": name, "intensity": 0-1.5}, in time order')
+    g.add_argument("--mood-transition", type=float, default=None, metavar="S",
+                   help=f"seconds a change of mood takes, {TRANSITION_RANGE[0]:g}-{TRANSITION_RANGE[1]:g} "
+                        f"(default: {TRANSITION_DEFAULT_S:g}; stretched where a change is too large for it)")
+
+
+def mood_from(args: argparse.Namespace) -> MoodSettings | None:
+    """The moods the flags ask for, checked (LivelinessError), or None."""
+    mood, moods, transition = getattr(args, "mood", None), getattr(args, "moods", None), getattr(args, "mood_transition", None)
+    if transition is not None:
+        check_transition(transition)
+    if mood is None and moods is None:
+        return None
+    changes = combine(None if mood is None else parse_mood(mood), () if moods is None else load_moods(moods))
+    return MoodSettings(changes, TRANSITION_DEFAULT_S if transition is None else float(transition)).checked()
 # --- prosody (issue 26): --brows [--brow-strength S], --nods [--nod-strength S] (nods need --head-motion) -------
 def add_prosody_arguments(g) -> None:
     """The flags of the brow raises and nods that follow the voice's pitch accents (live/brows.py, live/nods.py)."""
@@ -79,13 +106,15 @@ def prosody_from(args: argparse.Namespace) -> dict:
 def settings_from(args: argparse.Namespace, rig_output: bool) -> LivelinessSettings:
     """The settings the flags ask for, checked; LivelinessError when they need a rig output and there is none."""
     settings = LivelinessSettings(blinks=args.blinks, gaze=args.gaze, head_motion=args.head_motion, seed=args.seed,
-                                  blink=BlinkSettings(interval_s=args.blink_interval), **prosody_from(args))
+                                  blink=BlinkSettings(interval_s=args.blink_interval), mood=mood_from(args),
+                                  **prosody_from(args))
     if settings.blinks:
         settings.blink.checked()
     if args.seed < 0:
         raise LivelinessError(f"--seed must be 0 or more, got {args.seed}")
     asked = [flag for flag, on in (("--blinks", args.blinks), ("--gaze", args.gaze),
-                                   ("--head-motion", args.head_motion), ("--brows", settings.brows),
+                                   ("--head-motion", args.head_motion),
+                                   ("--mood/--moods", settings.mood is not None), ("--brows", settings.brows),
                                    ("--nods", settings.nods)) if on]
     if asked and not rig_output:
         raise LivelinessError(f"{', '.join(asked)} drive a rig's own keys and the head's rotation, not vertices: "
@@ -104,6 +133,12 @@ def check_rig_keys(settings: LivelinessSettings, key_names: list[str] | tuple[st
     if settings.gaze and not found["gaze"]:
         raise LivelinessError("--gaze: the rig has no eyeLook keys (eyeLookInLeft, eyeLookUp_L, ...); "
                               "name them so or give a --map, or leave --gaze out")
+    if settings.mood is not None:
+        found = match_rig(list(key_names), mapping).channel_keys()
+        wanted = {k for c in settings.mood.changes for k in signature(c.mood, 1.0)}
+        if wanted and not wanted & set(found):
+            raise LivelinessError("--mood: the rig has none of the moods' keys (browInnerUp, mouthSmileLeft, "
+                                  "cheekSquint_L, ...); name them after ARKit or give a --map, or leave the mood out")
     if settings.brows and not found["brows"]:
         raise LivelinessError("--brows: the rig has no brow keys (browInnerUp, browOuterUpLeft, browInnerUp_L, ...); "
                               "name them so or give a --map, or leave --brows out")
@@ -119,25 +154,16 @@ def for_rig(settings: LivelinessSettings, key_names: list[str] | tuple[str, ...]
 
 
 def load_followed(path: str | os.PathLike[str], n_vertices: int) -> np.ndarray:
-    """The --jaw-follow file as vertex indices (a .npy of indices or a per-vertex bool mask)."""
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise LivelinessError(f"--jaw-follow file not found: {path}; check the path") from None
-    except (OSError, ValueError) as exc:
-        raise LivelinessError(f"cannot read the --jaw-follow file {path} ({exc}); save a 1-D array of vertex "
-                              "indices with numpy.save") from exc
-    if not isinstance(arr, np.ndarray) or arr.ndim != 1 or len(arr) == 0:
-        raise LivelinessError(f"--jaw-follow {path}: give one 1-D array of vertex indices (the lower teeth and tongue)")
+    """The --jaw-follow file as vertex indices (a .npy of indices or a per-vertex bool mask), read by the same
+    checked loader as --region (mesh/region.read_vertex_file)."""
+    arr = read_vertex_file(path, n_vertices, "--jaw-follow", "vertex group", LivelinessError)
+    if arr.dtype.kind == "f":
+        raise LivelinessError(f"--jaw-follow {path}: the followed vertices move rigidly, so give vertex indices "
+                              f"(integers) or a bool mask, not {arr.dtype} weights")
     if arr.dtype == bool:
-        if len(arr) != n_vertices:
-            raise LivelinessError(f"--jaw-follow {path}: a mask needs one entry per vertex ({n_vertices}), got {len(arr)}")
         arr = np.flatnonzero(arr)
-    if not np.issubdtype(arr.dtype, np.integer):
-        raise LivelinessError(f"--jaw-follow {path}: vertex indices must be integers, not {arr.dtype}")
-    if arr.min() < 0 or arr.max() >= n_vertices:
-        raise LivelinessError(f"--jaw-follow {path}: indices must be 0..{n_vertices - 1}; the file was made for "
-                              "another mesh")
+        if len(arr) == 0:
+            raise LivelinessError(f"--jaw-follow {path}: the mask selects no vertex; mark the lower teeth and tongue")
     return np.unique(arr.astype(np.int64))
 
 

@@ -65,9 +65,10 @@ def solve_and_write(args: argparse.Namespace, rig_file, frames, fps: float, mm_p
             head_and_eyes = live.live_link_columns()
             head_turn = live.head_turn(network_matrix)  # the .glb's node rotation about the neck
             say(f"liveliness: {len(live.blink_starts)} blinks, gaze {'on' if live.gaze is not None else 'off'}, "
-                 f"head motion {'on' if live.head is not None else 'off'}"
+                 f"head motion {'on' if live.head is not None else 'off'} (seed {args.seed})"
+                 + (f", mood on {len(live.added)} ARKit keys" if live.added else "")
                  + (f", {len(live.accents)} pitch accents: {len(live.brow_peaks)} brow raises, {len(live.nod_peaks)} "
-                    "nods" if live.accents is not None else "") + f" (seed {args.seed})")
+                    "nods" if live.accents is not None else ""))
     written, warnings = write_weights(args.output, result, rig_file, head_and_eyes, head_turn)
     for warning in [*rig_file.warnings, *result.warnings, *warnings]:
         say(f"warning: {one_line(warning)}")
@@ -81,7 +82,7 @@ def solve_and_write(args: argparse.Namespace, rig_file, frames, fps: float, mm_p
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..align.alignment import resolve_alignment
+    from ..align.head import resolve_placement
     from ..errors import AlignmentError
     from ..mesh.region import load_region
     from .exports import check_weights_output
@@ -98,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     mm_per_unit = None
     if rig_file.triangles is not None and len(rig_file.triangles):
         try:
-            transform, _ = resolve_alignment(args.align, rig_file.rig.neutral, rig_file.triangles, region)
+            transform, _ = resolve_placement(args.align, rig_file.rig.neutral, rig_file.triangles, region)
             mm_per_unit = 1000.0 * float(transform.scale)
         except AlignmentError as exc:
             say(f"warning: the residual is in the rig's units only: {one_line(str(exc))}")
