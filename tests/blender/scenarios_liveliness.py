@@ -217,7 +217,10 @@ def s_prosody(p: dict) -> dict:
     out["key_blend"] = key_tracks[0].strips[0].blend_type if key_tracks else None
     curves = _strip_curves(key_tracks[0])
     out["key_paths"] = sorted(curves)
-    inner = curves['key_blocks["browInnerUp"].value[0]']
+    # the keyed curve is the weight less the key's RNA default, from which an Add strip starts (1 from 5.0 on)
+    base = float(bpy.types.ShapeKey.bl_rna.properties["value"].default)
+    inner = curves['key_blocks["browInnerUp"].value[0]'].copy()
+    inner[:, 1] += base
     out["brow_max"] = float(inner[:, 1].max())
     left, right = np.r_[-1.0, inner[:-1, 1]], np.r_[inner[1:, 1], -1.0]
     out["brow_peak_frames"] = [float(f) for f in inner[(inner[:, 1] > 0.02) & (inner[:, 1] > left)
@@ -232,7 +235,8 @@ def s_prosody(p: dict) -> dict:
     # strength 0: no raise keyed (nothing moves the brows), the rest as before
     animate(p, **dict(kw, brow_strength=0.0))
     zero = _strip_curves(_tracks(ob.data.shape_keys)[0]) if _tracks(ob.data.shape_keys) else {}
-    out["zero_strength_brow_max"] = float(max((v[:, 1].max() for k, v in zero.items() if "brow" in k), default=0.0))
+    out["zero_strength_brow_max"] = float(max((v[:, 1].max() + base for k, v in zero.items() if "brow" in k),
+                                              default=0.0))
     # nods without head motion, asked by a script: refused, nothing changed
     before = snapshot(ob)
     out["nods_refusal"] = expect_refusal(lambda: animate(p, **dict(kw, head_motion=False)), "head motion")
