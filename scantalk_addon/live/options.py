@@ -44,7 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_mood_arguments(g)
     parser.add_argument("--keep-inner-shells", action="store_true",
                         help="animate every shell: by default the ones an outside viewer never sees (teeth, tongue, "
-                             "sockets, lashes, tear strips) are left out of --align auto and of the network")
+                             "sockets, lashes, tear strips) are left out of --align auto, and out of the network "
+                             "on a production head (separate teeth, tongue, gums); other meshes run whole, as "
+                             "the official code does")
 
 
 # --- moods (issue 26): --mood NAME[:INTENSITY], --moods FILE.json, --mood-transition S -------------------------
