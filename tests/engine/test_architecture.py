@@ -142,6 +142,10 @@ ROOMS_MAY_IMPORT.setdefault("solve", {"errors", "mesh", "motion", "formats"})
 ROOMS_MAY_IMPORT["live"] = {"errors", "audio", "mesh", "align", "motion", "solve"}
 for _room in ("pipeline", "batch", "worker", "cli"):
     ROOMS_MAY_IMPORT[_room] |= {"solve", "live"}
+# issue 25's room: the auto-rig (numpy, scipy, libigl; no torch)
+ROOMS_MAY_IMPORT["autorig"] = {"errors", "paths", "mesh", "align", "motion", "solve"}
+for _room in ("pipeline", "batch", "worker", "cli"):
+    ROOMS_MAY_IMPORT[_room] |= {"autorig"}
 
 
 def engine_imports(module: str, root: Path = ENGINE) -> set[str]:

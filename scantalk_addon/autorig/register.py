@@ -1,0 +1,155 @@
+"""Non-rigid registration of the template's skin onto the mesh (both in the network's space, metres).
+
+Why this form (docs/auto-rig.md has the measurements): the head fit has already placed both heads in one
+space, so what is left is a similarity (heads differ in size and the fit's datasets sit 1-2 cm apart) and a
+smooth field of displacements (the identity). Both are found by ICP:
+1. a similarity ICP of the template's face onto the mesh (trimmed, normals compatible);
+2. a displacement field U on the template's vertices minimising
+       Σ_forward ‖x_i + u_i − c_i‖² + Σ_backward ‖B_j (X + U) − p_j‖² + α ‖L U‖²
+   (c_i: closest point of template vertex i on the mesh; p_j: a mesh vertex and B_j its closest point on the
+   template, as barycentric weights; L the template's graph Laplacian), α lowered from stiff to supple. The
+   backward term pulls the template onto the mesh's features (lips, lids, nose) that closest points from the
+   template alone slide past. Each step is one sparse symmetric solve.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse
+import scipy.sparse.linalg
+
+from ..errors import CancelledError
+from ..mesh.geometry import vertex_normals
+from .closest import barycentric, closest, interpolation_matrix
+from .template import EYE_SOCKET_LEFT, EYE_SOCKET_RIGHT, FACE, HEAD_AND_NECK, MOUTH_SOCKET, Template
+
+#: (stiffness α, ICP steps at it), stiff to supple
+SCHEDULE: tuple[tuple[float, int], ...] = ((100.0, 2), (30.0, 2), (10.0, 2), (3.0, 2), (1.0, 2), (0.3, 2))
+#: a pair is used only while its points are this close (metres) and their normals agree this well (cosine)
+MAX_DISTANCE_M = 0.012
+MIN_NORMAL_COS = 0.5
+#: weight of the backward pairs relative to the forward ones
+BACKWARD_WEIGHT = 1.0
+#: the backward term uses at most this many mesh vertices (spread by index stride)
+MAX_BACKWARD = 25_000
+
+
+@dataclass(frozen=True)
+class Registration:
+    vertices: np.ndarray  # (N, 3) the registered template, network space
+    similarity: tuple[float, np.ndarray, np.ndarray]  # scale, rotation, translation of step 1
+    residual_mm: float  # median distance of the template's face vertices to the mesh after registration
+
+
+def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+
+
+def _umeyama(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """s, R, t minimising Σ w ‖s R p + t − q‖²."""
+    w = w / w.sum()
+    pc, qc = w @ p, w @ q
+    pp, qq = p - pc, q - qc
+    h = (pp * w[:, None]).T @ qq
+    u, sv, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    dm = np.diag([1.0, 1.0, d])
+    r = vt.T @ dm @ u.T
+    var = float((w * (pp ** 2).sum(axis=1)).sum())
+    s = float((sv * np.diag(dm)).sum() / max(var, 1e-30))
+    return s, r, qc - s * r @ pc
+
+
+def _laplacian(f: np.ndarray, n: int) -> scipy.sparse.csr_matrix:
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    a = scipy.sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    a = ((a + a.T) > 0).astype(np.float64)
+    deg = np.asarray(a.sum(axis=1)).ravel()
+    return (scipy.sparse.eye(n) - scipy.sparse.diags(1.0 / np.maximum(deg, 1.0)) @ a).tocsr()
+
+
+class _Target:
+    """The mesh's surface the template is pulled onto."""
+
+    def __init__(self, v: np.ndarray, f: np.ndarray) -> None:
+        self.v, self.f = v, f
+        self.face_normals = _face_normals(v, f)
+        used = np.unique(f)
+        stride = max(1, int(np.ceil(len(used) / MAX_BACKWARD)))
+        self.samples = used[::stride]
+        self.sample_normals = vertex_normals(v, f)[self.samples]
+
+    def pairs(self, x: np.ndarray, xn: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points of x on the mesh and the pairs' weights (0 for rejected)."""
+        d, tri, c = closest(x, self.v, self.f)
+        cos = (self.face_normals[tri] * xn).sum(axis=1)
+        return c, ((d < max_d) & (cos > MIN_NORMAL_COS)).astype(np.float64)
+
+
+def register(template: Template, v: np.ndarray, f: np.ndarray,
+             should_stop: Callable[[], bool] | None = None,
+             progress: Callable[[float], None] | None = None) -> Registration:
+    """The template's skin registered onto the mesh (v, f), both in the network's space."""
+    def check() -> None:
+        if should_stop is not None and should_stop():
+            raise CancelledError("the rig was cancelled; no keys were made")
+
+    target = _Target(np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64))
+    tv, tf = template.vertices.copy(), template.triangles
+    n = len(tv)
+    outer = np.isin(template.part, (FACE, HEAD_AND_NECK))
+    face = template.part == FACE
+    # triangles the backward pairs may land on: the outer skin (not the sockets a skin-only mesh lacks)
+    tri_outer = ~np.isin(template.part[tf], (MOUTH_SOCKET, EYE_SOCKET_LEFT, EYE_SOCKET_RIGHT)).any(axis=1)
+    otf = tf[tri_outer]
+
+    # 1. similarity ICP of the face
+    s_all, r_all, t_all = 1.0, np.eye(3), np.zeros(3)
+    for step in range(8):
+        check()
+        xn = vertex_normals(tv, tf)
+        c, w = target.pairs(tv[face], xn[face], MAX_DISTANCE_M * (2.0 if step < 3 else 1.0))
+        if w.sum() < 20:
+            break
+        d = np.linalg.norm(c - tv[face], axis=1)
+        w = w * (d <= np.quantile(d[w > 0], 0.9))
+        s, r, t = _umeyama(tv[face], c, w)
+        tv = s * tv @ r.T + t
+        s_all, r_all, t_all = s * s_all, r @ r_all, s * r @ t_all + t
+    x0 = tv.copy()
+
+    # 2. the displacement field
+    lap = _laplacian(tf, n)
+    ltl = (lap.T @ lap).tocsr()
+    u = np.zeros_like(x0)
+    total = sum(k for _, k in SCHEDULE)
+    done = 0
+    for alpha, steps in SCHEDULE:
+        for _ in range(steps):
+            check()
+            x = x0 + u
+            xn = vertex_normals(x, tf)
+            c, wf = target.pairs(x, xn, MAX_DISTANCE_M)
+            wf *= outer
+            # backward: mesh samples onto the current template's outer skin
+            p = target.v[target.samples]
+            d, tri, cb = closest(p, x, otf)
+            tri_n = _face_normals(x, otf)[tri]
+            wb = ((d < MAX_DISTANCE_M) & ((tri_n * target.sample_normals).sum(axis=1) > MIN_NORMAL_COS)).astype(float)
+            keep = wb > 0
+            b = interpolation_matrix(otf[tri[keep]], barycentric(cb[keep], x, otf[tri[keep]]), n)
+            bw = BACKWARD_WEIGHT * len(face) / max(1, keep.sum())  # the two terms weigh alike overall
+            a = scipy.sparse.diags(wf) + bw * (b.T @ b) + alpha * ltl + 1e-8 * scipy.sparse.eye(n)
+            rhs = wf[:, None] * (c - x0) + bw * (b.T @ (p[keep] - b @ x0))
+            solve = scipy.sparse.linalg.factorized(a.tocsc())
+            u = np.stack([solve(rhs[:, k]) for k in range(3)], axis=1)
+            done += 1
+            if progress is not None:
+                progress(done / total)
+    x = x0 + u
+    d, _, _ = closest(x[face], target.v, target.f)
+    return Registration(vertices=x, similarity=(s_all, r_all, t_all), residual_mm=float(np.median(d) * 1000.0))
