@@ -310,6 +310,11 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
     last_left_out: StringProperty(name="Left Out", description="The inner shells the last run left out of the "
                                   "fit and the network")
 
+    # --- Make ARKit Keys (issue 25): the keys made for this object, read by the panel ---
+    made_keys: StringProperty(name="Made Keys", description="JSON summary of the ARKit keys ScanTalk made for this "
+                              "object (names, keys not made and why, warnings, seconds); the keys themselves are "
+                              "the object's own")
+
 
 class ScanTalkJobState(bpy.types.PropertyGroup):
     running: BoolProperty(name="Running")

@@ -4,9 +4,10 @@
 import bpy
 
 from ..scantalk_addon.worker import jobs
-from . import alignment, animate, checkpoint, mouth, preview, request, results, rig, warm
+from . import alignment, animate, arkitkeys, autorig, checkpoint, mouth, preview, request, results, rig, warm
 
-CLASSES = animate.CLASSES + alignment.CLASSES + mouth.CLASSES + checkpoint.CLASSES + preview.CLASSES + rig.CLASSES
+CLASSES = (animate.CLASSES + alignment.CLASSES + mouth.CLASSES + checkpoint.CLASSES + preview.CLASSES + rig.CLASSES
+           + autorig.CLASSES)
 
 
 def register() -> None:
@@ -18,6 +19,9 @@ def unregister() -> None:
     run = animate.active_run()
     if run is not None:
         run.abort(None)
+    making = autorig.active_run()  # issue 25: a Make ARKit Keys in flight
+    if making is not None:
+        making.abort(None)
     warm.unwatch()
     preview.abort_all(bpy.context)  # a modal preview: render settings restored, its files removed
     jobs.kill_all()  # never leave a worker running behind a disabled add-on, the warm one included
@@ -26,5 +30,5 @@ def unregister() -> None:
         bpy.utils.unregister_class(cls)
 
 
-__all__ = ["alignment", "animate", "checkpoint", "mouth", "preview", "request", "results", "rig", "warm", "register",
+__all__ = ["alignment", "animate", "arkitkeys", "autorig", "checkpoint", "mouth", "preview", "request", "results", "rig", "warm", "register",
            "unregister"]

@@ -32,7 +32,7 @@ from ..settings import (ALIGN_DEFAULT, ALIGN_ITEMS, BLEND_DESCRIPTION, OFFSET_DE
 from ..settings import (BLINK_INTERVAL_DEFAULT, BLINKS_DESCRIPTION, EYE_BONE_DESCRIPTION, EYE_DESCRIPTION,
                         GAZE_DESCRIPTION,
                         HEAD_BONE_DESCRIPTION, HEAD_MOTION_DESCRIPTION, JAW_FOLLOW_ITEMS, SEED_DESCRIPTION)
-from . import liveliness, request, results, rig, warm
+from . import arkitkeys, autorig, liveliness, request, results, rig, warm
 
 Report = Callable[[set, str], None]
 
@@ -83,6 +83,8 @@ class Run:
         )
         if req.output in ("COMPACT_KEYS", "RIG"):
             self.job.job["output"] = str(self.job.dir / "result.npz")
+        if req.make_keys:  # issue 25: the object's ARKit keys made first, in the same worker job
+            self.job.job.update(rig_auto=True, made_keys=str(self.job.dir / "made_keys.npz"))
         self._last_printed = ("", -1)
         self.status: set[str] | None = None
 
@@ -94,7 +96,7 @@ class Run:
             if self.live.followed is not None:  # issue 20: the jaw-follow vertices, for the worker
                 np.save(self.job.dir / "jaw_follow.npy", self.live.followed)
                 self.job.job["jaw_follow"] = str(self.job.dir / "jaw_follow.npy")
-            if self.req.rig is not None:
+            if self.req.rig is not None and not self.req.make_keys:
                 rig.stage_keys(self.job, self.req.rig)
             if self.req.audio_samples is not None:  # decoded by aud (not a WAV file, or a sound strip)
                 self.job.stage_audio(self.req.audio_samples, self.req.audio_rate)
@@ -202,6 +204,10 @@ class Run:
             s.result_compact_rms_error = float(summary.get("rms_error", 0.0))
             s.result_compact_max_error_m = float(summary.get("max_error_m", 0.0))
             s.result_compact_capped = bool(summary.get("capped", False))
+        elif req.output == "RIG" and req.make_keys:  # issue 25: the keys made first, then the solve onto them
+            made_warnings, made_line = autorig.apply_with_made_keys(ob, done, req.rig, req.frame_start, sfps)
+            warnings.extend(made_warnings)
+            self.report({"INFO"}, f"ScanTalk: '{ob.name}' had no ARKit keys, so they were made first: {made_line}")
         elif req.output == "RIG":  # the character's own keys (operators/rig.py)
             warnings.extend(rig.apply_result(ob, done, req.rig, req.frame_start, sfps))
         else:
@@ -376,7 +382,8 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
         try:
             given = self._given()
             req = request.gather(context, given)
-            run = Run(req, self.report, liveliness.gather(context.active_object, given, req.output))
+            made = arkitkeys.makeable_names() if req.make_keys else ()  # issue 25: blinks and gaze on them
+            run = Run(req, self.report, liveliness.gather(context.active_object, given, req.output, made))
             run.start(context)
         except ScanTalkError as exc:
             self.report({"ERROR"}, f"ScanTalk: {exc}")

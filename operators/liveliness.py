@@ -130,16 +130,17 @@ def missing_reason(ob: bpy.types.Object, part: str, given: Mapping[str, Any] | N
     return f"'{ob.name}' has no {keys}: ScanTalk never adds geometry, it drives the object's own keys"
 
 
-def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str) -> LiveRequest:
+def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str, made_keys: tuple[str, ...] = ()) -> LiveRequest:
     """The liveliness of a run from the operator's given properties and the object's settings. Blinks or gaze
     asked for explicitly (a script) on an object without the keys is an error; from the settings they are
-    skipped (the panel shows them disabled). Raises LivelinessError / RegionError, changing nothing."""
+    skipped (the panel shows them disabled). `made_keys`: the ARKit keys the run makes first (issue 25), which
+    count as the object's. Raises LivelinessError / RegionError, changing nothing."""
     s = ob.scantalk
 
     def value(name: str) -> Any:
         return given[name] if name in given else getattr(s, name)
 
-    found = available(ob)
+    found = keys_for(key_names(ob) + list(made_keys)) if made_keys else available(ob)
     eyes = _eye_names(ob, given)
     for name in eyes:
         eye = bpy.data.objects.get(name)

@@ -25,7 +25,7 @@ from ..scantalk_addon.worker import enginepy
 from ..scantalk_addon.paths import find_checkpoint
 from ..scantalk_addon.mesh.region import check_strength, region_weights
 from ..settings import ADDON_ID, MOTION_PROPERTIES, OUTPUT_DEFAULT, OUTPUT_LABELS, keep_loaded_seconds, preferences
-from . import audio_source
+from . import arkitkeys, audio_source
 
 #: Operator properties that form the public scripting contract.
 PUBLIC_PROPERTIES = ("audio_path", "checkpoint_path", "style", "output", "align", "align_empty", "vertex_group",
@@ -74,6 +74,7 @@ class Request:
     compact_max_k: int = DEFAULT_MAX_K  # cap on the basis keys of COMPACT_KEYS (the add-on preference)
     vertex_group: str = ""  # the vertex group animated ("" = the whole mesh)
     rig: RigKeys | None = None  # Output: Character's Shape Keys (issue 19)
+    make_keys: bool = False  # issue 25: the object has no ARKit keys: the worker makes them first (rig: pending)
 
 
 @dataclass
@@ -368,7 +369,15 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
     vertices, triangles = mesh_arrays(ob)
     if len(triangles) == 0:
         raise MeshError(f"the mesh '{ob.name}' has no faces with area to triangulate")
-    rig = rig_keys(ob, s.rig_keys, s.rig_mapping, s.keep_residual, rig_settings(s)) if output == "RIG" else None
+    make_keys = output == "RIG" and needs_keys(ob)
+    if make_keys and key is not None and not key.use_relative:
+        raise RigError(f"'{ob.name}' uses absolute shape keys (Relative is off), which cannot hold ARKit keys: "
+                       "turn Relative on")
+    if make_keys:  # issue 25: no ARKit keys (and none chosen or mapped): made in the worker before the network
+        rig = RigKeys([], np.zeros((0, len(vertices), 3), dtype=np.float32), None, s.keep_residual, [],
+                      rig_settings(s))
+    else:
+        rig = rig_keys(ob, s.rig_keys, s.rig_mapping, s.keep_residual, rig_settings(s)) if output == "RIG" else None
     return Request(
         object_name=ob.name,
         audio_path=audio.path,
@@ -396,7 +405,15 @@ def gather(context: bpy.types.Context, given: Mapping[str, Any]) -> Request:
         compact_max_k=int(prefs.compact_max_k) if prefs is not None else DEFAULT_MAX_K,
         vertex_group=group,
         rig=rig,
+        make_keys=make_keys,
     )
+
+
+def needs_keys(ob: bpy.types.Object) -> bool:
+    """Output Character's Shape Keys on this object makes its ARKit keys first (issue 25): it has none by name,
+    and no Solve Keys or Key Mapping says which of its keys to use."""
+    s = ob.scantalk
+    return not s.rig_keys.strip() and not s.rig_mapping.strip() and not arkitkeys.has_arkit_keys(ob)
 
 
 __all__ = ["CheckpointError", "PUBLIC_PROPERTIES", "Request", "RigKeys", "disabled_reason", "empty_reason", "gather",

@@ -1,4 +1,4 @@
-"""Command line: `python -m scantalk_addon animate|align|solve|batch|install-weights|inspect-checkpoint|train|evaluate`.
+"""Command line: `python -m scantalk_addon animate|align|solve|rig|batch|install-weights|inspect-checkpoint|train|evaluate`.
 
 Contract (scripts and the CI depend on it):
 * exit 0 on success; exit 2 with ONE line ``error: <message>`` on stderr for every user error
@@ -12,7 +12,7 @@ Heavy modules (torch, the pipeline) are imported only when a command needs them,
 and ``--version`` are instant.
 
 Why this file is small: it is the parser tree and its dispatch only. Each command registers its options
-and runs from its room's `command.py` (`animate/`, `align/`, `solve/`, `batch/`, `train/`); the options and
+and runs from its room's `command.py` (`animate/`, `align/`, `solve/`, `autorig/` for `rig`, `batch/`, `train/`); the options and
 messages several commands share sit in `console/` (a room may not import this file). `install-weights` and
 `inspect-checkpoint`, a few lines each, stay here.
 """
@@ -62,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The parser tree: each command registers its own options from its room's command module."""
     from .align import command as align_command
     from .animate import command as animate_command
+    from .autorig import command as rig_command
     from .batch import command as batch_command
     from .solve import command as solve_command
     from .train import command as train_command  # `train` and `evaluate` (issue 21)
@@ -72,6 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
     animate_command.add_command(sub)
     align_command.add_command(sub)
     solve_command.add_command(sub)
+    rig_command.add_command(sub)  # issue 25: ARKit keys for any head
 
     iw = sub.add_parser("install-weights", help="validate a checkpoint and install it into the user cache",
                         description="Validate FILE as a ScanTalk checkpoint and copy it into the weights "
@@ -123,7 +125,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_usage(sys.stderr)
-        say("error: a command is required: animate, align, solve, batch, install-weights, inspect-checkpoint, "
+        say("error: a command is required: animate, align, solve, rig, batch, install-weights, inspect-checkpoint, "
              "train or evaluate")
         return 2
     try:
@@ -139,6 +141,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .solve.command import run as run_solve
 
             return run_solve(args)
+        if args.command == "rig":
+            from .autorig.command import run as run_rig
+
+            return run_rig(args)
         if args.command == "inspect-checkpoint":
             return _inspect_checkpoint(args)
         if args.command == "batch":

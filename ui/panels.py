@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import json
+
 import bpy
 
-from ..operators import audio_source, liveliness, mouth, request, results, rig, warm
+from ..operators import arkitkeys, audio_source, liveliness, mouth, request, results, rig, warm
 from ..scantalk_addon.worker.jobs import STAGE_LABELS
 from ..scantalk_addon.net.styles import style_fps
 from ..settings import OUTPUT_DEFAULT, OUTPUT_LABELS, SHAPE_KEYS_FRAME_LIMIT, preferences
@@ -50,6 +52,10 @@ class SCANTALK_PT_animate(bpy.types.Panel):
                 keys.prop(s, "rig_smoothing")
                 keys.prop(s, "rig_symmetry")
                 keys.prop(s, "keep_residual")
+                if request.needs_keys(ob):  # issue 25
+                    for i, line in enumerate(_wrap("No ARKit keys yet: Animate makes them first", 40)):
+                        keys.label(text=line, icon="INFO" if i == 0 else "NONE")
+            _draw_made_keys(col, ob)
             advice = _shape_keys_advice(context, s)
             if advice:
                 box = col.box()
@@ -144,6 +150,16 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             box.operator("scantalk.clear", icon="TRASH")
             if s.result_output:
                 _draw_preview(layout, context, ob, job)
+
+
+def _draw_made_keys(layout: bpy.types.UILayout, ob) -> None:
+    """Issue 25: *Make ARKit Keys* where the object has none; what was made, once it was."""
+    if not arkitkeys.has_arkit_keys(ob):
+        layout.operator("scantalk.make_arkit_keys", icon="SHAPEKEY_DATA")
+    elif ob.scantalk.made_keys:
+        info = json.loads(ob.scantalk.made_keys)
+        for i, line in enumerate(_wrap(arkitkeys.summary_line(info), 40)):
+            layout.label(text=line, icon="SHAPEKEY_DATA" if i == 0 else "NONE")
 
 
 def _draw_liveliness(layout: bpy.types.UILayout, ob) -> None:

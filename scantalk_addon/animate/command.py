@@ -3,7 +3,8 @@
 The pipeline's own command: the mesh is read and checked, the output path, the region and the liveliness
 options are checked before any compute, the network runs through `pipeline.animate`, the frames are written
 as they come (.npy/.pc2) or factored (.glb/.npz); with --rig the motion is solved onto the rig's keys
-(solve/command.py). Only argparse at module level, so `--help` stays instant; torch loads when it runs.
+(solve/command.py); with `--mesh MESH --rig auto` the ARKit keys are made for the mesh first, in memory
+(autorig/command.py), and the motion is solved onto them. Only argparse at module level, so `--help` stays instant; torch loads when it runs.
 """
 
 from __future__ import annotations
@@ -41,11 +42,13 @@ def add_command(sub: argparse._SubParsersAction) -> None:
             "with `install-weights` (in the user cache; $SCANTALK_CACHE_DIR overrides it)."
         ),
     )
-    an.add_argument("--mesh", metavar="MESH", help="neutral face mesh (.ply, .obj, .off); not with --rig")
+    an.add_argument("--mesh", metavar="MESH", help="neutral face mesh (.ply, .obj, .off); not with --rig RIG "
+                    "(but with --rig auto)")
     an.add_argument("--rig", metavar="RIG", default=None,
                     help="animate a character's own rig (.glb/.gltf with morph targets, or .npz) and solve the "
                          "motion onto its shape keys; --output is then .json, .csv (Live Link Face) or .glb "
-                         "(see `solve`)")
+                         "(see `solve`); 'auto' with --mesh: make the mesh's ARKit keys first (as `rig` does), "
+                         "then solve onto them, so --blinks and --gaze work on a raw scan")
     an.add_argument("--keys", metavar="NAME,NAME,...", default=None, help="with --rig: solve onto these keys only")
     an.add_argument("--map", metavar="MAP.json", default=None, help="with --rig: key name -> ARKit name (see `solve`)")
     an.add_argument("--solve-smoothing", type=float, default=None, metavar="L", help="with --rig: see `solve`")
@@ -57,11 +60,11 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     an.add_argument("--style", type=options.style, default="vocaset", metavar="{vocaset,multiface,biwi}",
                     help="speaking style (dataset) to imitate, case-insensitive; BIWI gives 25 fps, the others 30 fps "
                          "(default: vocaset)")
-    an.add_argument("--align", type=options.align, default="none", metavar="{none,blender,auto,T.json}",
+    an.add_argument("--align", type=options.align, default=None, metavar="{none,blender,auto,T.json}",
                     help="space of the mesh: 'none' = already the network's (metres, Y up, facing +Z); "
                          "'blender' = Blender's Z up, facing -Y; 'auto' = estimate scale, rotation and position "
                          "from the head's shape (see `align`); T.json = a matrix written by `align` or by hand "
-                         "(default: none)")
+                         "(default: none; auto with --rig auto)")
     an.add_argument("--region", metavar="FILE", default=None,
                     help="animate only part of the mesh: a .npy of vertex indices (int) or per-vertex weights "
                          "in [0, 1] (float, one per vertex); other vertices stay still, weights below 1 scale "
@@ -106,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
     motion = MotionControls(strength=args.strength, smoothing=args.smoothing, offset=args.offset,
                             blend_frames=args.blend_frames)
     max_error, max_keys = check_settings(args.max_error_mm * 1e-3, args.max_keys)
+    if args.align is None:  # the made rig needs the head placed; a given mesh keeps the historic default
+        args.align = "auto" if args.rig == "auto" else "none"
     if args.rig is not None or args.mesh is None:
         return _animate_rig(args, motion)
 
@@ -214,15 +219,25 @@ def _animate_rig(args: argparse.Namespace, motion) -> int:
     from ..solve.exports import check_weights_output
     from ..solve.rigfile import load_rig
 
-    if args.rig is None or args.mesh is not None:
-        raise RigError("give the face as --mesh MESH, or a character's rig as --rig RIG (not both)")
+    auto = args.rig == "auto"
+    if auto and args.mesh is None:
+        raise RigError("--rig auto makes the ARKit keys for a mesh: give it as --mesh MESH")
+    if args.rig is None or (args.mesh is not None and not auto):
+        raise RigError("give the face as --mesh MESH, or a character's rig as --rig RIG (not both; "
+                       "--mesh MESH --rig auto makes the mesh's keys first)")
     if args.output is None:
         raise RigError("--rig needs --output: a .json, .csv (Live Link Face) or .glb for the solved weights")
     check_weights_output(args.output)
-    rig_file = load_rig(args.rig)
-    if rig_file.triangles is None or not len(rig_file.triangles):
-        raise RigError(f"the rig {args.rig} has no faces, and the network needs a mesh; give a rig with its faces")
-    region = None if args.region is None else load_region(args.region, len(rig_file.rig.neutral))
+    if auto:
+        from ..mesh.meshio import load_mesh
+
+        mesh = load_mesh(args.mesh)
+        region = None if args.region is None else load_region(args.region, len(mesh.vertices))
+    else:
+        rig_file = load_rig(args.rig)
+        if rig_file.triangles is None or not len(rig_file.triangles):
+            raise RigError(f"the rig {args.rig} has no faces, and the network needs a mesh; give a rig with its faces")
+        region = None if args.region is None else load_region(args.region, len(rig_file.rig.neutral))
     checkpoint = find_checkpoint(args.checkpoint)
     # liveliness (issue 20), checked before any compute
     from ..live import options as live_options
@@ -231,6 +246,9 @@ def _animate_rig(args: argparse.Namespace, motion) -> int:
     live_settings = live_options.settings_from(args, rig_output=True)
     if args.jaw_follow is not None:
         raise RigError("--jaw-follow is for vertex outputs: with --rig the rig's own jawOpen moves the teeth")
+    align = args.align
+    if auto:  # everything is checked: now make the keys (the head fit's refusal, or the region's, comes here)
+        rig_file, align = _made_rig_file(args, mesh, region)
     live_options.check_rig_keys(live_settings, rig_file.rig.names, load_mapping(args.map) if args.map else None)
 
     def lively(n_frames, fps, names, mapping):
@@ -244,7 +262,7 @@ def _animate_rig(args: argparse.Namespace, motion) -> int:
     say(f"rig {args.rig}: {len(rig_file.rig.neutral)} vertices, {len(rig_file.rig.names)} shape keys; "
          f"checkpoint {checkpoint}")
     anim = animate(rig_file.rig.neutral, rig_file.triangles, str(args.audio), str(checkpoint), style=args.style,
-                   align=args.align, progress=StageProgress(), use_cache=not args.no_cache, region=region,
+                   align=align, progress=StageProgress(), use_cache=not args.no_cache, region=region,
                    motion=motion, proxy=args.proxy, inner_shells=not args.keep_inner_shells)
     if anim.left_out:
         say(f"shells: {anim.left_out} (--keep-inner-shells to animate them too)")
@@ -257,3 +275,18 @@ def _animate_rig(args: argparse.Namespace, motion) -> int:
     say(solve_and_write(args, rig_file, anim.frames, float(anim.fps), 1000.0 * anim.scale, solve_region,
                               lively))
     return 0
+
+
+def _made_rig_file(args: argparse.Namespace, mesh, region):
+    """`--rig auto`: the mesh's ARKit keys made in memory, as a RigFile, and the alignment the network then uses
+    (the rig's own head fit, so the keys and the motion share one placement)."""
+    from ..align.alignment import Similarity
+    from ..autorig.command import make_and_say
+    from ..solve.rigfile import RigFile
+    from ..solve.solver import Rig
+
+    made = make_and_say(mesh.vertices, mesh.triangles, args.align, region)
+    rig = Rig.from_arrays(made.neutral, made.deltas, list(made.names))
+    placement = made.report.get("placement")
+    align = Similarity.from_matrix(placement["matrix"]) if placement is not None else args.align
+    return RigFile(rig, mesh.triangles, Path(args.mesh), warnings=[]), align

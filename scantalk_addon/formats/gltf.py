@@ -134,6 +134,7 @@ def morph_glb_bytes(vertices: np.ndarray, triangles: np.ndarray, names: list[str
         ]
         mesh["weights"] = [0.0] * k
         mesh["extras"] = {"targetNames": list(names)}
+    if k and n_frames:  # no frames: a rig at rest, its targets without an animation (autorig/rigfiles.py)
         times = (np.arange(n_frames, dtype=np.float64) / float(fps)).astype("<f4")
         t_in = b.add(times, FLOAT, "SCALAR", min_max=True)
         w_out = b.add(np.ascontiguousarray(weights, dtype="<f4").reshape(-1), FLOAT, "SCALAR")

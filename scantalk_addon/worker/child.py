@@ -31,6 +31,11 @@ Job file (JSON object; paths absolute):
     cancel_file    path; when it exists the run stops at the next check (optional)
     output_format "rig", task "solve", rig_*, keep_residual
                    the character's own shape keys (issue 19): worker/rig.py says what they hold
+    task "make_rig", rig_auto, made_keys
+                   the ARKit keys made for the mesh (issue 25): task "make_rig" makes them only (vertices,
+                   triangles, align, region, output); "rig_auto": true with output_format "rig" makes them
+                   first and solves onto them; either writes them to "made_keys" / "output" as
+                   worker/madekeys.py's .npz and says so in the "done" message's "made_keys"
 
 Protocol: one JSON object per line on stdout (anything else the libraries print goes to stderr):
     {"type": "progress", "stage": "network", "fraction": 0.42}
@@ -130,7 +135,8 @@ def read_job(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise JobFileError(f"job file {p} must hold a JSON object, not {type(job).__name__}")
     if job.get("protocol", PROTOCOL) != PROTOCOL:
         raise JobFileError(f"job file protocol {job.get('protocol')!r} is not supported (this worker speaks {PROTOCOL})")
-    required = _REQUIRED if job.get("task") != "solve" else ("vertices", "triangles", "motion", "output", "fps")
+    required = {"solve": ("vertices", "triangles", "motion", "output", "fps"),
+                "make_rig": ("vertices", "triangles", "output", "align")}.get(job.get("task"), _REQUIRED)
     missing = [k for k in required if k not in job]
     if missing:
         raise JobFileError(f"job file {p} lacks {', '.join(missing)}")
@@ -184,6 +190,11 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
         from .rig import run_solve_job
 
         return run_solve_job(job, region, job_alignment(job.get("align", "auto")))
+    if job.get("task") == "make_rig":  # the ARKit keys only, no network (issue 25: worker/rig.py)
+        from .rig import run_make_rig_job
+
+        return run_make_rig_job(job, vertices, triangles, region, job_alignment(job["align"]), emit.progress,
+                                make_cancel_check(job.get("cancel_file")))
     audio = job["audio"]
     if job.get("audio_samples"):
         from ..audio.waveform import Waveform
@@ -200,17 +211,22 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
     motion = MotionControls(strength=job.get("strength", 1.0), smoothing=job.get("smoothing", 0.0),
                             offset=job.get("offset", 0), blend_frames=job.get("blend_frames", 0))
     should_cancel = make_cancel_check(job.get("cancel_file"))
+    progress, align, made = emit.progress, job_alignment(job["align"]), None
+    if output_format == "rig" and job.get("rig_auto"):  # issue 25: the object's ARKit keys made first
+        from .rig import make_keys_first
+
+        made, align, progress = make_keys_first(job, vertices, triangles, region, align, emit.progress, should_cancel)
     anim = animate(
         vertices,
         triangles,
         audio,
         job["checkpoint"],
         style=job["style"],
-        align=job_alignment(job["align"]),
+        align=align,
         region=region,
         motion=motion,
         proxy=job.get("proxy_vertices", "auto"),
-        progress=emit.progress,
+        progress=progress,
         should_cancel=should_cancel,
         use_cache=bool(job.get("use_cache", True)),
         cache_dir=job.get("cache_dir"),
@@ -233,7 +249,8 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
         from .rig import write_rig_output
 
         solve_region = anim.network_region if anim.network_region is not None else region  # inner shells out (issue 20)
-        rig_out = write_rig_output(job, vertices, solve_region, anim.frames, anim.fps, anim.scale)
+        rig_out = write_rig_output(job, vertices, solve_region, anim.frames, anim.fps, anim.scale,
+                                   made.rig if made is not None else None)
         anim.warnings.extend(rig_out["warnings"])
     else:
         write_pc2(job["output"], anim.frames)
@@ -249,12 +266,14 @@ def run_job(job: dict[str, Any], emit: Emitter) -> dict[str, Any]:
         "output": str(job["output"]),
         "timings": timings,
         "warnings": list(anim.warnings),
-        "alignment": anim.alignment.to_json() if anim.alignment is not None else None,
+        "alignment": anim.alignment.to_json() if anim.alignment is not None else (
+            made.alignment if made is not None else None),
         "lip_line": [int(i) for i in anim.lip_line] if anim.lip_line is not None else None,
         "compact": summary,
         "liveliness": liveliness,
         "left_out": anim.left_out,
         "rig": rig_out["summary"] if output_format == "rig" else None,
+        "made_keys": made.summary if made is not None else None,
     }
 
 

@@ -72,6 +72,7 @@ class Done:
     liveliness: dict[str, Any] | None = None  # the job's "liveliness": live/job.curves_for_job (channels, head)
     left_out: str | None = None  # the inner shells left out of the fit and the network (mesh/shells.py)
     rig: dict[str, Any] | None = None  # output_format "rig" / task "solve": the solve's summary (worker/rig.py)
+    made_keys: dict[str, Any] | None = None  # task "make_rig" / "rig_auto": the keys made (worker/madekeys.py)
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,11 @@ STAGE_LABELS = {
     "operators": "Mesh operators",
     "network": "Running network",
     "write": "Writing result",
+    # issue 25: making the ARKit keys (autorig.build's stages)
+    "shells": "Keys: finding shells",
+    "head fit": "Keys: fitting the head",
+    "registration": "Keys: fitting the template",
+    "transfer": "Keys: carrying the expressions",
 }
 
 
@@ -301,6 +307,7 @@ class WorkerJob:
                 liveliness=msg.get("liveliness"),
                 left_out=msg.get("left_out"),
                 rig=msg.get("rig"),
+                made_keys=msg.get("made_keys"),
             )
         elif kind == "cancelled":
             return Failed(CancelledError("cancelled; the object was left as it was"))

@@ -7,11 +7,17 @@ Job keys: "rig_deltas" (.npy (K, V, 3), offsets from the rest shape), "rig_names
 {key: ARKit name or null} or null, "rig_keys" [names] or null (all), "rig_settings" (solver.SolveSettings
 fields, or null), "keep_residual" (bool: also factor what the rig cannot express into compact corrective
 keys), "fps" (task "solve"), "align" (task "solve": for the residual in mm of the network's space).
+
+Issue 25 adds the ARKit keys made for the object (autorig.build.make_rig, numpy/scipy only, here too):
+* `run_make_rig_job`: job "task": "make_rig": the keys only, written to "output" (worker/madekeys.py);
+* `make_keys_first`: job "rig_auto" with output_format "rig": the keys made before the network, written to
+  "made_keys", and the solve onto them (Character's Shape Keys on an object without ARKit keys).
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -59,9 +65,73 @@ def _solve_and_save(job: dict[str, Any], rig: Rig, frames: np.ndarray, fps: floa
 
 
 def write_rig_output(job: dict[str, Any], vertices: np.ndarray, region, frames: np.ndarray, fps: float,
-                     scale: float) -> dict[str, Any]:
-    """Solve the network's frames onto the staged keys; {"summary", "warnings"} for the "done" message."""
-    return _solve_and_save(job, _rig(job, vertices), frames, fps, region, scale)
+                     scale: float, rig: Rig | None = None) -> dict[str, Any]:
+    """Solve the network's frames onto the staged keys (or `rig`, the keys made first); {"summary", "warnings"}
+    for the "done" message."""
+    return _solve_and_save(job, rig if rig is not None else _rig(job, vertices), frames, fps, region, scale)
+
+
+#: share of the whole job's progress bar the making of the keys takes before the network (rig_auto)
+MAKE_KEYS_SHARE = 0.3
+
+
+def _make(vertices, triangles, region, align, progress, should_cancel):
+    from ..autorig.build import make_rig
+
+    return make_rig(vertices, triangles, align=align, region=region, should_stop=should_cancel,
+                    progress=lambda fraction, stage: progress(stage, fraction))
+
+
+def run_make_rig_job(job: dict[str, Any], vertices, triangles, region, align, progress, should_cancel
+                     ) -> dict[str, Any]:
+    """Task "make_rig": the "done" message's fields; the keys in job "output" (madekeys.py)."""
+    from .madekeys import save_made_keys
+
+    t0 = time.perf_counter()
+    made = _make(vertices, triangles, region, align, progress, should_cancel)
+    keys = save_made_keys(job["output"], made)
+    return {"frames": 0, "vertices": int(len(vertices)), "fps": 0, "output": str(job["output"]),
+            "timings": {"make_keys": time.perf_counter() - t0}, "warnings": list(made.warnings),
+            "alignment": _alignment(made), "lip_line": None, "compact": None, "rig": None,
+            "made_keys": keys.summary()}
+
+
+def _alignment(made) -> dict[str, Any] | None:
+    """The made rig's placement as HeadFit.to_json() writes it (None unless the head was fitted)."""
+    placement = made.report.get("placement")
+    if placement is None:
+        return None
+    return {"matrix": [[float(x) for x in row] for row in placement["matrix"]], "scale": float(made.report["scale"]),
+            "confidence": float(placement["confidence"]), "warnings": []}
+
+
+@dataclass
+class MadeFirst:
+    rig: Rig  # the made keys, for the solve
+    summary: dict[str, Any]  # for the "done" message's "made_keys"
+    alignment: dict[str, Any] | None  # the placement the keys (and then the network) used
+
+
+def make_keys_first(job: dict[str, Any], vertices, triangles, region, align, progress, should_cancel):
+    """Job "rig_auto": make the keys (the first MAKE_KEYS_SHARE of the progress), write them to "made_keys";
+    returns (MadeFirst, the alignment the network uses: the keys' own placement, its progress callback)."""
+    from ..align.alignment import Similarity
+    from .madekeys import save_made_keys
+
+    if not job.get("made_keys"):
+        raise RigError("the job asks for rig_auto but names no made_keys file")
+    made = _make(vertices, triangles, region, align, lambda stage, f: progress(stage, MAKE_KEYS_SHARE * f),
+                 should_cancel)
+    keys = save_made_keys(job["made_keys"], made)
+    rig = Rig.from_arrays(vertices, made.deltas, list(made.names))
+    alignment = _alignment(made)
+    network_align = Similarity.from_matrix(alignment["matrix"]) if alignment is not None else align
+
+    def rest(stage: str, fraction: float) -> None:
+        progress(stage, MAKE_KEYS_SHARE + (1.0 - MAKE_KEYS_SHARE) * fraction)
+
+    summary = dict(keys.summary(), file=str(job["made_keys"]))
+    return MadeFirst(rig, summary, alignment), network_align, rest
 
 
 def run_solve_job(job: dict[str, Any], region, align) -> dict[str, Any]:
