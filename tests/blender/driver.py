@@ -47,12 +47,14 @@ def main() -> int:
         import scenarios_liveliness
         import scenarios_platform
         import scenarios_rig
+        import scenarios_autorig
 
         scenarios.enable_addon()
         scenarios.SCENARIOS.update(scenarios_rig.SCENARIOS)
         scenarios.SCENARIOS.update(scenarios_platform.SCENARIOS)
         scenarios.SCENARIOS.update(scenarios_outputs.SCENARIOS)
         scenarios.SCENARIOS.update(scenarios_liveliness.SCENARIOS)
+        scenarios.SCENARIOS.update(scenarios_autorig.SCENARIOS)  # issue 25
         result = {**audio_scenarios.SCENARIOS, **scenarios.SCENARIOS}[name](params)
     print("SCANTALK_RESULT " + json.dumps(result), flush=True)
     return 0

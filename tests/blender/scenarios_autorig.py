@@ -1,0 +1,231 @@
+"""Issue 25 in Blender: Make ARKit Keys, and Output Character's Shape Keys on a raw scan that has none.
+
+The head is the oracle's decimated FLAME (2,533 vertices, small enough for a suite), written as an OBJ in
+millimetres, moved off the origin, and brought in with Blender's own OBJ importer: a raw scan, no keys.
+Each scenario runs in its own bpy process.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import bpy  # noqa: I001
+import numpy as np
+
+from scenarios import (ADDON, action_fcurves, activate, addon_module, draw_panel, evaluated, expect_refusal,
+                       fresh_scene, job_dirs_left, make_mesh_object, no_job_left, read_ply, snapshot)
+
+LIVE_TRACK, RIG_TRACK = "ScanTalk Liveliness", "ScanTalk"
+
+
+def _raw_scan(p: dict, name: str = "scan", raw: bool = True) -> bpy.types.Object:
+    """The decimated FLAME as an OBJ in millimetres, 30 cm off the origin (`raw`; else in metres, in place),
+    imported with wm.obj_import (which turns its Y up into Blender's Z up)."""
+    v, t = read_ply(p["mesh"])
+    mm = v.astype(np.float64) * 1000.0 + np.array([300.0, -50.0, 120.0]) if raw else v.astype(np.float64)
+    path = Path(p["tmp"]) / f"{name}.obj"
+    with open(path, "w", encoding="ascii") as fh:
+        fh.write("".join(f"v {x:.4f} {y:.4f} {z:.4f}\n" for x, y, z in mm))
+        fh.write("".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in t))
+    before = set(bpy.data.objects)
+    assert bpy.ops.wm.obj_import(filepath=str(path)) == {"FINISHED"}
+    (ob,) = set(bpy.data.objects) - before
+    activate(ob)
+    return ob
+
+
+def _strip_curves(id_data, track_name: str) -> dict[str, np.ndarray]:
+    """{data path: (N, 2) keyframes} of the one strip of the track named `track_name` on `id_data`."""
+    ad = id_data.animation_data
+    (track,) = [t for t in ad.nla_tracks if t.name == track_name]
+    act = track.strips[0].action
+    if hasattr(act, "layers") and len(act.layers):
+        coll = [fc for layer in act.layers for st in layer.strips for bag in st.channelbags for fc in bag.fcurves]
+    else:
+        coll = act.fcurves
+    out = {}
+    for fc in coll:
+        co = np.empty(len(fc.keyframe_points) * 2, np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        out[fc.data_path] = co.reshape(-1, 2)
+    return out
+
+
+def _key_name(path: str) -> str:
+    return path.split('"')[1]
+
+
+def s_autorig_one_click(p: dict) -> dict:
+    """A raw scan, no keys, default settings but Output Character's Shape Keys: one Animate from Audio makes its
+    ARKit keys, solves the motion onto them, and blinks and looks around on them."""
+    sc = fresh_scene(30)
+    sc.frame_end = 10
+    ob = _raw_scan(p)
+    assert ob.data.shape_keys is None
+    rest = np.array([v.co for v in ob.data.vertices])
+    prefs = bpy.context.preferences.addons[ADDON].preferences
+    prefs.checkpoint_path = p["checkpoint"]
+    s = ob.scantalk
+    defaults = {"align": s.align, "blinks": s.blinks, "gaze": s.gaze, "style": s.style, "vertex_group": s.vertex_group}
+    s.audio_path = p["audio"]
+    s.output = "RIG"
+    log = draw_panel()
+    offered = ("operator", "scantalk.make_arkit_keys") in [(k, n) for k, n in log]
+    t0 = time.perf_counter()
+    status = bpy.ops.scantalk.animate_from_audio()
+    click_s = time.perf_counter() - t0
+    key = ob.data.shape_keys
+    names = [kb.name for kb in key.key_blocks]
+    made = json.loads(s.made_keys)
+    solved = _strip_curves(key, RIG_TRACK)
+    live = _strip_curves(key, LIVE_TRACK)
+    blink = live['key_blocks["eyeBlinkLeft"].value']
+    peak = float(blink[int(np.argmax(blink[:, 1])), 0])
+    at_peak = evaluated(ob, peak)
+    (live_track,) = [t for t in key.animation_data.nla_tracks if t.name == LIVE_TRACK]
+    live_track.mute = True  # the same frame without the blinks and the gaze: what they add is theirs
+    without = evaluated(ob, peak)
+    live_track.mute = False
+    lid_travel_mm = float(np.linalg.norm(at_peak - without, axis=1).max())
+    looks = {_key_name(k): float(np.abs(c[:, 1]).max()) for k, c in live.items() if "eyeLook" in k}
+    jaw = solved['key_blocks["jawOpen"].value'][:, 1]
+    after_panel = [(k, n) for k, n in draw_panel()]
+    no_job_left()
+    return {"status": sorted(status), "defaults": defaults, "offered_before": offered,
+            "offered_after": ("operator", "scantalk.make_arkit_keys") in after_panel,
+            "keys": names, "made": made, "result_output": s.result_output, "rig": json.loads(s.result_rig),
+            "solved_keys": sorted(_key_name(k) for k in solved), "jaw_range": float(jaw.max() - jaw.min()),
+            "blink_max": float(blink[:, 1].max()), "blink_keys": sorted(_key_name(k) for k in live if "Blink" in k),
+            "looks": looks, "lid_travel_mm": lid_travel_mm, "click_s": click_s, "frames": s.last_frames,
+            "timings": json.loads(s.last_timings or "{}"), "engine_s": s.last_engine_s,
+            "worker_s": s.last_worker_s, "write_s": s.last_write_s, "n_vertices": len(rest),
+            "frame_end": sc.frame_end}
+
+
+def _artist_keys(ob) -> None:
+    """The artist's own things the operator must leave alone: a key with a driver, a keyed key, an action."""
+    ob.shape_key_add(name="Basis", from_mix=False)
+    for name in ("Fat", "Custom"):
+        kb = ob.shape_key_add(name=name, from_mix=False)
+        co = np.empty(len(kb.data) * 3, np.float32)
+        kb.data.foreach_get("co", co)
+        kb.data.foreach_set("co", co + np.float32(1.0))
+    key = ob.data.shape_keys
+    fat = key.key_blocks["Fat"]
+    fat.value = 0.0
+    fat.keyframe_insert("value", frame=1)
+    fat.value = 0.7
+    fat.keyframe_insert("value", frame=20)
+    key.key_blocks["Custom"].driver_add("value").driver.expression = "0.25"
+
+
+def _key_state(ob) -> dict:
+    key = ob.data.shape_keys
+    ad = key.animation_data if key is not None else None
+    state = snapshot(ob)
+    state["drivers"] = sorted(d.data_path for d in ad.drivers) if ad else []
+    state["action"] = ad.action.name if ad and ad.action else None
+    return state
+
+
+def s_make_arkit_keys(p: dict) -> dict:
+    """The operator: adds the keys beside the artist's, in one go; refuses names already there unless Replace;
+    Esc and Cancel mid-way add nothing; a mesh that is no head and a group without a face are refused."""
+    fresh_scene(30)
+    out: dict = {}
+    ob = _raw_scan(p)
+    _artist_keys(ob)
+    artist_before = {n: _co(ob, n) for n in ("Basis", "Fat", "Custom")}
+    fat_curve = action_fcurves(ob.data.shape_keys)
+    out["poll"] = bpy.ops.scantalk.make_arkit_keys.poll()
+    t0 = time.perf_counter()
+    assert bpy.ops.scantalk.make_arkit_keys() == {"FINISHED"}
+    out["make_s"] = time.perf_counter() - t0
+    key = ob.data.shape_keys
+    out["keys"] = [kb.name for kb in key.key_blocks]
+    out["artist_same"] = all(np.array_equal(_co(ob, n), c) for n, c in artist_before.items())
+    out["artist_curves_same"] = action_fcurves(key) == fat_curve
+    out["drivers"] = sorted(d.data_path for d in key.animation_data.drivers)
+    out["values"] = {kb.name: kb.value for kb in key.key_blocks[3:]}
+    out["relative"] = sorted({kb.relative_key.name for kb in key.key_blocks[3:]})
+    jaw = _co(ob, "jawOpen") - _co(ob, "Basis")
+    out["jaw_open_mm"] = float(np.linalg.norm(jaw, axis=1).max())
+    out["made"] = json.loads(ob.scantalk.made_keys)
+
+    # Again, without Replace: refused, nothing changed
+    state = _key_state(ob)
+    out["refused_again"] = expect_refusal(lambda: bpy.ops.scantalk.make_arkit_keys(), "already has shape keys")
+    out["refused_unchanged"] = _key_state(ob) == state
+    # With Replace: an edited key gets the made shape back; no duplicate names
+    edited = _co(ob, "jawOpen") + np.float32(5.0)
+    key.key_blocks["jawOpen"].data.foreach_set("co", edited.ravel())
+    assert bpy.ops.scantalk.make_arkit_keys(replace=True) == {"FINISHED"}
+    out["keys_after_replace"] = [kb.name for kb in key.key_blocks]
+    out["replaced_jaw_err"] = float(np.abs((_co(ob, "jawOpen") - _co(ob, "Basis")) - jaw).max())
+    out["artist_same_after_replace"] = all(np.array_equal(_co(ob, n), c) for n, c in artist_before.items())
+
+    # Cancel mid-way through the operator's own modal() (stand-in events: the bpy module has no event loop)
+    fresh = _raw_scan(p, "scan2")
+    before = _key_state(fresh)
+    autorig = addon_module("operators.autorig")
+    op_cls = autorig.SCANTALK_OT_make_arkit_keys
+    reports: list = []
+    run = autorig.MakeKeysRun(bpy.context, False, lambda kind, text: reports.append((sorted(kind), text)))
+    fake = SimpleNamespace(_run=run, _timer=None)
+    fake._end = lambda ctx: op_cls._end(fake, ctx)
+    timer, esc = SimpleNamespace(type="TIMER", value="NOTHING"), SimpleNamespace(type="ESC", value="PRESS")
+    state = bpy.context.window_manager.scantalk_job
+    deadline = time.monotonic() + 300
+    while state.stage in ("starting", "", "shells") and time.monotonic() < deadline:
+        assert op_cls.modal(fake, bpy.context, timer) == {"RUNNING_MODAL"}
+        time.sleep(0.05)
+    out["cancel_stage"] = state.stage
+    out["busy_poll"] = bpy.ops.scantalk.animate_from_audio.poll()
+    assert op_cls.modal(fake, bpy.context, esc) == {"RUNNING_MODAL"}
+    status = {"RUNNING_MODAL"}
+    t0 = time.monotonic()
+    while status == {"RUNNING_MODAL"} and time.monotonic() < deadline:
+        time.sleep(0.05)
+        status = op_cls.modal(fake, bpy.context, timer)
+    out["cancel_s"] = time.monotonic() - t0
+    out["cancel_status"] = sorted(status)
+    out["cancel_reports"] = reports
+    out["cancel_unchanged"] = _key_state(fresh) == before and fresh.data.shape_keys is None
+    out["cancel_dirs_left"] = job_dirs_left()
+    no_job_left()
+
+    # A mesh that is no head: the head fit's reason; no Basis added
+    v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float32) * 0.1
+    t = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1], [2, 3, 7], [2, 7, 6],
+                  [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    box = make_mesh_object("Box", v, t)
+    activate(box)
+    out["no_head"] = expect_refusal(lambda: bpy.ops.scantalk.make_arkit_keys(), "head")
+    out["no_head_unchanged"] = box.data.shape_keys is None
+
+    # A vertex group that holds no face (the back of the head), on a head placed by Alignment Blender (the OBJ
+    # in metres: the importer's Z up, facing -Y): refused, no key
+    placed = _raw_scan(p, "placed", raw=False)
+    y = np.array([vtx.co.y for vtx in placed.data.vertices])  # the face looks down -Y: the back is +Y
+    placed.vertex_groups.new(name="Back").add([i for i, yi in enumerate(y) if yi > np.quantile(y, 0.65)], 1.0,
+                                              "REPLACE")
+    placed.scantalk.vertex_group = "Back"
+    placed.scantalk.align = "BLENDER"
+    before = _key_state(placed)
+    out["no_face"] = expect_refusal(lambda: bpy.ops.scantalk.make_arkit_keys(), "region")
+    out["no_face_unchanged"] = _key_state(placed) == before and placed.data.shape_keys is None
+    no_job_left()
+    return out
+
+
+def _co(ob, name: str) -> np.ndarray:
+    kb = ob.data.shape_keys.key_blocks[name]
+    co = np.empty(len(kb.data) * 3, np.float32)
+    kb.data.foreach_get("co", co)
+    return co.reshape(-1, 3)
+
+
+SCENARIOS = {"autorig_one_click": s_autorig_one_click, "make_arkit_keys": s_make_arkit_keys}
