@@ -248,6 +248,11 @@ def _animate_rig(args: argparse.Namespace, motion) -> int:
         raise RigError("--jaw-follow is for vertex outputs: with --rig the rig's own jawOpen moves the teeth")
     align = args.align
     if auto:  # everything is checked: now make the keys (the head fit's refusal, or the region's, comes here)
+        if not Path(args.audio).is_file():
+            from ..errors import AudioError
+
+            raise AudioError(f"audio file not found: {args.audio}; check the path" if not Path(args.audio).exists()
+                             else f"audio path is not a file: {args.audio}; give an audio file")
         rig_file, align = _made_rig_file(args, mesh, region)
     live_options.check_rig_keys(live_settings, rig_file.rig.names, load_mapping(args.map) if args.map else None)
 
