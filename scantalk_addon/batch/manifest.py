@@ -6,6 +6,11 @@ manifest can move between machines (or be mounted on a cluster) as a whole:
     mesh,audio,style,align,output,strength,id
     faces/anna.ply,lines/0001.wav,vocaset,auto,anna_0001.pc2,1.0,anna_0001
 
+A mesh manifest may add a `rig` column (issue 25): `auto` makes the row's mesh its ARKit keys first and
+solves the motion onto them (as `animate --mesh MESH --rig auto`), a rig file (.npz/.glb/.gltf, relative to
+the manifest) is animated as `animate --rig RIG` (its mesh cell then stays empty); either way the row's
+output is the solved weights: .json, .csv (Live Link Face) or .glb (default `<id>.json`).
+
 `.jsonl` / `.ndjson` files hold one JSON object per line with the same keys; any other suffix is
 read as CSV (header row first; `#` lines are comments). The Blender batch (tools/batch_animate.py)
 reads the same files with `blend, object` instead of `mesh`.
@@ -31,6 +36,10 @@ from ..net.styles import canonical_style
 #: The columns of a mesh manifest; `mesh` is replaced by `blend, object` in a Blender one.
 COMMON_COLUMNS = ("audio", "style", "align", "output", "strength", "id")
 SOURCES = {"mesh": ("mesh",), "blend": ("blend", "object")}
+#: Columns only a mesh manifest takes (the Blender batch animates objects, whose keys it has).
+MESH_COLUMNS = ("rig",)
+RIG_FILES = (".npz", ".glb", ".gltf")
+WEIGHT_OUTPUTS = (".json", ".csv", ".glb")
 #: Names under the output folder the batch itself writes (a row may not take them).
 RESERVED_OUTPUTS = ("report.json", "report.csv", ".batch")
 
@@ -53,6 +62,7 @@ class Row:
     align: str = ""  # as written: a mode name, or a .json path made absolute; "" = the caller's default
     output: str = ""  # as written (relative to the output folder); "" = the caller's default
     strength: float | None = None  # None = the caller's default
+    rig: str = ""  # "" = vertices out; "auto" = the mesh's ARKit keys made first; else a rig file's absolute path
     error: str | None = None
 
     @property
@@ -131,12 +141,24 @@ def _strength(text: str) -> float:
 def _row(n: int, rec: dict[str, str], base: Path, source: str) -> Row:
     problems: list[str] = []
     rid = rec.get("id", "")
+    rig = rec.get("rig", "")
+    if rig.lower() == "auto":
+        rig = "auto"
+    elif rig:
+        if Path(rig).suffix.lower() not in RIG_FILES:
+            problems.append(f"rig {rig!r} is neither auto nor a rig file ({', '.join(RIG_FILES)})")
+        rig = str(_path(base, rig))
+        if rec.get("mesh", ""):
+            problems.append("give the mesh or a rig file, not both (rig auto makes the mesh's keys)")
+    rig_file = rig not in ("", "auto")  # the rig holds the mesh
     audio_text = rec.get("audio", "")
     if not audio_text:
         problems.append("the audio cell is empty; give the path of a speech clip")
     fields: dict[str, object] = {}
     for col in SOURCES[source]:
         text = rec.get(col, "")
+        if col == "mesh" and rig_file:
+            continue
         if not text:
             problems.append(f"the {col} cell is empty; give " +
                             ("the name of an object in the .blend" if col == "object" else f"the path of a {col} file"))
@@ -145,7 +167,7 @@ def _row(n: int, rec: dict[str, str], base: Path, source: str) -> Row:
         else:
             fields[col] = _path(base, text)
     if not rid:  # the output name without its suffix, else <mesh or object>_<audio stem>
-        stem = Path(rec.get(SOURCES[source][-1], "") or "row").stem
+        stem = Path(rig if rig_file else rec.get(SOURCES[source][-1], "") or "row").stem
         out_path = PurePosixPath(rec.get("output", "").replace("\\", "/").rstrip("/"))
         rid = (str(out_path.with_suffix("")) if out_path.name else
                f"{stem}_{Path(audio_text).stem}" if audio_text else f"line{n}")
@@ -168,8 +190,12 @@ def _row(n: int, rec: dict[str, str], base: Path, source: str) -> Row:
         problem = _output_error(output)
         if problem:
             problems.append(problem)
+        elif rig and Path(output).suffix.lower() not in WEIGHT_OUTPUTS:
+            problems.append(f"output {output!r}: a row with a rig writes the solved weights, "
+                            f"{', '.join(WEIGHT_OUTPUTS)}")
     return Row(line=n, id=rid, audio=_path(base, audio_text) if audio_text else None, style=style, align=align,
-               output=output, strength=strength, error="; ".join(problems) or None, **fields)  # type: ignore[arg-type]
+               output=output, strength=strength, rig=rig, error="; ".join(problems) or None,
+               **fields)  # type: ignore[arg-type]
 
 
 def read_manifest(path: str | os.PathLike[str], source: str = "mesh") -> list[Row]:
@@ -182,7 +208,7 @@ def read_manifest(path: str | os.PathLike[str], source: str = "mesh") -> list[Ro
     if not records:
         raise ManifestError(f"the manifest {p} has no rows; write a header line "
                             f"({', '.join(SOURCES[source] + ('audio',))}, ...) and one line per animation")
-    known = set(SOURCES[source]) | set(COMMON_COLUMNS)
+    known = set(SOURCES[source]) | set(COMMON_COLUMNS) | (set(MESH_COLUMNS) if source == "mesh" else set())
     columns = {c for _, rec in records for c in rec}
     unknown = sorted(columns - known)
     if unknown:
@@ -190,8 +216,9 @@ def read_manifest(path: str | os.PathLike[str], source: str = "mesh") -> list[Ro
         hint = (f"; this batch takes `{', '.join(SOURCES[source])}`, not `{', '.join(SOURCES[other])}`"
                 if set(unknown) & set(SOURCES[other]) else "")
         raise ManifestError(f"the manifest {p} has unknown column(s) {', '.join(unknown)}{hint}; "
-                            f"valid columns: {', '.join(SOURCES[source] + COMMON_COLUMNS)}")
-    missing = [c for c in SOURCES[source] + ("audio",) if c not in columns]
+                            f"valid columns: {', '.join(SOURCES[source] + COMMON_COLUMNS + (MESH_COLUMNS if source == 'mesh' else ()))}")
+    needed = ("audio",) if source == "mesh" and "rig" in columns else SOURCES[source] + ("audio",)  # rig files
+    missing = [c for c in needed if c not in columns]
     if missing:
         raise ManifestError(f"the manifest {p} has no {', '.join(missing)} column; "
                             f"required columns: {', '.join(SOURCES[source] + ('audio',))}")

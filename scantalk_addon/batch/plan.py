@@ -2,7 +2,8 @@
 
 A row is *done* when its output exists and its record (`DIR/.batch/<key>.json`, written after the
 output) holds the same input hash — the sha256 of the mesh, audio and alignment files' bytes, the
-style, strength, the checkpoint's bytes, the output format and the engine version. Changing any of
+style, strength, the checkpoint's bytes, the output format, the rig (issue 25: `auto`, or the rig file's
+bytes) and the engine version. Changing any of
 them (a re-exported mesh, a re-recorded line) makes the row run again; nothing else does.
 
 Records and outputs are both written atomically (temp file + `os.replace`), so a batch killed at
@@ -45,6 +46,7 @@ class Task:
     record: str  # absolute path of its record
     input_hash: str
     group: str  # rows of one group share their mesh operators (same mesh bytes and alignment)
+    rig: str = ""  # issue 25: "" = vertices out; "auto" = the mesh's keys made first; else a rig file's path
 
 
 def file_sha256(path: Path, what: str) -> str:
@@ -86,8 +88,8 @@ def _output_format(name: str) -> str:
 
 
 def output_name(row: Row) -> str:
-    """The row's output, relative to the output folder: its output cell, else `<id>.pc2`."""
-    return row.output or f"{row.id}.pc2"
+    """The row's output, relative to the output folder: its output cell, else `<id>.pc2` (`<id>.json`: a rig row)."""
+    return row.output or f"{row.id}.{'json' if row.rig else 'pc2'}"
 
 
 def plan(rows: list[Row], out_dir: Path, checkpoint: Path, align: str,
@@ -97,6 +99,7 @@ def plan(rows: list[Row], out_dir: Path, checkpoint: Path, align: str,
     Two rows writing one output is a ManifestError (the manifest is wrong as a whole).
     """
     from ..formats.frames import check_output_path
+    from ..solve.exports import check_weights_output
 
     errors: dict[str, str] = {}
     owners: dict[str, Row] = {}
@@ -113,25 +116,33 @@ def plan(rows: list[Row], out_dir: Path, checkpoint: Path, align: str,
         if row.error:
             errors[row.id] = row.error
             continue
-        assert row.mesh is not None and row.audio is not None
+        assert (row.mesh is not None or row.rig) and row.audio is not None
         row_align = row.align or align
         try:
             output = os.path.join(out_dir, name)  # keeps a trailing slash: "take.v2/" is a folder
-            check_output_path(output)
-            parts = {"mesh": hasher(row.mesh, "mesh"), "audio": hasher(row.audio, "audio"), "style": row.style,
+            if row.rig:
+                check_weights_output(output)
+            else:
+                check_output_path(output)
+            rig_part = row.rig if row.rig in ("", "auto") else "file:" + hasher(Path(row.rig), "rig")
+            parts = {"mesh": hasher(row.mesh, "mesh") if row.mesh is not None else "",
+                     "audio": hasher(row.audio, "audio"), "style": row.style,
                      "align": (row_align if not row_align.lower().endswith(".json")
                                else "json:" + hasher(Path(row_align), "alignment")),
                      "strength": repr(float(1.0 if row.strength is None else row.strength)),
                      "checkpoint": ckpt_hash, "format": _output_format(name), "engine": engine_version}
+            if row.rig:  # only rig rows hash it, so the records of the batches before issue 25 stay valid
+                parts["rig"] = rig_part
         except ScanTalkError as exc:
             errors[row.id] = str(exc)
             continue
         digest = hashlib.sha256(json.dumps(parts, sort_keys=True).encode("utf-8")).hexdigest()
-        group = hashlib.sha256(f"{parts['mesh']};{parts['align']}".encode()).hexdigest()[:16]
-        tasks.append(Task(id=row.id, line=row.line, mesh=str(row.mesh), audio=str(row.audio), style=row.style,
+        group = hashlib.sha256(f"{parts['mesh']};{parts['align']}{';' + rig_part if row.rig else ''}".encode()
+                               ).hexdigest()[:16]
+        tasks.append(Task(id=row.id, line=row.line, mesh=str(row.mesh or ""), audio=str(row.audio), style=row.style,
                           align=row_align, strength=float(1.0 if row.strength is None else row.strength),
                           checkpoint=str(checkpoint), output=output, output_name=name,
-                          record=str(record_path(out_dir, row.id)), input_hash=digest, group=group))
+                          record=str(record_path(out_dir, row.id)), input_hash=digest, group=group, rig=row.rig))
     return tasks, errors
 
 

@@ -6,11 +6,16 @@ keyed by content hash; the workers of one machine share the user cache, a cluste
 folder $SCANTALK_CACHE_DIR names on them) after the first row on that mesh. A user error (missing or
 corrupt file, a mesh `--align auto` cannot place) comes back as a failed `Result`, not as an
 exception: it would fail the same way on any worker, so Dask must not retry it.
+
+A row with a rig (issue 25, manifest.py's `rig` column) runs as `animate --rig` does: `auto` makes the
+mesh's ARKit keys first (kept in the process for the next rows of the same mesh, which run after the first:
+run.py's groups), a rig file is read; the motion is solved onto the keys and written as .json/.csv/.glb.
 """
 
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 from .allocator import keep_freed_memory
@@ -56,6 +61,8 @@ def run_task(task: Task) -> Result:
     keep_freed_memory()  # a Dask worker's allocator unmaps every freed buffer (allocator.py)
     worker = _worker_address()
     try:
+        if task.rig:
+            return _run_rig_task(task, t0, worker)
         mesh = load_mesh(task.mesh)
         anim = animate(mesh.vertices, mesh.triangles, task.audio, task.checkpoint, style=task.style,
                        align=task.align, strength=task.strength)
@@ -73,3 +80,67 @@ def run_task(task: Task) -> Result:
     except ScanTalkError as exc:
         return Result(id=task.id, status="failed", error=one_line(exc) or type(exc).__name__, output=task.output_name,
                       seconds={"wall": round(time.perf_counter() - t0, 4)}, worker=worker)
+
+
+#: the rigs made for `auto` rows in this process, by mesh group (most recent last)
+_MADE: "OrderedDict[str, tuple]" = OrderedDict()
+_MADE_KEPT = 2
+
+
+def _made_rig(task: Task):
+    """(RigFile, the alignment the network uses, warnings) of the row's mesh, made once per mesh group."""
+    from pathlib import Path
+
+    from ..align.alignment import Similarity
+    from ..autorig.build import make_rig
+    from ..mesh.meshio import load_mesh
+    from ..solve.rigfile import RigFile
+    from ..solve.solver import Rig
+
+    if task.group not in _MADE:
+        mesh = load_mesh(task.mesh)
+        made = make_rig(mesh.vertices, mesh.triangles, align=task.align)
+        placement = made.report.get("placement")
+        align = Similarity.from_matrix(placement["matrix"]) if placement is not None else task.align
+        rig_file = RigFile(Rig.from_arrays(made.neutral, made.deltas, list(made.names)), mesh.triangles,
+                           Path(task.mesh))
+        notes = [f"{name} not made: {why}" for name, why in made.not_made.items()]
+        _MADE[task.group] = (rig_file, align, list(made.warnings) + notes)
+        while len(_MADE) > _MADE_KEPT:
+            _MADE.popitem(last=False)
+    _MADE.move_to_end(task.group)
+    return _MADE[task.group]
+
+
+def _run_rig_task(task: Task, t0: float, worker: str) -> Result:
+    """A rig row: the network on the rig's mesh, solved onto its keys, the weights written by the output's suffix."""
+    from ..errors import RigError
+    from ..pipeline import animate
+    from ..solve.exports import write_weights
+    from ..solve.rigfile import load_rig
+    from ..solve.solver import solve
+
+    warnings: list[str] = []
+    if task.rig == "auto":
+        rig_file, align, warnings = _made_rig(task)
+        warnings = list(warnings)
+    else:
+        rig_file, align = load_rig(task.rig), task.align
+        if rig_file.triangles is None or not len(rig_file.triangles):
+            raise RigError(f"the rig {task.rig} has no faces, and the network needs a mesh; give a rig with its faces")
+    t_rig = time.perf_counter() - t0
+    anim = animate(rig_file.rig.neutral, rig_file.triangles, task.audio, task.checkpoint, style=task.style,
+                   align=align, strength=task.strength)
+    t1 = time.perf_counter()
+    region = anim.network_region  # inner shells the network left still are no data for the keys
+    result = solve(rig_file.rig, anim.frames, float(anim.fps), region=region, mm_per_unit=1000.0 * anim.scale)
+    _written, more = write_weights(task.output, result, rig_file)
+    seconds = {k: round(float(v), 4) for k, v in anim.timings.items()}
+    seconds.update(rig=round(t_rig, 4), solve_and_write=round(time.perf_counter() - t1, 4),
+                   wall=round(time.perf_counter() - t0, 4))
+    warnings = [one_line(w) for w in [*warnings, *anim.warnings, *rig_file.warnings, *result.warnings, *more]]
+    out = Result(id=task.id, status="done", output=task.output_name, frames=int(result.weights.shape[0]),
+                 fps=int(anim.fps), seconds=seconds, worker=worker, warnings=warnings)
+    write_record(task, {"id": task.id, "frames": out.frames, "fps": out.fps, "seconds": seconds, "worker": worker,
+                        "warnings": warnings, "keys": list(result.names), "finished": time.time()})
+    return out
