@@ -80,7 +80,7 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             sub.prop(s, "frame_start", text="Start")
             if not from_strip:
                 col.prop(s, "add_sound_strip")
-            _draw_liveliness(col, ob)
+            _draw_liveliness(col, ob, _output(context, s) == "RIG" and request.needs_keys(ob))
 
             if mouth.lip_line(ob) is not None:
                 box = layout.box()
@@ -162,15 +162,16 @@ def _draw_made_keys(layout: bpy.types.UILayout, ob) -> None:
             layout.label(text=line, icon="SHAPEKEY_DATA" if i == 0 else "NONE")
 
 
-def _draw_liveliness(layout: bpy.types.UILayout, ob) -> None:
-    """The collapsible Liveliness box (issue 20): blinks and gaze greyed out, saying why, where the keys lack."""
+def _draw_liveliness(layout: bpy.types.UILayout, ob, keys_made_first: bool = False) -> None:
+    """The collapsible Liveliness box (issue 20): blinks and gaze greyed out, saying why, where the keys lack
+    (not where the click makes the ARKit keys first: issue 25)."""
     s = ob.scantalk
     box = layout.box()
     box.prop(s, "show_liveliness", icon="TRIA_DOWN" if s.show_liveliness else "TRIA_RIGHT", emboss=False)
     if not s.show_liveliness:
         return
     for part, extra in (("blinks", "blink_interval"), ("gaze", None)):
-        reason = liveliness.missing_reason(ob, part)
+        reason = None if keys_made_first else liveliness.missing_reason(ob, part)
         row = box.row()
         row.enabled = reason is None
         row.prop(s, part)

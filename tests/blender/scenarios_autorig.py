@@ -232,4 +232,73 @@ def _co(ob, name: str) -> np.ndarray:
     return co.reshape(-1, 3)
 
 
-SCENARIOS = {"autorig_one_click": s_autorig_one_click, "make_arkit_keys": s_make_arkit_keys}
+def _raises(fn, fragment: str) -> str:
+    """The message of the exception `fn()` raises (any kind: these call the add-on's functions directly)."""
+    try:
+        fn()
+    except Exception as exc:  # noqa: BLE001
+        assert fragment in str(exc), f"expected {fragment!r} in {exc!r}"
+        return str(exc)
+    raise AssertionError(f"expected a failure mentioning {fragment!r}, the call succeeded")
+
+
+class _FailsAfter:
+    """Made keys whose shapes run out after `n` keys (a write that fails part-way)."""
+
+    def __init__(self, deltas: np.ndarray, n: int) -> None:
+        self.deltas, self.n, self.shape = deltas, n, deltas.shape
+
+    def __iter__(self):
+        for i, d in enumerate(self.deltas):
+            if i == self.n:
+                raise RuntimeError("out of memory, as it might be, part-way through the keys")
+            yield d
+
+
+def s_made_keys_all_or_nothing(p: dict) -> dict:
+    """A write of the made keys that fails part-way leaves the object as it was (new keys, replaced keys, the
+    Basis); so does a Character's Shape Keys result that cannot be read after the keys were written."""
+    fresh_scene(30)
+    arkitkeys = addon_module("operators.arkitkeys")
+    madekeys = addon_module("scantalk_addon.worker.madekeys")
+    out: dict = {}
+    ob = _raw_scan(p)
+    n = len(ob.data.vertices)
+    rng = np.random.default_rng(0)
+    names = ["eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthClose"]
+    deltas = rng.normal(scale=0.5, size=(len(names), n, 3)).astype(np.float32)
+    # no keys at all: a failure after two keys leaves no key and no Basis
+    keys = madekeys.MadeKeys(names, _FailsAfter(deltas, 2))
+    out["fresh"] = _raises(lambda: arkitkeys.write_made_keys(ob, keys), "part-way")
+    out["fresh_unchanged"] = ob.data.shape_keys is None
+    # the artist's keys, one of a made name, with Replace: the failure restores it and removes the new ones
+    _artist_keys(ob)
+    taken = ob.shape_key_add(name="jawOpen", from_mix=False)
+    co = np.empty(n * 3, np.float32)
+    taken.data.foreach_get("co", co)
+    taken.data.foreach_set("co", co + np.float32(2.0))
+    taken.relative_key = ob.data.shape_keys.key_blocks["Fat"]
+    before = _key_state(ob)
+    keys = madekeys.MadeKeys(["jawOpen", "eyeBlinkLeft", "eyeBlinkRight", "mouthClose"],
+                             _FailsAfter(deltas, 3))
+    out["replace"] = _raises(lambda: arkitkeys.write_made_keys(ob, keys, replace=True), "part-way")
+    out["replace_unchanged"] = _key_state(ob) == before
+    # the whole thing, then a solve result that cannot be read: the made keys are taken back
+    plain = _raw_scan(p, "plain")
+    autorig = addon_module("operators.autorig")
+    request = addon_module("operators.request")
+    jobs = addon_module("scantalk_addon.worker.jobs")
+    made = SimpleNamespace(names=names, deltas=deltas, not_made={}, warnings=[], report={})
+    madekeys.save_made_keys(Path(p["tmp"]) / "made.npz", made)
+    done = jobs.Done(frames=3, vertices=n, fps=30, output=str(Path(p["tmp"]) / "missing.npz"),
+                     made_keys={"file": str(Path(p["tmp"]) / "made.npz"), "keys": len(names)})
+    pending = request.RigKeys([], np.zeros((0, n, 3), np.float32), None, False, [])
+    before = _key_state(plain)
+    out["solve_lost"] = _raises(lambda: autorig.apply_with_made_keys(plain, done, pending, 1, 30.0),
+                                       "cannot read the worker's solve")
+    out["solve_lost_unchanged"] = _key_state(plain) == before and plain.data.shape_keys is None
+    return out
+
+
+SCENARIOS = {"autorig_one_click": s_autorig_one_click, "make_arkit_keys": s_make_arkit_keys,
+             "made_keys_all_or_nothing": s_made_keys_all_or_nothing}

@@ -27,6 +27,7 @@ def test_a_raw_obj_scan_goes_to_arkit_weights_on_its_own_new_keys_blinking_and_l
     assert info["blink_keys"] == ["eyeBlinkLeft", "eyeBlinkRight"] and info["blink_max"] > 0.9, info["blink_max"]
     assert len(info["looks"]) >= 4 and max(info["looks"].values()) > 0.01, info["looks"]
     assert info["lid_travel_mm"] > 2.0, "the blink does not move the scan's lids (mm: the OBJ is in millimetres)"
+    assert "had no ARKit keys, so they were made first" in blender.last_output, "the click did not say so"
     print(f"\n[scantalk] one click on a raw {info['n_vertices']}-vertex OBJ scan: {len(made)} ARKit keys made and "
           f"{info['frames']} frames solved onto them in {info['click_s']:.1f} s (keys "
           f"{info['made']['seconds']:.1f} s in the worker, worker process {info['worker_s']:.1f} s, Blender write "
@@ -56,3 +57,10 @@ def test_make_arkit_keys_adds_beside_the_artists_keys_refuses_taken_names_and_ca
     assert "region holds no part of the face" in info["no_face"] and info["no_face_unchanged"], info["no_face"]
     print(f"\n[scantalk] Make ARKit Keys on {len(keys) - 3} keys: {info['make_s']:.1f} s; Esc at stage "
           f"{info['cancel_stage']!r} ended in {info['cancel_s']:.1f} s")
+
+
+def test_the_made_keys_are_written_all_or_nothing(blender, autorig_params):
+    info = blender.run("made_keys_all_or_nothing", **autorig_params)
+    assert info["fresh_unchanged"], "a failed write left keys or a Basis on a scan that had none"
+    assert info["replace_unchanged"], "a failed Replace left new keys, or the replaced key changed"
+    assert info["solve_lost_unchanged"], "the keys made first stayed though the solve could not be written"
