@@ -78,8 +78,12 @@ MAKE_KEYS_SHARE = 0.3
 def _make(vertices, triangles, region, align, progress, should_cancel):
     from ..autorig.build import make_rig
 
+    def stage_progress(fraction: float, stage: str) -> None:
+        if stage != "done":  # make_rig's last call; the job's own stages follow (or its "done" message)
+            progress(stage, fraction)
+
     return make_rig(vertices, triangles, align=align, region=region, should_stop=should_cancel,
-                    progress=lambda fraction, stage: progress(stage, fraction))
+                    progress=stage_progress)
 
 
 def run_make_rig_job(job: dict[str, Any], vertices, triangles, region, align, progress, should_cancel

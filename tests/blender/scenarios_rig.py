@@ -134,6 +134,7 @@ def s_rig_output(p: dict) -> dict:
     ob.data.shape_keys.use_relative = True
     bare = flame(p, "Bare")
     activate(bare)
+    bare.scantalk.rig_keys = "jawOpen"  # keys named but absent (with none named, issue 25 makes them: test_autorig)
     no_keys = expect_refusal(lambda: animate(p, audio_path=p["short_audio"], output="RIG"), "no shape keys")
     return {"moved": moved, "blink_at_10": blink_at_10, "mesh_err": mesh_err, "rerun_tracks": rerun_tracks,
             "ours_after_rerun": ours_left, "cleared": cleared, "residual_keys": residual_keys,
