@@ -14,9 +14,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..align.alignment import Similarity, closed_mouth_lip_line, resolve_alignment
-from ..errors import CancelledError, RegionError
+from ..errors import AlignmentError, CancelledError, RegionError
+from ..mesh.geometry import vertex_normals
 from ..mesh.meshio import validate_mesh
 from ..mesh.proxy import build_proxy
 from ..mesh.region import region_weights
@@ -33,6 +35,13 @@ PROXY_SIZE = 30_000
 #: a key moves a vertex when it moves it by more than this share of the head's size (for "the region holds
 #: no face": 1e-4 of the network's metres is 0.1 mm)
 MOVES_M = 1e-4
+#: the registration pulls the template onto the mesh's skin within this distance of the placed template
+#: (metres): shoulders, hair and a body beyond it are left out
+NEAR_TEMPLATE_M = 0.04
+#: the face, for that check: what some key moves by more than this (metres; jawOpen moves the neck 1.6 mm)
+FACE_MOVES_M = 0.002
+#: a region vertex this near (metres, network space) the placed template's moving part counts as on the face
+REGION_NEAR_M = 0.02
 
 
 @dataclass
@@ -70,6 +79,31 @@ class _Stages:
         self.timings.pop("done", None)
 
 
+def _place(align, v: np.ndarray, f: np.ndarray, fit_mask: np.ndarray | None, weights: np.ndarray | None):
+    """The head fit on the whole mesh (the region limits the keys, not the fit: a lower-face region alone is
+    no head); where the whole mesh cannot be placed and a region is given (a head on a body), on the region."""
+    try:
+        return resolve_alignment(align, v, f, fit_mask)
+    except AlignmentError as whole:
+        if weights is None:
+            raise
+        refused = whole
+    try:
+        return resolve_alignment(align, v, f, weights if fit_mask is None else fit_mask * weights)
+    except AlignmentError:
+        raise refused from None
+
+
+def _check_region_holds_face(net: np.ndarray, weights: np.ndarray, template) -> None:
+    """RegionError before any registration when no vertex of the region lies near the part of the placed template
+    that the keys move (the face: brows to chin)."""
+    moving = np.flatnonzero(np.abs(template.deltas).max(axis=(0, 2)) > FACE_MOVES_M)
+    distance, _ = cKDTree(template.vertices[moving]).query(net[weights > 0], distance_upper_bound=REGION_NEAR_M)
+    if not np.isfinite(distance).any():
+        raise RegionError("the region holds no part of the face the keys move (brows, eyes, cheeks, nose, mouth, "
+                          "jaw); paint or select the face, or give no region")
+
+
 def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Similarity = "auto",
              region: np.ndarray | None = None, progress: Callable[[float, str], None] | None = None,
              should_stop: Callable[[], bool] | None = None) -> MadeRig:
@@ -93,17 +127,17 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         shell_of_vertex = np.zeros(n_v, dtype=np.int64)
         kinds: tuple[str, ...] = ("skin",)
         inner = np.zeros(n_v, dtype=bool)
-        fit_weights = weights
+        fit_mask = None
     else:
         shell_of_vertex, kinds, inner = shells.shell_of_vertex, shells.kinds, shells.inner
-        fit_weights = shells.fit_mask * (1.0 if weights is None else weights)
+        fit_mask = shells.fit_mask.astype(np.float64)
     eyeball_shells = [s for s, k in enumerate(kinds) if k == "eyeball"]
     hidden_shells = [s for s, k in enumerate(kinds) if k == "hidden"]
     used = np.zeros(n_v, dtype=bool)
     used[f.reshape(-1)] = True
 
     stages.begin("head fit", 0.05)
-    transform, fit = resolve_alignment(align, v, f, fit_weights)
+    transform, fit = _place(align, v, f, fit_mask, weights)
     warnings: list[str] = list(fit.warnings) if fit is not None else []
     net = transform.to_network(v)
     lip_line = closed_mouth_lip_line(net, f)
@@ -113,12 +147,14 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
             f"jawOpen stretches the lips instead of parting them; cut a slit along the {len(lip_line)} lip-line "
             "vertices to let the mouth open")
 
+    if weights is not None:
+        _check_region_holds_face(net, weights, template)
+
     stages.begin("registration", 0.15)
     eyeball = np.isin(shell_of_vertex, eyeball_shells)
     hidden = np.isin(shell_of_vertex, hidden_shells)
     on_skin = used & ~inner & ~eyeball
-    if fit_weights is not None:
-        on_skin &= np.asarray(fit_weights) > 0
+    on_skin &= cKDTree(template.vertices).query(net, distance_upper_bound=NEAR_TEMPLATE_M)[0] < np.inf
     sf = f[on_skin[f].all(axis=1)]
     reg_v, reg_f = net, sf
     proxy_vertices = None
@@ -135,7 +171,9 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
     stages.begin("transfer", 0.75)
     carried = used & ~eyeball & ~hidden  # the skin, its inner patches and the strips (lashes) take the skin keys
     idx = np.flatnonzero(carried)
-    m, dist = transfer_matrix(net[idx], reg.vertices, template.triangles)
+    skin_shell = np.isin(shell_of_vertex[idx], [s for s, k in enumerate(kinds) if k == "skin"])
+    normals = np.where(skin_shell[:, None], vertex_normals(net, f)[idx], np.nan)  # strips: no facing check
+    m, dist = transfer_matrix(net[idx], reg.vertices, template.triangles, normals)
     scale_w = np.ones(n_v) if weights is None else weights
     to_mesh = transform.rotation / transform.scale  # network-frame offset d (row) -> mesh frame: d @ R / s
 

@@ -16,6 +16,25 @@ def closest(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> 
     return np.sqrt(np.maximum(d2, 0.0)), np.asarray(tri, dtype=np.int64), c
 
 
+class SurfaceTree:
+    """A mesh's AABB tree built once for many closest-point queries (the registration queries the mesh ~20
+    times: building the tree is 2/3 of a one-off query's cost)."""
+
+    def __init__(self, vertices: np.ndarray, triangles: np.ndarray) -> None:
+        import igl
+
+        self.vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+        self.triangles = np.ascontiguousarray(triangles, dtype=np.int64)
+        self._tree = igl.AABB()
+        self._tree.init(self.vertices, self.triangles)
+
+    def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(distance, triangle index, closest point) of each point."""
+        d2, tri, c = self._tree.squared_distance(self.vertices, self.triangles,
+                                                 np.ascontiguousarray(points, dtype=np.float64))
+        return np.sqrt(np.maximum(d2, 0.0)), np.asarray(tri, dtype=np.int64), c
+
+
 def barycentric(c: np.ndarray, vertices: np.ndarray, tri: np.ndarray) -> np.ndarray:
     """(N, 3) barycentric weights of points c on triangles tri (N, 3) (clipped to the triangle; a degenerate
     triangle gives its nearest corner)."""

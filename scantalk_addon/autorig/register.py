@@ -23,18 +23,21 @@ import scipy.sparse.linalg
 
 from ..errors import CancelledError
 from ..mesh.geometry import vertex_normals
-from .closest import barycentric, closest, interpolation_matrix
+from .closest import SurfaceTree, barycentric, closest, interpolation_matrix
 from .template import EYE_SOCKET_LEFT, EYE_SOCKET_RIGHT, FACE, HEAD_AND_NECK, MOUTH_SOCKET, Template
 
 #: (stiffness α, ICP steps at it), stiff to supple
 SCHEDULE: tuple[tuple[float, int], ...] = ((100.0, 2), (30.0, 2), (10.0, 2), (3.0, 2), (1.0, 2), (0.3, 2))
+SIMILARITY_STEPS = 6
 #: a pair is used only while its points are this close (metres) and their normals agree this well (cosine)
 MAX_DISTANCE_M = 0.012
 MIN_NORMAL_COS = 0.5
+#: weight of the membrane term beside the bi-Laplacian (relative)
+MEMBRANE = 0.05
 #: weight of the backward pairs relative to the forward ones
 BACKWARD_WEIGHT = 1.0
 #: the backward term uses at most this many mesh vertices (spread by index stride)
-MAX_BACKWARD = 25_000
+MAX_BACKWARD = 12_000
 
 
 @dataclass(frozen=True)
@@ -64,6 +67,16 @@ def _umeyama(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> tuple[float, np.nda
     return s, r, qc - s * r @ pc
 
 
+def _membrane(f: np.ndarray, n: int) -> scipy.sparse.csr_matrix:
+    """The graph Laplacian D − A (Σ over edges of ‖u_i − u_j‖²): keeps the parts no pair reaches (the mouth
+    and eye sockets a skin-only mesh lacks) moving as their rim does, where the bi-Laplacian alone extrapolates
+    the rim's gradient (the mouth bag flew 10 cm)."""
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    a = scipy.sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    a = ((a + a.T) > 0).astype(np.float64)
+    return (scipy.sparse.diags(np.asarray(a.sum(axis=1)).ravel()) - a).tocsr()
+
+
 def _laplacian(f: np.ndarray, n: int) -> scipy.sparse.csr_matrix:
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     a = scipy.sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
@@ -72,12 +85,21 @@ def _laplacian(f: np.ndarray, n: int) -> scipy.sparse.csr_matrix:
     return (scipy.sparse.eye(n) - scipy.sparse.diags(1.0 / np.maximum(deg, 1.0)) @ a).tocsr()
 
 
+def _solve(a: scipy.sparse.csr_matrix, rhs: np.ndarray) -> np.ndarray:
+    """A x = rhs for the symmetric positive definite A: one sparse LU in a symmetric (minimum degree on A + Aᵀ)
+    ordering, 0.5 s for the 14k-vertex template where SuperLU's default column ordering takes 1.3 s; conjugate
+    gradients needed thousands of steps at the stiff start."""
+    lu = scipy.sparse.linalg.splu(a.tocsc(), permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode=True))
+    return lu.solve(np.ascontiguousarray(rhs))
+
+
 class _Target:
     """The mesh's surface the template is pulled onto."""
 
     def __init__(self, v: np.ndarray, f: np.ndarray) -> None:
         self.v, self.f = v, f
         self.face_normals = _face_normals(v, f)
+        self.tree = SurfaceTree(v, f)
         used = np.unique(f)
         stride = max(1, int(np.ceil(len(used) / MAX_BACKWARD)))
         self.samples = used[::stride]
@@ -85,7 +107,7 @@ class _Target:
 
     def pairs(self, x: np.ndarray, xn: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]:
         """Closest points of x on the mesh and the pairs' weights (0 for rejected)."""
-        d, tri, c = closest(x, self.v, self.f)
+        d, tri, c = self.tree.closest(x)
         cos = (self.face_normals[tri] * xn).sum(axis=1)
         return c, ((d < max_d) & (cos > MIN_NORMAL_COS)).astype(np.float64)
 
@@ -109,7 +131,7 @@ def register(template: Template, v: np.ndarray, f: np.ndarray,
 
     # 1. similarity ICP of the face
     s_all, r_all, t_all = 1.0, np.eye(3), np.zeros(3)
-    for step in range(8):
+    for step in range(SIMILARITY_STEPS):
         check()
         xn = vertex_normals(tv, tf)
         c, w = target.pairs(tv[face], xn[face], MAX_DISTANCE_M * (2.0 if step < 3 else 1.0))
@@ -124,7 +146,8 @@ def register(template: Template, v: np.ndarray, f: np.ndarray,
 
     # 2. the displacement field
     lap = _laplacian(tf, n)
-    ltl = (lap.T @ lap).tocsr()
+    membrane = _membrane(tf, n)
+    ltl = (lap.T @ lap + MEMBRANE * membrane).tocsr()
     u = np.zeros_like(x0)
     total = sum(k for _, k in SCHEDULE)
     done = 0
@@ -133,8 +156,9 @@ def register(template: Template, v: np.ndarray, f: np.ndarray,
             check()
             x = x0 + u
             xn = vertex_normals(x, tf)
-            c, wf = target.pairs(x, xn, MAX_DISTANCE_M)
-            wf *= outer
+            c_outer, wf_outer = target.pairs(x[outer], xn[outer], MAX_DISTANCE_M)
+            c, wf = np.zeros_like(x), np.zeros(n)
+            c[outer], wf[outer] = c_outer, wf_outer
             # backward: mesh samples onto the current template's outer skin
             p = target.v[target.samples]
             d, tri, cb = closest(p, x, otf)
@@ -145,11 +169,10 @@ def register(template: Template, v: np.ndarray, f: np.ndarray,
             bw = BACKWARD_WEIGHT * len(face) / max(1, keep.sum())  # the two terms weigh alike overall
             a = scipy.sparse.diags(wf) + bw * (b.T @ b) + alpha * ltl + 1e-8 * scipy.sparse.eye(n)
             rhs = wf[:, None] * (c - x0) + bw * (b.T @ (p[keep] - b @ x0))
-            solve = scipy.sparse.linalg.factorized(a.tocsc())
-            u = np.stack([solve(rhs[:, k]) for k in range(3)], axis=1)
+            u = _solve(a, rhs)
             done += 1
             if progress is not None:
                 progress(done / total)
     x = x0 + u
-    d, _, _ = closest(x[face], target.v, target.f)
+    d, _, _ = target.tree.closest(x[face])
     return Registration(vertices=x, similarity=(s_all, r_all, t_all), residual_mm=float(np.median(d) * 1000.0))
