@@ -24,6 +24,8 @@ import scipy.sparse.linalg
 from ..errors import CancelledError
 from ..mesh.geometry import vertex_normals
 from .closest import SurfaceTree, barycentric, closest, interpolation_matrix
+from .margins import MAX_DISTANCE_M as MARGIN_DISTANCE_M
+from .margins import boundary_segments, closest_on_segments, template_margin_segments
 from .template import EYE_SOCKET_LEFT, EYE_SOCKET_RIGHT, FACE, HEAD_AND_NECK, MOUTH_SOCKET, Template
 
 #: (stiffness α, ICP steps at it), stiff to supple
@@ -34,6 +36,8 @@ MAX_DISTANCE_M = 0.012
 MIN_NORMAL_COS = 0.5
 #: weight of the membrane term beside the bi-Laplacian (relative)
 MEMBRANE = 0.05
+#: weight of a margin pair (the lid and lip margins, margins.py) against a skin pair's 1
+MARGIN_WEIGHT = 4.0
 #: weight of the backward pairs relative to the forward ones
 BACKWARD_WEIGHT = 1.0
 #: the backward term uses at most this many mesh vertices (spread by index stride)
@@ -145,6 +149,10 @@ def register(template: Template, v: np.ndarray, f: np.ndarray,
     x0 = tv.copy()
 
     # 2. the displacement field
+    t_seg = template_margin_segments(template)
+    t_margin = np.unique(t_seg)
+    m_seg = boundary_segments(target.f)
+    m_margin = np.unique(m_seg)
     lap = _laplacian(tf, n)
     membrane = _membrane(tf, n)
     ltl = (lap.T @ lap + MEMBRANE * membrane).tocsr()
@@ -169,6 +177,22 @@ def register(template: Template, v: np.ndarray, f: np.ndarray,
             bw = BACKWARD_WEIGHT * len(face) / max(1, keep.sum())  # the two terms weigh alike overall
             a = scipy.sparse.diags(wf) + bw * (b.T @ b) + alpha * ltl + 1e-8 * scipy.sparse.eye(n)
             rhs = wf[:, None] * (c - x0) + bw * (b.T @ (p[keep] - b @ x0))
+            if len(m_seg) and len(t_seg):  # the margins, both ways
+                d, si, t = closest_on_segments(x[t_margin], target.v, m_seg)
+                ok = d < MARGIN_DISTANCE_M
+                on = (1 - t[ok, None]) * target.v[m_seg[si[ok], 0]] + t[ok, None] * target.v[m_seg[si[ok], 1]]
+                wm = np.zeros(n)
+                wm[t_margin[ok]] = MARGIN_WEIGHT
+                cm = np.zeros_like(x)
+                cm[t_margin[ok]] = on
+                d, si, t = closest_on_segments(target.v[m_margin], x, t_seg)
+                ok = d < MARGIN_DISTANCE_M
+                rows = np.repeat(np.arange(int(ok.sum())), 2)
+                cols = t_seg[si[ok]].reshape(-1)
+                vals = np.stack([1 - t[ok], t[ok]], axis=1).reshape(-1)
+                bm = scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(int(ok.sum()), n))
+                a = a + scipy.sparse.diags(wm) + MARGIN_WEIGHT * (bm.T @ bm)
+                rhs = rhs + wm[:, None] * (cm - x0) + MARGIN_WEIGHT * (bm.T @ (target.v[m_margin[ok]] - bm @ x0))
             u = _solve(a, rhs)
             done += 1
             if progress is not None:
