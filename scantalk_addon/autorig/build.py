@@ -24,7 +24,8 @@ from ..mesh.proxy import build_proxy
 from ..mesh.region import region_weights
 from ..mesh.shells import find_inner_shells
 from ..solve.names import ARKIT_NAMES
-from . import eyes, jaw
+from . import eyes, fused, jaw
+from .margins import boundary_segments
 from .register import register
 from .template import load_template
 from .transfer import transfer_matrix
@@ -77,6 +78,13 @@ class _Stages:
     def end(self) -> None:
         self.begin("done", 1.0)
         self.timings.pop("done", None)
+
+
+def _inside_out(net: np.ndarray, f: np.ndarray) -> bool:
+    """True when the skin's faces are wound so that their normals point into the head (area-weighted)."""
+    cross = np.cross(net[f[:, 1]] - net[f[:, 0]], net[f[:, 2]] - net[f[:, 0]])
+    centre = net[np.unique(f)].mean(axis=0)
+    return float((cross * (net[f].mean(axis=1) - centre)).sum()) < 0.0
 
 
 def _place(align, v: np.ndarray, f: np.ndarray, fit_mask: np.ndarray | None, weights: np.ndarray | None):
@@ -156,7 +164,13 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
     on_skin = used & ~inner & ~eyeball
     on_skin &= cKDTree(template.vertices).query(net, distance_upper_bound=NEAR_TEMPLATE_M)[0] < np.inf
     sf = f[on_skin[f].all(axis=1)]
+    normals = vertex_normals(net, f)
+    if _inside_out(net, sf):  # wound inwards: the pairs' normal checks need the skin's outward normals
+        sf, normals = sf[:, ::-1], -normals
     reg_v, reg_f = net, sf
+    skin_faces = f[np.isin(shell_of_vertex[f[:, 0]], [s for s, k in enumerate(kinds) if k == "skin"])]
+    boundary = boundary_segments(skin_faces)  # the skin's own edges, not the cut round its inner patches
+    boundary = boundary[on_skin[boundary].all(axis=1)]
     proxy_vertices = None
     if len(np.unique(sf)) > PROXY_ABOVE:
         keep = np.unique(sf)
@@ -164,18 +178,27 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         remap[keep] = np.arange(len(keep))
         px = build_proxy(net[keep], remap[sf], PROXY_SIZE)
         reg_v, reg_f = px.vertices, px.triangles
+        boundary = None  # a proxy's boundary is its own (a scan that large rarely has clean open lids)
         proxy_vertices = len(px.vertices)
-    reg = register(template, reg_v, reg_f, should_stop=should_stop,
+    reg = register(template, reg_v, reg_f, boundary, should_stop=should_stop,
                    progress=None if progress is None else (lambda x: progress(0.15 + 0.6 * x, "registration")))
 
     stages.begin("transfer", 0.75)
     carried = used & ~eyeball & ~hidden  # the skin, its inner patches and the strips (lashes) take the skin keys
     idx = np.flatnonzero(carried)
     skin_shell = np.isin(shell_of_vertex[idx], [s for s, k in enumerate(kinds) if k == "skin"])
-    normals = np.where(skin_shell[:, None], vertex_normals(net, f)[idx], np.nan)  # strips: no facing check
-    m, dist = transfer_matrix(net[idx], reg.vertices, template.triangles, normals)
+    facing = np.where(skin_shell[:, None], normals[idx], np.nan)  # strips: no facing check
+    m, dist = transfer_matrix(net[idx], reg.vertices, template.triangles, facing)
     scale_w = np.ones(n_v) if weights is None else weights
     to_mesh = transform.rotation / transform.scale  # network-frame offset d (row) -> mesh frame: d @ R / s
+
+    cap = np.zeros(0, dtype=np.int64)
+    if not eyeball_shells:  # eyeballs of their own: the opening shows them, no skin closes it
+        eye_shift = np.stack([(reg.vertices - template.vertices)[loop].mean(axis=0) for loop in template.lid_loops])
+        off = idx[skin_shell & (dist > fused.CAP_OFF_TEMPLATE_M)]  # a holes mesh's lids lie on the template
+        cap = fused.cap_vertices(net, normals, off, template.lid_loops, reg.vertices,
+                                 template.eye_centre + eye_shift)
+    fill = fused.CapFill(f, n_v, cap) if len(cap) else None
 
     shift = (reg.vertices - template.vertices)[template.part == 2].mean(axis=0)  # the mouth's registration shift
     lower = jaw.lower_shells(net, shell_of_vertex, hidden_shells, template, shift) if hidden_shells else []
@@ -194,6 +217,8 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         k = template.names.index(name)
         d = np.zeros((n_v, 3))
         d[idx] = m @ template.deltas[k].astype(np.float64)
+        if fill is not None:
+            fill(d)
         if k in jaw_k and len(lower_idx):
             d[lower_idx] = jaw.jaw_delta(template, k, net[lower_idx], shift)
         if name in eyes.LOOK_KEYS and eye_groups:
@@ -215,7 +240,7 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         scale=float(transform.scale), registration_residual_mm=reg.residual_mm,
         registration_vertices=len(reg_v) if proxy_vertices is None else proxy_vertices, proxy_vertices=proxy_vertices,
         far_vertices=int((dist > 0.015).sum()), eyeballs=len(eye_groups) and sum(1 for g in eye_groups if len(g[0])),
-        jaw_shells=len(lower), timings=stages.timings, total_s=time.perf_counter() - t_start,
+        jaw_shells=len(lower), fused_eye_vertices=len(cap), timings=stages.timings, total_s=time.perf_counter() - t_start,
         left_out=None if shells is None else shells.describe(),
     )
     return MadeRig(neutral=np.asarray(vertices, dtype=np.float32).copy(), names=tuple(names), deltas=deltas,

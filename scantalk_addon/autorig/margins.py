@@ -53,3 +53,43 @@ def closest_on_segments(points: np.ndarray, v: np.ndarray, seg: np.ndarray) -> t
     best = np.argmin(d, axis=1)
     rows = np.arange(len(points))
     return d[rows, best], cand[rows, best], t[rows, best]
+
+
+def loops(seg: np.ndarray) -> list[np.ndarray]:
+    """The vertex sets of the connected components of a segment graph."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    ids, inv = np.unique(seg, return_inverse=True)
+    inv = inv.reshape(seg.shape)
+    g = coo_matrix((np.ones(len(seg)), (inv[:, 0], inv[:, 1])), shape=(len(ids), len(ids)))
+    _, label = connected_components(g, directed=False)
+    return [ids[label == k] for k in range(label.max() + 1)]
+
+
+def corner_pairs(x: np.ndarray, t_loops: list[np.ndarray], target_v: np.ndarray,
+                 m_loops: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(template vertex ids, target points): the corners (the two ends across x: the eyes' canthi, the mouth's
+    corners) of each template margin loop paired with those of the mesh's boundary loop that matches it (its
+    centre within CORNER_MATCH of the loop's width, its width within 30 %). Closest points let a margin slide along
+    itself; its corners do not."""
+    ids, points = [], []
+    for loop in t_loops:
+        p = x[loop]
+        width = np.ptp(p[:, 0])
+        best, best_d = None, np.inf
+        for m in m_loops:
+            q = target_v[m]
+            d = np.linalg.norm(q.mean(axis=0) - p.mean(axis=0))
+            if d < CORNER_MATCH * width and abs(np.ptp(q[:, 0]) - width) < 0.3 * width and d < best_d:
+                best, best_d = m, d
+        if best is None:
+            continue
+        q = target_v[best]
+        ids += [loop[np.argmin(p[:, 0])], loop[np.argmax(p[:, 0])]]
+        points += [q[np.argmin(q[:, 0])], q[np.argmax(q[:, 0])]]
+    return np.array(ids, dtype=np.int64), np.array(points).reshape(-1, 3)
+
+
+#: a boundary loop matches a template margin when their centres are this share of its width apart
+CORNER_MATCH = 0.3

@@ -25,7 +25,7 @@ from ..errors import CancelledError
 from ..mesh.geometry import vertex_normals
 from .closest import SurfaceTree, barycentric, closest, interpolation_matrix
 from .margins import MAX_DISTANCE_M as MARGIN_DISTANCE_M
-from .margins import boundary_segments, closest_on_segments, template_margin_segments
+from .margins import boundary_segments, closest_on_segments, corner_pairs, loops, template_margin_segments
 from .template import EYE_SOCKET_LEFT, EYE_SOCKET_RIGHT, FACE, HEAD_AND_NECK, MOUTH_SOCKET, Template
 
 #: (stiffness α, ICP steps at it), stiff to supple
@@ -38,6 +38,8 @@ MIN_NORMAL_COS = 0.5
 MEMBRANE = 0.05
 #: weight of a margin pair (the lid and lip margins, margins.py) against a skin pair's 1
 MARGIN_WEIGHT = 4.0
+#: weight of a margin corner pair (the eyes' canthi, the mouth's corners)
+CORNER_WEIGHT = 20.0
 #: weight of the backward pairs relative to the forward ones
 BACKWARD_WEIGHT = 1.0
 #: the backward term uses at most this many mesh vertices (spread by index stride)
@@ -116,10 +118,12 @@ class _Target:
         return c, ((d < max_d) & (cos > MIN_NORMAL_COS)).astype(np.float64)
 
 
-def register(template: Template, v: np.ndarray, f: np.ndarray,
+def register(template: Template, v: np.ndarray, f: np.ndarray, boundary: np.ndarray | None = None,
              should_stop: Callable[[], bool] | None = None,
              progress: Callable[[float], None] | None = None) -> Registration:
-    """The template's skin registered onto the mesh (v, f), both in the network's space."""
+    """The template's skin registered onto the mesh (v, f), both in the network's space. `boundary` (B, 2): the
+    mesh's own boundary edges (where its skin ends: open eyes and mouth, a neck cut) for the margin pairs; None:
+    the boundary of f (pass the real one where f is a cut-out of the skin, or its cut would pose as margins)."""
     def check() -> None:
         if should_stop is not None and should_stop():
             raise CancelledError("the rig was cancelled; no keys were made")
@@ -151,8 +155,10 @@ def register(template: Template, v: np.ndarray, f: np.ndarray,
     # 2. the displacement field
     t_seg = template_margin_segments(template)
     t_margin = np.unique(t_seg)
-    m_seg = boundary_segments(target.f)
+    m_seg = boundary_segments(target.f) if boundary is None else np.asarray(boundary, dtype=np.int64).reshape(-1, 2)
     m_margin = np.unique(m_seg)
+    t_loops = loops(t_seg) if len(t_seg) else []
+    m_loops = loops(m_seg) if len(m_seg) else []
     lap = _laplacian(tf, n)
     membrane = _membrane(tf, n)
     ltl = (lap.T @ lap + MEMBRANE * membrane).tocsr()
@@ -191,6 +197,9 @@ def register(template: Template, v: np.ndarray, f: np.ndarray,
                 cols = t_seg[si[ok]].reshape(-1)
                 vals = np.stack([1 - t[ok], t[ok]], axis=1).reshape(-1)
                 bm = scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(int(ok.sum()), n))
+                ci, cp = corner_pairs(x, t_loops, target.v, m_loops)
+                wm[ci] += CORNER_WEIGHT
+                cm[ci] = (cm[ci] * (wm[ci] - CORNER_WEIGHT)[:, None] + CORNER_WEIGHT * cp) / wm[ci][:, None]
                 a = a + scipy.sparse.diags(wm) + MARGIN_WEIGHT * (bm.T @ bm)
                 rhs = rhs + wm[:, None] * (cm - x0) + MARGIN_WEIGHT * (bm.T @ (target.v[m_margin[ok]] - bm @ x0))
             u = _solve(a, rhs)
