@@ -212,6 +212,7 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         not_made["tongueOut"] = ("the ICT template has no tongueOut shape, and no separate tongue shell is "
                                  "turned out by this version; the key is left for a sculpt")
     deltas = np.zeros((len(names), n_v, 3), dtype=np.float32)
+    moves_any = False
     for out_k, name in enumerate(names):
         stages.check()
         k = template.names.index(name)
@@ -227,10 +228,10 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
                 d[eye_idx] = eyes.look_delta(name, net[eye_idx], centre)
         d *= scale_w[:, None]
         deltas[out_k] = (d @ to_mesh).astype(np.float32)
+        moves_any = moves_any or bool((np.abs(d) > MOVES_M).any())
         if progress is not None:
             progress(0.75 + 0.25 * (out_k + 1) / len(names), "transfer")
-    moved = np.sqrt((deltas.astype(np.float64) ** 2).sum(axis=2)).max(axis=0) * transform.scale > MOVES_M
-    if weights is not None and not moved.any():
+    if weights is not None and not moves_any:
         raise RegionError("the region holds no part of the face the keys move (brows, eyes, cheeks, nose, mouth, "
                           "jaw); paint or select the face, or give no region")
     stages.end()
