@@ -14,15 +14,18 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..align.alignment import Similarity, closed_mouth_lip_line, resolve_alignment
-from ..errors import CancelledError, RegionError
+from ..errors import AlignmentError, CancelledError, RegionError
+from ..mesh.geometry import vertex_normals
 from ..mesh.meshio import validate_mesh
 from ..mesh.proxy import build_proxy
 from ..mesh.region import region_weights
 from ..mesh.shells import find_inner_shells
 from ..solve.names import ARKIT_NAMES
-from . import eyes, jaw
+from . import eyes, fused, jaw
+from .margins import boundary_segments
 from .register import register
 from .template import load_template
 from .transfer import transfer_matrix
@@ -33,6 +36,13 @@ PROXY_SIZE = 30_000
 #: a key moves a vertex when it moves it by more than this share of the head's size (for "the region holds
 #: no face": 1e-4 of the network's metres is 0.1 mm)
 MOVES_M = 1e-4
+#: the registration pulls the template onto the mesh's skin within this distance of the placed template
+#: (metres): shoulders, hair and a body beyond it are left out
+NEAR_TEMPLATE_M = 0.04
+#: the face, for that check: what some key moves by more than this (metres; jawOpen moves the neck 1.6 mm)
+FACE_MOVES_M = 0.002
+#: a region vertex this near (metres, network space) the placed template's moving part counts as on the face
+REGION_NEAR_M = 0.02
 
 
 @dataclass
@@ -70,6 +80,38 @@ class _Stages:
         self.timings.pop("done", None)
 
 
+def _inside_out(net: np.ndarray, f: np.ndarray) -> bool:
+    """True when the skin's faces are wound so that their normals point into the head (area-weighted)."""
+    cross = np.cross(net[f[:, 1]] - net[f[:, 0]], net[f[:, 2]] - net[f[:, 0]])
+    centre = net[np.unique(f)].mean(axis=0)
+    return float((cross * (net[f].mean(axis=1) - centre)).sum()) < 0.0
+
+
+def _place(align, v: np.ndarray, f: np.ndarray, fit_mask: np.ndarray | None, weights: np.ndarray | None):
+    """The head fit on the whole mesh (the region limits the keys, not the fit: a lower-face region alone is
+    no head); where the whole mesh cannot be placed and a region is given (a head on a body), on the region."""
+    try:
+        return resolve_alignment(align, v, f, fit_mask)
+    except AlignmentError as whole:
+        if weights is None:
+            raise
+        refused = whole
+    try:
+        return resolve_alignment(align, v, f, weights if fit_mask is None else fit_mask * weights)
+    except AlignmentError:
+        raise refused from None
+
+
+def _check_region_holds_face(net: np.ndarray, weights: np.ndarray, template) -> None:
+    """RegionError before any registration when no vertex of the region lies near the part of the placed template
+    that the keys move (the face: brows to chin)."""
+    moving = np.flatnonzero(np.abs(template.deltas).max(axis=(0, 2)) > FACE_MOVES_M)
+    distance, _ = cKDTree(template.vertices[moving]).query(net[weights > 0], distance_upper_bound=REGION_NEAR_M)
+    if not np.isfinite(distance).any():
+        raise RegionError("the region holds no part of the face the keys move (brows, eyes, cheeks, nose, mouth, "
+                          "jaw); paint or select the face, or give no region")
+
+
 def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Similarity = "auto",
              region: np.ndarray | None = None, progress: Callable[[float, str], None] | None = None,
              should_stop: Callable[[], bool] | None = None) -> MadeRig:
@@ -93,17 +135,17 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         shell_of_vertex = np.zeros(n_v, dtype=np.int64)
         kinds: tuple[str, ...] = ("skin",)
         inner = np.zeros(n_v, dtype=bool)
-        fit_weights = weights
+        fit_mask = None
     else:
         shell_of_vertex, kinds, inner = shells.shell_of_vertex, shells.kinds, shells.inner
-        fit_weights = shells.fit_mask * (1.0 if weights is None else weights)
+        fit_mask = shells.fit_mask.astype(np.float64)
     eyeball_shells = [s for s, k in enumerate(kinds) if k == "eyeball"]
     hidden_shells = [s for s, k in enumerate(kinds) if k == "hidden"]
     used = np.zeros(n_v, dtype=bool)
     used[f.reshape(-1)] = True
 
     stages.begin("head fit", 0.05)
-    transform, fit = resolve_alignment(align, v, f, fit_weights)
+    transform, fit = _place(align, v, f, fit_mask, weights)
     warnings: list[str] = list(fit.warnings) if fit is not None else []
     net = transform.to_network(v)
     lip_line = closed_mouth_lip_line(net, f)
@@ -113,14 +155,22 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
             f"jawOpen stretches the lips instead of parting them; cut a slit along the {len(lip_line)} lip-line "
             "vertices to let the mouth open")
 
+    if weights is not None:
+        _check_region_holds_face(net, weights, template)
+
     stages.begin("registration", 0.15)
     eyeball = np.isin(shell_of_vertex, eyeball_shells)
     hidden = np.isin(shell_of_vertex, hidden_shells)
     on_skin = used & ~inner & ~eyeball
-    if fit_weights is not None:
-        on_skin &= np.asarray(fit_weights) > 0
+    on_skin &= cKDTree(template.vertices).query(net, distance_upper_bound=NEAR_TEMPLATE_M)[0] < np.inf
     sf = f[on_skin[f].all(axis=1)]
+    normals = vertex_normals(net, f)
+    if _inside_out(net, sf):  # wound inwards: the pairs' normal checks need the skin's outward normals
+        sf, normals = sf[:, ::-1], -normals
     reg_v, reg_f = net, sf
+    skin_faces = f[np.isin(shell_of_vertex[f[:, 0]], [s for s, k in enumerate(kinds) if k == "skin"])]
+    boundary = boundary_segments(skin_faces)  # the skin's own edges, not the cut round its inner patches
+    boundary = boundary[on_skin[boundary].all(axis=1)]
     proxy_vertices = None
     if len(np.unique(sf)) > PROXY_ABOVE:
         keep = np.unique(sf)
@@ -128,16 +178,27 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         remap[keep] = np.arange(len(keep))
         px = build_proxy(net[keep], remap[sf], PROXY_SIZE)
         reg_v, reg_f = px.vertices, px.triangles
+        boundary = None  # a proxy's boundary is its own (a scan that large rarely has clean open lids)
         proxy_vertices = len(px.vertices)
-    reg = register(template, reg_v, reg_f, should_stop=should_stop,
+    reg = register(template, reg_v, reg_f, boundary, should_stop=should_stop,
                    progress=None if progress is None else (lambda x: progress(0.15 + 0.6 * x, "registration")))
 
     stages.begin("transfer", 0.75)
     carried = used & ~eyeball & ~hidden  # the skin, its inner patches and the strips (lashes) take the skin keys
     idx = np.flatnonzero(carried)
-    m, dist = transfer_matrix(net[idx], reg.vertices, template.triangles)
+    skin_shell = np.isin(shell_of_vertex[idx], [s for s, k in enumerate(kinds) if k == "skin"])
+    facing = np.where(skin_shell[:, None], normals[idx], np.nan)  # strips: no facing check
+    m, dist = transfer_matrix(net[idx], reg.vertices, template.triangles, facing)
     scale_w = np.ones(n_v) if weights is None else weights
     to_mesh = transform.rotation / transform.scale  # network-frame offset d (row) -> mesh frame: d @ R / s
+
+    cap = np.zeros(0, dtype=np.int64)
+    if not eyeball_shells:  # eyeballs of their own: the opening shows them, no skin closes it
+        eye_shift = np.stack([(reg.vertices - template.vertices)[loop].mean(axis=0) for loop in template.lid_loops])
+        off = idx[skin_shell & (dist > fused.CAP_OFF_TEMPLATE_M)]  # a holes mesh's lids lie on the template
+        cap = fused.cap_vertices(net, normals, off, template.lid_loops, reg.vertices,
+                                 template.eye_centre + eye_shift)
+    fill = fused.CapFill(f, n_v, cap) if len(cap) else None
 
     shift = (reg.vertices - template.vertices)[template.part == 2].mean(axis=0)  # the mouth's registration shift
     lower = jaw.lower_shells(net, shell_of_vertex, hidden_shells, template, shift) if hidden_shells else []
@@ -151,11 +212,14 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         not_made["tongueOut"] = ("the ICT template has no tongueOut shape, and no separate tongue shell is "
                                  "turned out by this version; the key is left for a sculpt")
     deltas = np.zeros((len(names), n_v, 3), dtype=np.float32)
+    moves_any = False
     for out_k, name in enumerate(names):
         stages.check()
         k = template.names.index(name)
         d = np.zeros((n_v, 3))
         d[idx] = m @ template.deltas[k].astype(np.float64)
+        if fill is not None:
+            fill(d)
         if k in jaw_k and len(lower_idx):
             d[lower_idx] = jaw.jaw_delta(template, k, net[lower_idx], shift)
         if name in eyes.LOOK_KEYS and eye_groups:
@@ -164,10 +228,10 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
                 d[eye_idx] = eyes.look_delta(name, net[eye_idx], centre)
         d *= scale_w[:, None]
         deltas[out_k] = (d @ to_mesh).astype(np.float32)
+        moves_any = moves_any or bool((np.abs(d) > MOVES_M).any())
         if progress is not None:
             progress(0.75 + 0.25 * (out_k + 1) / len(names), "transfer")
-    moved = np.sqrt((deltas.astype(np.float64) ** 2).sum(axis=2)).max(axis=0) * transform.scale > MOVES_M
-    if weights is not None and not moved.any():
+    if weights is not None and not moves_any:
         raise RegionError("the region holds no part of the face the keys move (brows, eyes, cheeks, nose, mouth, "
                           "jaw); paint or select the face, or give no region")
     stages.end()
@@ -177,7 +241,7 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         scale=float(transform.scale), registration_residual_mm=reg.residual_mm,
         registration_vertices=len(reg_v) if proxy_vertices is None else proxy_vertices, proxy_vertices=proxy_vertices,
         far_vertices=int((dist > 0.015).sum()), eyeballs=len(eye_groups) and sum(1 for g in eye_groups if len(g[0])),
-        jaw_shells=len(lower), timings=stages.timings, total_s=time.perf_counter() - t_start,
+        jaw_shells=len(lower), fused_eye_vertices=len(cap), timings=stages.timings, total_s=time.perf_counter() - t_start,
         left_out=None if shells is None else shells.describe(),
     )
     return MadeRig(neutral=np.asarray(vertices, dtype=np.float32).copy(), names=tuple(names), deltas=deltas,
