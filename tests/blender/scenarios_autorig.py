@@ -206,19 +206,13 @@ def s_make_arkit_keys(p: dict) -> dict:
     out["no_head"] = expect_refusal(lambda: bpy.ops.scantalk.make_arkit_keys(), "head")
     out["no_head_unchanged"] = box.data.shape_keys is None
 
-    # A vertex group of the back of the head only, Alignment Auto: the head fit cannot place it (its reason)
-    placed = _raw_scan(p, "placed", raw=False)  # in metres: the importer's Z up, facing -Y (Alignment Blender)
+    # A vertex group of the back of the head only: it holds no face; refused, no key
+    placed = _raw_scan(p, "placed", raw=False)  # in metres: the importer's Z up, facing -Y
     y = np.array([vtx.co.y for vtx in placed.data.vertices])  # the face looks down -Y: the back is +Y
     placed.vertex_groups.new(name="Back").add([i for i, yi in enumerate(y) if yi > np.quantile(y, 0.65)], 1.0,
                                               "REPLACE")
     placed.scantalk.vertex_group = "Back"
     before = _key_state(placed)
-    out["back_of_head"] = expect_refusal(lambda: bpy.ops.scantalk.make_arkit_keys(), "cannot place the mesh as a head")
-    out["back_of_head_unchanged"] = _key_state(placed) == before and placed.data.shape_keys is None
-    # A group whose weights move no face (1e-4 everywhere), the head placed by Alignment Blender: refused, no key
-    placed.vertex_groups.new(name="Faint").add(list(range(len(y))), 1e-4, "REPLACE")
-    placed.scantalk.vertex_group = "Faint"
-    placed.scantalk.align = "BLENDER"
     out["no_face"] = expect_refusal(lambda: bpy.ops.scantalk.make_arkit_keys(), "region")
     out["no_face_unchanged"] = _key_state(placed) == before and placed.data.shape_keys is None
     no_job_left()

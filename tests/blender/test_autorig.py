@@ -53,7 +53,6 @@ def test_make_arkit_keys_adds_beside_the_artists_keys_refuses_taken_names_and_ca
     assert any("no key was added" in text for _kind, text in info["cancel_reports"]), info["cancel_reports"]
     assert info["cancel_dirs_left"] == []
     assert "head" in info["no_head"] and info["no_head_unchanged"]
-    assert info["back_of_head_unchanged"], info["back_of_head"]
     assert "region holds no part of the face" in info["no_face"] and info["no_face_unchanged"], info["no_face"]
     print(f"\n[scantalk] Make ARKit Keys on {len(keys) - 3} keys: {info['make_s']:.1f} s; Esc at stage "
           f"{info['cancel_stage']!r} ended in {info['cancel_s']:.1f} s")
