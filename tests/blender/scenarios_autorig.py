@@ -206,11 +206,12 @@ def s_make_arkit_keys(p: dict) -> dict:
     out["no_head"] = expect_refusal(lambda: bpy.ops.scantalk.make_arkit_keys(), "head")
     out["no_head_unchanged"] = box.data.shape_keys is None
 
-    # A vertex group of the back of the head only: it holds no face; refused, no key
+    # A vertex group of the back of the skull only: it holds no face; refused, no key
     placed = _raw_scan(p, "placed", raw=False)  # in metres: the importer's Z up, facing -Y
-    y = np.array([vtx.co.y for vtx in placed.data.vertices])  # the face looks down -Y: the back is +Y
-    placed.vertex_groups.new(name="Back").add([i for i, yi in enumerate(y) if yi > np.quantile(y, 0.65)], 1.0,
-                                              "REPLACE")
+    co = np.array([vtx.co for vtx in placed.data.vertices])
+    y, z = co[:, 1], co[:, 2]  # the face looks down -Y: the back is +Y, the top +Z
+    back = np.flatnonzero((y > np.quantile(y, 0.7)) & (z > np.quantile(z, 0.7)))
+    placed.vertex_groups.new(name="Back").add([int(i) for i in back], 1.0, "REPLACE")
     placed.scantalk.vertex_group = "Back"
     before = _key_state(placed)
     out["no_face"] = expect_refusal(lambda: bpy.ops.scantalk.make_arkit_keys(), "region")

@@ -220,10 +220,10 @@ def test_rig_refuses_a_mesh_that_is_no_head_with_the_head_fits_reason_and_writes
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ball.ply"]
 
 
-def test_rig_refuses_a_region_of_the_back_of_the_head_that_holds_no_face_and_writes_nothing(tmp_path, head) -> None:
+def test_rig_refuses_a_region_of_the_back_of_the_skull_that_holds_no_face_and_writes_nothing(tmp_path, head) -> None:
     path, mesh = head
-    z = mesh.vertices[:, 2]  # FLAME faces +Z
-    np.save(tmp_path / "back.npy", np.flatnonzero(z < np.quantile(z, 0.35)))
+    _, y, z = mesh.vertices.T  # FLAME: Y up, facing +Z
+    np.save(tmp_path / "back.npy", np.flatnonzero((y > np.quantile(y, 0.7)) & (z < np.quantile(z, 0.3))))
     status, err = _cli("rig", "--mesh", str(path), "--output", str(tmp_path / "r.glb"), "--region",
                        str(tmp_path / "back.npy"))
     assert status == 2 and "the region holds no part of the face" in _one_error(err)
