@@ -208,9 +208,10 @@ def s_make_arkit_keys(p: dict) -> dict:
 
     # A vertex group of the back of the skull only: it holds no face; refused, no key
     placed = _raw_scan(p, "placed", raw=False)  # in metres: the importer's Z up, facing -Y
-    co = np.array([vtx.co for vtx in placed.data.vertices])
-    y, z = co[:, 1], co[:, 2]  # the face looks down -Y: the back is +Y, the top +Z
-    back = np.flatnonzero((y > np.quantile(y, 0.7)) & (z > np.quantile(z, 0.7)))
+    v, _t = read_ply(p["mesh"])  # the importer keeps the vertex order: pick the vertices in FLAME's own frame
+    y, z = v[:, 1], v[:, 2]  # Y up, facing +Z: the back of the skull is high Y, low Z
+    back = np.flatnonzero((y > np.quantile(y, 0.7)) & (z < np.quantile(z, 0.3)))
+    assert len(placed.data.vertices) == len(v)
     placed.vertex_groups.new(name="Back").add([int(i) for i in back], 1.0, "REPLACE")
     placed.scantalk.vertex_group = "Back"
     before = _key_state(placed)
