@@ -161,7 +161,9 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
     stages.begin("registration", 0.15)
     eyeball = np.isin(shell_of_vertex, eyeball_shells)
     hidden = np.isin(shell_of_vertex, hidden_shells)
-    on_skin = used & ~inner & ~eyeball
+    # the skin with its hidden patches (the lips' inner sides: the template has them too); no inner shells
+    inner_shell = np.isin(shell_of_vertex, [s for s, k in enumerate(kinds) if k in ("hidden", "strip")])
+    on_skin = used & ~inner_shell & ~eyeball
     on_skin &= cKDTree(template.vertices).query(net, distance_upper_bound=NEAR_TEMPLATE_M)[0] < np.inf
     sf = f[on_skin[f].all(axis=1)]
     normals = vertex_normals(net, f)
@@ -171,6 +173,7 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
     skin_faces = f[np.isin(shell_of_vertex[f[:, 0]], [s for s, k in enumerate(kinds) if k == "skin"])]
     boundary = boundary_segments(skin_faces)  # the skin's own edges, not the cut round its inner patches
     boundary = boundary[on_skin[boundary].all(axis=1)]
+    outer = ~inner
     proxy_vertices = None
     if len(np.unique(sf)) > PROXY_ABOVE:
         keep = np.unique(sf)
@@ -179,8 +182,9 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         px = build_proxy(net[keep], remap[sf], PROXY_SIZE)
         reg_v, reg_f = px.vertices, px.triangles
         boundary = None  # a proxy's boundary is its own (a scan that large rarely has clean open lids)
+        outer = None
         proxy_vertices = len(px.vertices)
-    reg = register(template, reg_v, reg_f, boundary, should_stop=should_stop,
+    reg = register(template, reg_v, reg_f, boundary, outer, should_stop=should_stop,
                    progress=None if progress is None else (lambda x: progress(0.15 + 0.6 * x, "registration")))
 
     stages.begin("transfer", 0.75)

@@ -102,11 +102,13 @@ def _solve(a: scipy.sparse.csr_matrix, rhs: np.ndarray) -> np.ndarray:
 class _Target:
     """The mesh's surface the template is pulled onto."""
 
-    def __init__(self, v: np.ndarray, f: np.ndarray) -> None:
+    def __init__(self, v: np.ndarray, f: np.ndarray, outer: np.ndarray | None = None) -> None:
         self.v, self.f = v, f
         self.face_normals = _face_normals(v, f)
         self.tree = SurfaceTree(v, f)
         used = np.unique(f)
+        if outer is not None:  # the backward pairs come from the outer skin only (the template's outer skin)
+            used = used[np.asarray(outer, dtype=bool)[used]]
         stride = max(1, int(np.ceil(len(used) / MAX_BACKWARD)))
         self.samples = used[::stride]
         self.sample_normals = vertex_normals(v, f)[self.samples]
@@ -119,16 +121,20 @@ class _Target:
 
 
 def register(template: Template, v: np.ndarray, f: np.ndarray, boundary: np.ndarray | None = None,
+             outer: np.ndarray | None = None,
              should_stop: Callable[[], bool] | None = None,
              progress: Callable[[float], None] | None = None) -> Registration:
     """The template's skin registered onto the mesh (v, f), both in the network's space. `boundary` (B, 2): the
     mesh's own boundary edges (where its skin ends: open eyes and mouth, a neck cut) for the margin pairs; None:
-    the boundary of f (pass the real one where f is a cut-out of the skin, or its cut would pose as margins)."""
+    the boundary of f (pass the real one where f is a cut-out of the skin, or its cut would pose as margins).
+    `outer` (V,) bool: the mesh's outer skin, where the backward pairs start (its hidden patches, the lips' inner
+    sides and the mouth bag, stay in the surface the template is pulled onto but pull nothing onto the
+    template's outer skin); None: all of it."""
     def check() -> None:
         if should_stop is not None and should_stop():
             raise CancelledError("the rig was cancelled; no keys were made")
 
-    target = _Target(np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64))
+    target = _Target(np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64), outer)
     tv, tf = template.vertices.copy(), template.triangles
     n = len(tv)
     outer = np.isin(template.part, (FACE, HEAD_AND_NECK))
