@@ -22,7 +22,7 @@ from ..mesh.geometry import vertex_normals
 from ..mesh.meshio import validate_mesh
 from ..mesh.proxy import build_proxy
 from ..mesh.region import region_weights
-from ..mesh.shells import find_inner_shells
+from ..mesh.shells import find_inner_shells, find_shells, shell_count
 from ..solve.names import ARKIT_NAMES
 from . import eyes, fused, jaw
 from .margins import boundary_segments
@@ -131,6 +131,8 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
     weights = None if region is None else region_weights(region, n_v)
     template = load_template()
     shells = find_inner_shells(v, f)
+    if shells is None and shell_count(f, n_v) > 1:  # a skin with only eyeballs beside it (FLAME): name them
+        shells = find_shells(v, f)
     if shells is None:
         shell_of_vertex = np.zeros(n_v, dtype=np.int64)
         kinds: tuple[str, ...] = ("skin",)
