@@ -189,7 +189,7 @@ def register(template: Template, v: np.ndarray, f: np.ndarray, boundary: np.ndar
             bw = BACKWARD_WEIGHT * len(face) / max(1, keep.sum())  # the two terms weigh alike overall
             a = scipy.sparse.diags(wf) + bw * (b.T @ b) + alpha * ltl + 1e-8 * scipy.sparse.eye(n)
             rhs = wf[:, None] * (c - x0) + bw * (b.T @ (p[keep] - b @ x0))
-            if len(m_seg) and len(t_seg):  # the margins, both ways
+            if MARGIN_WEIGHT > 0 and len(m_seg) and len(t_seg):  # the margins, both ways
                 d, si, t = closest_on_segments(x[t_margin], target.v, m_seg)
                 ok = d < MARGIN_DISTANCE_M
                 on = (1 - t[ok, None]) * target.v[m_seg[si[ok], 0]] + t[ok, None] * target.v[m_seg[si[ok], 1]]
