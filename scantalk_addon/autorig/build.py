@@ -22,7 +22,7 @@ from ..mesh.geometry import vertex_normals
 from ..mesh.meshio import validate_mesh
 from ..mesh.proxy import build_proxy
 from ..mesh.region import region_weights
-from ..mesh.shells import find_inner_shells
+from ..mesh.shells import find_inner_shells, find_shells, shell_count
 from ..solve.names import ARKIT_NAMES
 from . import eyes, fused, jaw
 from .margins import boundary_segments
@@ -131,6 +131,8 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
     weights = None if region is None else region_weights(region, n_v)
     template = load_template()
     shells = find_inner_shells(v, f)
+    if shells is None and shell_count(f, n_v) > 1:  # a skin with only eyeballs beside it (FLAME): name them
+        shells = find_shells(v, f)
     if shells is None:
         shell_of_vertex = np.zeros(n_v, dtype=np.int64)
         kinds: tuple[str, ...] = ("skin",)
@@ -161,7 +163,9 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
     stages.begin("registration", 0.15)
     eyeball = np.isin(shell_of_vertex, eyeball_shells)
     hidden = np.isin(shell_of_vertex, hidden_shells)
-    on_skin = used & ~inner & ~eyeball
+    # the skin with its hidden patches (the lips' inner sides: the template has them too); no inner shells
+    inner_shell = np.isin(shell_of_vertex, [s for s, k in enumerate(kinds) if k in ("hidden", "strip")])
+    on_skin = used & ~inner_shell & ~eyeball
     on_skin &= cKDTree(template.vertices).query(net, distance_upper_bound=NEAR_TEMPLATE_M)[0] < np.inf
     sf = f[on_skin[f].all(axis=1)]
     normals = vertex_normals(net, f)
@@ -171,6 +175,7 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
     skin_faces = f[np.isin(shell_of_vertex[f[:, 0]], [s for s, k in enumerate(kinds) if k == "skin"])]
     boundary = boundary_segments(skin_faces)  # the skin's own edges, not the cut round its inner patches
     boundary = boundary[on_skin[boundary].all(axis=1)]
+    outer = ~inner
     proxy_vertices = None
     if len(np.unique(sf)) > PROXY_ABOVE:
         keep = np.unique(sf)
@@ -179,8 +184,9 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         px = build_proxy(net[keep], remap[sf], PROXY_SIZE)
         reg_v, reg_f = px.vertices, px.triangles
         boundary = None  # a proxy's boundary is its own (a scan that large rarely has clean open lids)
+        outer = None
         proxy_vertices = len(px.vertices)
-    reg = register(template, reg_v, reg_f, boundary, should_stop=should_stop,
+    reg = register(template, reg_v, reg_f, boundary, outer, should_stop=should_stop,
                    progress=None if progress is None else (lambda x: progress(0.15 + 0.6 * x, "registration")))
 
     stages.begin("transfer", 0.75)
