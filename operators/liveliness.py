@@ -172,16 +172,18 @@ def mood_request(ob: bpy.types.Object, frame_start: int) -> dict[str, Any] | Non
             "scene_fps": timing.scene_rate(scene.render.fps, scene.render.fps_base)}
 
 
-def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str, frame_start: int = 1) -> LiveRequest:
+def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str, frame_start: int = 1,
+           made_keys: tuple[str, ...] = ()) -> LiveRequest:
     """The liveliness of a run from the operator's given properties and the object's settings. Blinks or gaze
     asked for explicitly (a script) on an object without the keys is an error; from the settings they are
-    skipped (the panel shows them disabled). Raises LivelinessError / RegionError, changing nothing."""
+    skipped (the panel shows them disabled). `made_keys`: the ARKit keys the run makes first (issue 25), which
+    count as the object's. Raises LivelinessError / RegionError, changing nothing."""
     s = ob.scantalk
 
     def value(name: str) -> Any:
         return given[name] if name in given else getattr(s, name)
 
-    found = available(ob)
+    found = keys_for(key_names(ob) + list(made_keys)) if made_keys else available(ob)
     eyes = _eye_names(ob, given)
     for name in eyes:
         eye = bpy.data.objects.get(name)
@@ -210,7 +212,7 @@ def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str, frame_st
         live.eyes = eyes
         live.eye_bones = tuple(_bone(eye_armature, b, "Eye Armature") for b in eye_bones)
     mood = mood_request(ob, frame_start)
-    if mood is not None and mood_keys_reason(ob) is not None:
+    if mood is not None and not made_keys and mood_keys_reason(ob) is not None:  # made keys carry them
         live.notes.append(f"mood skipped: {mood_keys_reason(ob)}")
     elif mood is not None and output == "MESH_CACHE":
         live.notes.append("mood skipped: the Mesh Cache output overwrites the shape keys it drives; use Shape Keys, "

@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import json
+
 import bpy
 
-from ..operators import audio_source, liveliness, mouth, request, results, rig, warm
+from ..operators import arkitkeys, audio_source, liveliness, mouth, request, results, rig, warm
 from ..scantalk_addon.worker.jobs import STAGE_LABELS
 from ..scantalk_addon.net.styles import style_fps
 from ..settings import OUTPUT_DEFAULT, OUTPUT_LABELS, SHAPE_KEYS_FRAME_LIMIT, preferences
@@ -50,6 +52,10 @@ class SCANTALK_PT_animate(bpy.types.Panel):
                 keys.prop(s, "rig_smoothing")
                 keys.prop(s, "rig_symmetry")
                 keys.prop(s, "keep_residual")
+                if request.needs_keys(ob):  # issue 25
+                    for i, line in enumerate(_wrap("No ARKit keys yet: Animate makes them first", 40)):
+                        keys.label(text=line, icon="INFO" if i == 0 else "NONE")
+            _draw_made_keys(col, ob)
             advice = _shape_keys_advice(context, s)
             if advice:
                 box = col.box()
@@ -74,7 +80,7 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             sub.prop(s, "frame_start", text="Start")
             if not from_strip:
                 col.prop(s, "add_sound_strip")
-            _draw_liveliness(col, ob)
+            _draw_liveliness(col, ob, _output(context, s) == "RIG" and request.needs_keys(ob))
             _draw_mood(col, ob)
 
             if mouth.lip_line(ob) is not None:
@@ -147,15 +153,26 @@ class SCANTALK_PT_animate(bpy.types.Panel):
                 _draw_preview(layout, context, ob, job)
 
 
-def _draw_liveliness(layout: bpy.types.UILayout, ob) -> None:
-    """The collapsible Liveliness box (issue 20): blinks and gaze greyed out, saying why, where the keys lack."""
+def _draw_made_keys(layout: bpy.types.UILayout, ob) -> None:
+    """Issue 25: *Make ARKit Keys* where the object has none; what was made, once it was."""
+    if not arkitkeys.has_arkit_keys(ob):
+        layout.operator("scantalk.make_arkit_keys", icon="SHAPEKEY_DATA")
+    elif ob.scantalk.made_keys:
+        info = json.loads(ob.scantalk.made_keys)
+        for i, line in enumerate(_wrap(arkitkeys.summary_line(info), 40)):
+            layout.label(text=line, icon="SHAPEKEY_DATA" if i == 0 else "NONE")
+
+
+def _draw_liveliness(layout: bpy.types.UILayout, ob, keys_made_first: bool = False) -> None:
+    """The collapsible Liveliness box (issue 20): blinks and gaze greyed out, saying why, where the keys lack
+    (not where the click makes the ARKit keys first: issue 25)."""
     s = ob.scantalk
     box = layout.box()
     box.prop(s, "show_liveliness", icon="TRIA_DOWN" if s.show_liveliness else "TRIA_RIGHT", emboss=False)
     if not s.show_liveliness:
         return
     for part, extra in (("blinks", "blink_interval"), ("gaze", None)):
-        reason = liveliness.missing_reason(ob, part)
+        reason = None if keys_made_first else liveliness.missing_reason(ob, part)
         row = box.row()
         row.enabled = reason is None
         row.prop(s, part)

@@ -48,6 +48,7 @@ def main() -> int:
         import scenarios_moods
         import scenarios_platform
         import scenarios_rig
+        import scenarios_autorig
 
         scenarios.enable_addon()
         scenarios.SCENARIOS.update(scenarios_rig.SCENARIOS)
@@ -55,6 +56,7 @@ def main() -> int:
         scenarios.SCENARIOS.update(scenarios_outputs.SCENARIOS)
         scenarios.SCENARIOS.update(scenarios_liveliness.SCENARIOS)
         scenarios.SCENARIOS.update(scenarios_moods.SCENARIOS)
+        scenarios.SCENARIOS.update(scenarios_autorig.SCENARIOS)  # issue 25
         result = {**audio_scenarios.SCENARIOS, **scenarios.SCENARIOS}[name](params)
     print("SCANTALK_RESULT " + json.dumps(result), flush=True)
     return 0

@@ -151,6 +151,12 @@ ROOMS_MAY_IMPORT["solve"] |= {"align", "console"}  # solve/command.py: `solve --
 for _room in ("align", "batch", "train", "cli"):
     ROOMS_MAY_IMPORT[_room] |= {"console"}
 ROOMS_MAY_IMPORT["cli"] |= {"animate"}
+# issue 25's room: the auto-rig (numpy, scipy, libigl; no torch)
+ROOMS_MAY_IMPORT["autorig"] = {"errors", "paths", "mesh", "align", "motion", "solve"}
+for _room in ("pipeline", "batch", "worker", "cli"):
+    ROOMS_MAY_IMPORT[_room] |= {"autorig"}
+ROOMS_MAY_IMPORT["animate"] |= {"autorig"}  # animate --rig auto makes the rig first
+ROOMS_MAY_IMPORT["autorig"] |= {"console", "formats"}  # autorig/command.py and its rig files
 
 
 def engine_imports(module: str, root: Path = ENGINE) -> set[str]:
