@@ -39,6 +39,7 @@ import numpy as np
 
 from ..errors import DataError, ScanTalkError
 from ..mesh.npyfile import read_npy
+from .matfile import read_mat_numeric
 
 #: The official split lists (scantalk_train.py's defaults), all datasets together.
 OFFICIAL_SPLITS = {
@@ -236,24 +237,13 @@ def vertex_indices(path: Path, what: str, n_vertices: int) -> np.ndarray:
     return idx
 
 
-#: A .mat of vertex indices is kilobytes; scipy failing to allocate while reading one this small means a
-#: damaged element header claims more than the file holds, not that the machine is out of memory.
-_SMALL_MAT = 64 << 20
-
-
 def _mat_lips(path: Path) -> object:
-    """VOCA's FLAME_lips_idx.mat's `lips_idx` (1-based), as stored."""
-    import scipy.io
-
-    try:
-        mat = scipy.io.loadmat(str(path))
-    except MemoryError:
-        if path.stat().st_size > _SMALL_MAT:
-            raise
-        raise DataError(f"{path}: an element of this .mat claims more data than the file holds; it is corrupt, "
-                        "save the indices again") from None
-    if "lips_idx" not in mat:
-        raise DataError(f"{path} has no lips_idx variable (VOCA's FLAME_lips_idx.mat holds the 1-based lip indices)")
+    """VOCA's FLAME_lips_idx.mat's `lips_idx` (1-based), as stored (train/matfile.py: never scipy's reader,
+    which can crash the process on a damaged file)."""
+    mat = read_mat_numeric(path)
+    if mat.get("lips_idx") is None:
+        raise DataError(f"{path} has no numeric lips_idx variable (VOCA's FLAME_lips_idx.mat holds the 1-based lip "
+                        "indices)")
     return mat["lips_idx"]
 
 

@@ -47,10 +47,10 @@ from scantalk_addon.train.data import read_motion, read_templates_pkl, vertex_in
 sys.path.insert(0, str(Path(__file__).resolve().parent / "solve"))
 from gltf_rig import rig_glb, split_glb  # noqa: E402
 
-FUZZ = settings(derandomize=True, deadline=None, database=None, max_examples=60,
+FUZZ = settings(derandomize=True, deadline=None, database=None, max_examples=100,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
                                        HealthCheck.data_too_large])
-MANY = settings(FUZZ, max_examples=120)
+MANY = settings(FUZZ, max_examples=200)
 
 # ------------------------------------------------------------------------------ valid files made here
 

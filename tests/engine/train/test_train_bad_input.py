@@ -244,3 +244,46 @@ def test_a_checkpoint_holding_protocol_2_numpy_arrays_loads_and_an_os_system_one
     with pytest.raises(CheckpointError, match="system"):
         read_checkpoint(bad)
     assert not marker.exists()
+
+
+# ---------------------------------------------------------------------------- FLAME_lips_idx.mat
+
+
+def _lips_mat(path, compress=False):
+    import scipy.io
+
+    scipy.io.savemat(path, {"lips_idx": np.arange(1, 5)[:, None]}, do_compression=compress)
+    return path
+
+
+@pytest.mark.parametrize("compress", [False, True])
+def test_lips_mat_reads_as_scipy_writes_it(tmp_path, compress):
+    from scantalk_addon.train.data import vertex_indices
+
+    assert vertex_indices(_lips_mat(tmp_path / "lips.mat", compress), "lip", 10).tolist() == [0, 1, 2, 3]
+
+
+def test_a_lips_mat_with_an_unknown_element_type_is_a_data_error_not_a_crash(tmp_path):
+    """The file the fuzz test found: scipy.io.loadmat segfaulted on it (a data element of type 44)."""
+    from scantalk_addon.train.data import vertex_indices
+
+    path = _lips_mat(tmp_path / "lips.mat")
+    data = bytearray(path.read_bytes())
+    at = data.index(b"lips_idx") + 8  # the name is padded to 8 bytes; the real part's tag follows
+    data[at:at + 4] = (44).to_bytes(4, "little")
+    path.write_bytes(bytes(data))
+    with pytest.raises(DataError, match="damaged .mat file"):
+        vertex_indices(path, "lip", 10)
+
+
+def test_a_lips_mat_of_another_variable_or_version_is_a_data_error(tmp_path):
+    import scipy.io
+
+    from scantalk_addon.train.data import vertex_indices
+
+    scipy.io.savemat(tmp_path / "other.mat", {"mouth": np.arange(3)})
+    with pytest.raises(DataError, match="no numeric lips_idx"):
+        vertex_indices(tmp_path / "other.mat", "lip", 10)
+    (tmp_path / "v73.mat").write_bytes(b"MATLAB 7.3 MAT-file, Platform: GLNXA64".ljust(128, b" "))
+    with pytest.raises(DataError, match="-v7.3"):
+        vertex_indices(tmp_path / "v73.mat", "lip", 10)
