@@ -348,7 +348,6 @@ def _check_document(path: Path, doc: dict, n_buffers: int) -> None:
 
 def _load_gltf(path: Path) -> RigFile:
     doc, buffers = parse_gltf(path)
-    _check_document(path, doc, len(buffers))
     meshes = doc.get("meshes", [])
     if not isinstance(meshes, list) or not all(isinstance(m, dict) for m in meshes):
         raise RigError(f"{path}: \"meshes\" is not a list of mesh objects; {_REEXPORT}")
@@ -400,6 +399,7 @@ def _load_gltf(path: Path) -> RigFile:
                 tris.append(_triangles(doc, buffers, prim, count, where) + start)
     except RigError as exc:
         raise RigError(f"{path}: {exc}; {_REEXPORT}") from None
+    _check_document(path, doc, len(buffers))  # after the rig's own accessors, whose faults name the accessor
     neutral = np.concatenate(positions)
     deltas = np.stack([np.concatenate([o[i] for o in offsets]) for i in range(k)])
     rig = Rig.from_arrays(neutral, deltas, [str(n) for n in names])
