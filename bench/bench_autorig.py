@@ -187,7 +187,8 @@ def character_line(ch: chars.Character, rig, result: dict, seconds: float) -> li
         f"  flips: {sum(fl.per_key.values())} faces over {sum(1 for v in fl.per_key.values() if v)} keys at 1 "
         + (f"({', '.join(f'{k} {v}' for k, v in fl.per_key.items() if v)}); " if any(fl.per_key.values()) else "; ")
         + f"{fl.combos}/200 mixes flip {fl.combo_faces} faces",
-        f"  round trip: mean |dw| {rt['mean']:.4f}, max {rt['max']:.3f}",
+        f"  round trip: mean |dw| {rt['mean']:.4f} (over the frames a key is on: {rt['mean_active']:.4f}), "
+        f"max {rt['max']:.3f}",
         f"  missing: {', '.join(result['missing']) or 'none'}; targets: "
         + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in ok.items()),
     ]
@@ -196,6 +197,8 @@ def character_line(ch: chars.Character, rig, result: dict, seconds: float) -> li
 
 def run_characters(args, kit) -> list[dict]:
     specs = chars.standard_specs(args.characters, seed=args.seed)
+    if args.only:
+        specs = [specs[int(i)] for i in args.only.split(",")]
     rows = []
     for spec in specs:
         t0 = time.perf_counter()
@@ -456,6 +459,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--characters", type=int, default=8, help="ground-truth characters (0: none)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--only", default=None, metavar="I,J", help="only these of the characters (0-based)")
     ap.add_argument("--method", choices=("made", "baseline", "truth"), default="made")
     ap.add_argument("--combinations", type=int, default=200, help="random key mixes for the flip check")
     ap.add_argument("--frames", type=int, default=100, help="frames of the round-trip motion")

@@ -289,7 +289,8 @@ def flips(rig, triangles: np.ndarray, ch=None, combinations: int = 200, max_keys
 
 def round_trip(ch, rig, frames: int = 100, seed: int = 0) -> dict[str, float]:
     """Motion from the true keys (smooth random weights, rig_motion.known_weights) solved onto `rig` with the
-    engine's solver at `solve`'s defaults: mean and max |Δw| over the true keys (a key the rig lacks reads 0)."""
+    engine's solver at `solve`'s defaults: mean and max |Δw| over the true keys (a key the rig lacks reads 0);
+    mean_active: the mean over the entries where the true weight is above 0.05 (most entries are 0 and easy)."""
     import sys
     from pathlib import Path
 
@@ -308,7 +309,8 @@ def round_trip(ch, rig, frames: int = 100, seed: int = 0) -> dict[str, float]:
         if name in names:
             solved[:, k] = got.weights[:, names.index(name)]
     err = np.abs(solved - truth)
-    return {"mean": float(err.mean()), "max": float(err.max())}
+    on = truth > 0.05
+    return {"mean": float(err.mean()), "max": float(err.max()), "mean_active": float(err[on].mean())}
 
 
 def evaluate(ch, rig, combinations: int = 200, frames: int = 100) -> dict:
