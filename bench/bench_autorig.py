@@ -40,9 +40,10 @@ sys.path.insert(0, str(REPO / "tests" / "engine" / "autorig"))
 import characters as chars  # noqa: E402
 import rig_metrics as rm  # noqa: E402
 
-TESTDATA = REPO.parent / "shared" / "testdata"
+SHARED = Path(os.environ.get("SCANTALK_SHARED_DIR", REPO.parent / "shared"))  # as tests/conftest.py reads it
+TESTDATA = SHARED / "testdata"
 WILD = {
-    "flame": REPO.parent / "shared" / "oracle" / "FLAME_sample.ply",
+    "flame": SHARED / "oracle" / "FLAME_sample.ply",
     "igl_face": TESTDATA / "igl_face.obj",
     "decimated-max": TESTDATA / "decimated-max.obj",
     "thanos": TESTDATA / "thanos.ply",
