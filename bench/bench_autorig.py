@@ -187,7 +187,7 @@ def character_line(ch: chars.Character, rig, result: dict, seconds: float) -> li
         f"  lips: {lips['rest_mm']:.1f} mm at rest, jawOpen {lips['made_mm']:.1f} mm (ICT's own {lips['ict_mm']:.1f})",
         f"  flips: {sum(fl.per_key.values())} faces over {sum(1 for v in fl.per_key.values() if v)} keys at 1 "
         + (f"({', '.join(f'{k} {v}' for k, v in fl.per_key.items() if v)}); " if any(fl.per_key.values()) else "; ")
-        + f"{fl.combos}/200 mixes flip {fl.combo_faces} faces",
+        + f"{fl.combos}/{result['combinations']} mixes flip {fl.combo_faces} faces",
         f"  round trip: mean |dw| {rt['mean']:.4f} (over the frames a key is on: {rt['mean_active']:.4f}), "
         f"max {rt['max']:.3f}",
         f"  missing: {', '.join(result['missing']) or 'none'}; targets: "

@@ -320,7 +320,7 @@ def evaluate(ch, rig, combinations: int = 200, frames: int = 100) -> dict:
     fl = flips(rig, ch.triangles, ch, combinations=combinations)
     return {"errors": errors, "summary": summary(errors), "locality": locality(ch, rig), "blink": lid_gaps(ch, rig),
             "lips": lips_part(ch, rig), "flips": fl, "round_trip": round_trip(ch, rig, frames=frames),
-            "missing": sorted(set(ch.names) - {str(n) for n in rig.names})}
+            "missing": sorted(set(ch.names) - {str(n) for n in rig.names}), "combinations": combinations}
 
 
 def passes(result: dict) -> dict[str, bool]:
