@@ -71,7 +71,7 @@ def load(kit: chars.Kit, spec: chars.CharacterSpec) -> chars.Character:
     import hashlib
     import pickle
 
-    key = hashlib.sha1((repr(spec) + Path(chars.__file__).read_text()).encode()).hexdigest()[:16]
+    key = hashlib.sha1(f"{spec!r} {chars.VERSION}".encode()).hexdigest()[:16]
     path = CACHE / f"{spec.name}-{key}.pkl"
     if path.exists():
         with open(path, "rb") as fh:

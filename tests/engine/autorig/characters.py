@@ -41,6 +41,19 @@ MM_PER_UNIT = {"cm": 10.0, "mm": 1.0, "m": 1000.0, "inch": 25.4}
 SKIN_PARTS = ("face", "head_and_neck")
 SHELL_PARTS = ("eyeball_left", "eyeball_right", "teeth", "gums_and_tongue")
 EYES_MODES = ("holes", "fused", "shells")
+#: the eyeLook keys turn a separate eyeball this far at weight 1: the engine's gaze layer's convention
+#: (scantalk_addon/live/gaze.py key_range_deg; ARKit's captures reach about 30 degrees). The kit's own eyeLook
+#: keys move the lids only, so the eyeballs' turn is a convention, not the kit's data.
+EYE_LOOK_DEG = 30.0
+#: eyeLook key -> (eye, axis in the kit's frame, sign): a right-handed turn by sign × EYE_LOOK_DEG
+EYE_LOOKS = {
+    "eyeLookUpLeft": ("left", (1, 0, 0), -1), "eyeLookDownLeft": ("left", (1, 0, 0), 1),
+    "eyeLookInLeft": ("left", (0, 1, 0), -1), "eyeLookOutLeft": ("left", (0, 1, 0), 1),
+    "eyeLookUpRight": ("right", (1, 0, 0), -1), "eyeLookDownRight": ("right", (1, 0, 0), 1),
+    "eyeLookInRight": ("right", (0, 1, 0), 1), "eyeLookOutRight": ("right", (0, 1, 0), -1),
+}
+#: bump when the truth or the meshes change: the bench's on-disk cache of characters is keyed by it
+VERSION = 2
 #: a vertex whose closest triangle faces away from its own normal by more than this (cos) looks further
 _FACING_COS = 0.2
 
@@ -451,7 +464,29 @@ def build_character(kit: Kit, spec: CharacterSpec) -> Character:
     )
     ch.regions = regions(kit, ch)
     ch.eye_centre, ch.mouth = landmarks(kit, src.identity)
+    turn_eyeballs(ch)
     return ch
+
+
+def _rotation(axis, degrees: float) -> np.ndarray:
+    k = np.asarray(axis, np.float64) / np.linalg.norm(axis)
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    a = np.radians(degrees)
+    return np.eye(3) + np.sin(a) * kx + (1 - np.cos(a)) * (kx @ kx)
+
+
+def turn_eyeballs(ch: Character) -> None:
+    """On separate eyeball shells, each eyeLook key's truth is the eyeball turned about its own centre (the
+    shell's least-squares sphere) by EYE_LOOK_DEG: up, down, in (to the nose), out."""
+    rest = ch.to_kit_frame(ch.vertices)
+    for name, (side, axis, sign) in EYE_LOOKS.items():
+        ball = np.flatnonzero(ch.label == f"eyeball_{side}")
+        if name not in ch.names or len(ball) < 4:
+            continue
+        centre, _ = _sphere(rest[ball])
+        p = rest[ball] - centre
+        d_kit = p @ _rotation(axis, sign * EYE_LOOK_DEG).T - p
+        ch.true_deltas[ch.names.index(name), ball] = (ch.scale * d_kit @ ch.rotation.T).astype(np.float32)
 
 
 def landmarks(kit: Kit, x: np.ndarray) -> tuple[dict[str, np.ndarray], tuple[float, float, float]]:

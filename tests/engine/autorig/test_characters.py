@@ -9,6 +9,7 @@ about what was asked for.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from characters import CharacterSpec, arkit_deltas, build_character, closest_points, interpolate, make_source, vertex_normals
 
 
@@ -90,3 +91,19 @@ def test_remeshed_character_has_about_the_asked_size_and_a_new_topology(kit, rem
     skin = make_source(kit, remeshed.spec.coefficients(10), "holes").vertices
     d, _ = cKDTree(skin).query(remeshed.to_kit_frame(remeshed.vertices))
     assert np.mean(d < 1e-5) < 0.05  # vertex positions do not give the correspondence away
+
+
+def test_eye_look_truth_turns_a_separate_eyeball_about_its_centre_toward_the_nose(shells):
+    from characters import EYE_LOOK_DEG, _sphere
+
+    ball = np.flatnonzero(shells.label == "eyeball_left")
+    rest = shells.to_kit_frame(shells.vertices)[ball]
+    turned = rest + shells.offsets_to_kit_frame(shells.true_key("eyeLookInLeft"))[ball]
+    centre, radius = _sphere(rest)
+    np.testing.assert_allclose(np.linalg.norm(turned - centre, axis=1), np.linalg.norm(rest - centre, axis=1),
+                               atol=1e-4)  # rigid about its centre
+    front = np.argmax(rest[:, 2])
+    direction = (turned[front] - centre) / np.linalg.norm(turned[front] - centre)
+    assert direction[0] < 0  # the left eye (+x) looks in: toward the nose, -x
+    assert np.degrees(np.arccos(np.clip(direction[2], -1, 1))) == pytest.approx(EYE_LOOK_DEG, abs=2.0)
+    assert not shells.true_key("eyeLookInLeft")[shells.label == "eyeball_right"].any()
