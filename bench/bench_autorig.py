@@ -111,14 +111,17 @@ def umeyama(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 def place_kit(kit: chars.Kit, vertices: np.ndarray, triangles: np.ndarray, iterations: int = 30) -> np.ndarray:
     """(4, 4) kit cm frame -> the mesh's frame: both placed in the network's space by the engine's head fit,
     then a similarity ICP (trimmed: pairs beyond 3x the median distance left out) of the front of the kit's
-    face onto the mesh's surface."""
+    face onto the mesh's surface. The head fit sees the outer surface only (inner shells masked, as `animate`
+    does)."""
     import igl
 
     from scantalk_addon.align.headfit import fit_head
+    from scantalk_addon.mesh.shells import find_inner_shells
 
     kv, skin, _ = _kit_head(kit)
     used = np.unique(skin)
-    t_mesh = fit_head(vertices, triangles).transform.matrix
+    shells = find_inner_shells(np.asarray(vertices, np.float64), np.asarray(triangles))
+    t_mesh = fit_head(vertices, triangles, None if shells is None else shells.fit_mask).transform.matrix
     t_kit = fit_head(kv[used], np.searchsorted(used, skin)).transform.matrix
     m = np.linalg.inv(t_mesh) @ t_kit
     face = kv[used][(kv[used, 2] > 3.0) & (kv[used, 1] > -8.0)]  # the front of the face: what every head has

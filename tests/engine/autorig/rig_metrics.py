@@ -288,7 +288,9 @@ def flips(rig, triangles: np.ndarray, ch=None, combinations: int = 200, max_keys
 
 
 def round_trip(ch, rig, frames: int = 100, seed: int = 0) -> dict[str, float]:
-    """Motion from the true keys (smooth random weights, rig_motion.known_weights) solved onto `rig` with the
+    """Motion from the true keys (smooth random weights, rig_motion.known_weights' defaults: sin² bumps of 8–40
+    frames, peaks 0.2–1, ≤ 8 keys at once; with 15–60-frame bumps the nearest-vertex baseline reads about 0.6×
+    as much: docs/auto-rig-bench.md) solved onto `rig` with the
     engine's solver at `solve`'s defaults: mean and max |Δw| over the true keys (a key the rig lacks reads 0);
     mean_active: the mean over the entries where the true weight is above 0.05 (most entries are 0 and easy)."""
     import sys
@@ -300,7 +302,7 @@ def round_trip(ch, rig, frames: int = 100, seed: int = 0) -> dict[str, float]:
     from scantalk_addon.solve.names import match_rig
     from scantalk_addon.solve.solver import Rig, SolveSettings, solve
 
-    truth = known_weights(frames, list(ch.names), match_rig(list(ch.names)).exclusive, seed=seed, lengths=(15, 60))
+    truth = known_weights(frames, list(ch.names), match_rig(list(ch.names)).exclusive, seed=seed)
     motion = motion_of(ch.vertices, ch.true_deltas, truth)
     got = solve(Rig.from_arrays(rig.neutral, rig.deltas, [str(n) for n in rig.names]), motion, 30.0, SolveSettings())
     names = list(got.names)
