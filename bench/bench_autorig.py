@@ -192,7 +192,7 @@ def character_line(ch: chars.Character, rig, result: dict, seconds: float) -> li
         + (f"({', '.join(f'{k} {v}' for k, v in fl.per_key.items() if v)}); " if any(fl.per_key.values()) else "; ")
         + f"{fl.combos}/{result['combinations']} mixes flip {fl.combo_faces} faces",
         f"  round trip: mean |dw| {rt['mean']:.4f} (over the frames a key is on: {rt['mean_active']:.4f}), "
-        f"max {rt['max']:.3f}",
+        f"max {rt['max']:.3f}; worst keys " + ", ".join(f"{k} {v:.3f}" for k, v in rt["worst"].items()),
         f"  missing: {', '.join(result['missing']) or 'none'}; targets: "
         + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in ok.items()),
     ]

@@ -312,7 +312,9 @@ def round_trip(ch, rig, frames: int = 100, seed: int = 0) -> dict[str, float]:
             solved[:, k] = got.weights[:, names.index(name)]
     err = np.abs(solved - truth)
     on = truth > 0.05
-    return {"mean": float(err.mean()), "max": float(err.max()), "mean_active": float(err[on].mean())}
+    per_key = err.mean(axis=0)
+    worst = {ch.names[k]: float(per_key[k]) for k in np.argsort(-per_key)[:5]}
+    return {"mean": float(err.mean()), "max": float(err.max()), "mean_active": float(err[on].mean()), "worst": worst}
 
 
 def evaluate(ch, rig, combinations: int = 200, frames: int = 100) -> dict:
