@@ -4,7 +4,7 @@ A "rig" here is anything with `.neutral` (V, 3), `.names` (K,) ARKit names and `
 mesh's own units and coordinates — scantalk_addon.autorig.build.MadeRig or the bench's baseline.
 
 - key_errors: per key ‖D − D_true‖ / ‖D_true‖ over the vertices the true key moves by more than 0.5 mm (of the
-  character's real size); a key the rig lacks scores inf.
+  character's real size); a key the rig lacks scores inf. A fused eye's closing cap is not judged (see judged()).
 - summary: median over the keys ICT covers (≤ 10 %), how many ≤ 20 % (≥ 45), the six named keys (≤ 15 %).
 - locality: jawOpen's largest forehead motion / its largest chin travel; eyeBlinkLeft's largest motion around
   the right eye / its largest around the left eye (≤ 1 % each).
@@ -43,12 +43,21 @@ def check_rig(ch, rig) -> None:
         raise ValueError(f"the rig's deltas {np.asarray(rig.deltas).shape} do not fit {ch.vertices.shape}")
 
 
+def judged(ch) -> np.ndarray:
+    """(V,) bool: the vertices whose truth is the kit's data. A fused eye's closing cap is not: its "truth" (a
+    still cap the lid slides over) is a convention of the builder, and a method that closes the lid along the
+    surface, as the issue asks, moves it; the blink closure judges the cap region instead."""
+    return ~np.char.startswith(np.asarray(ch.label).astype(str), "cap_")
+
+
 def key_errors(ch, rig) -> dict[str, float]:
-    """ARKit name -> relative error over the true key's support (> 0.5 mm); keys with no support are left out."""
+    """ARKit name -> relative error over the true key's support (> 0.5 mm) among the judged vertices; keys with
+    no support are left out."""
     out = {}
+    keep = judged(ch)
     for k, name in enumerate(ch.names):
         true = ch.true_deltas[k].astype(np.float64)
-        support = np.linalg.norm(true, axis=1) * ch.mm_per_unit > SUPPORT_MM
+        support = (np.linalg.norm(true, axis=1) * ch.mm_per_unit > SUPPORT_MM) & keep
         if not support.any():
             continue
         made = rig_key(rig, name)
@@ -304,7 +313,10 @@ def round_trip(ch, rig, frames: int = 100, seed: int = 0) -> dict[str, float]:
 
     truth = known_weights(frames, list(ch.names), match_rig(list(ch.names)).exclusive, seed=seed)
     motion = motion_of(ch.vertices, ch.true_deltas, truth)
-    got = solve(Rig.from_arrays(rig.neutral, rig.deltas, [str(n) for n in rig.names]), motion, 30.0, SolveSettings())
+    keep = judged(ch)
+    region = None if keep.all() else keep.astype(np.float32)  # a fused eye's cap is left out of the data term
+    got = solve(Rig.from_arrays(rig.neutral, rig.deltas, [str(n) for n in rig.names]), motion, 30.0, SolveSettings(),
+                region=region)
     names = list(got.names)
     solved = np.zeros_like(truth)
     for k, name in enumerate(ch.names):

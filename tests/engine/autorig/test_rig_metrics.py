@@ -102,3 +102,14 @@ def test_round_trip_gives_the_true_weights_back_on_the_true_keys_and_not_on_wron
     rng = np.random.default_rng(1)
     rig.deltas[:] = rig.deltas[rng.permutation(len(rig.deltas))]  # every key's offsets under another name
     assert round_trip(remeshed, rig, frames=60)["mean"] > 0.02
+
+
+def test_a_fused_eyes_cap_is_not_judged_by_the_builders_still_cap_convention(fused):
+    from rig_metrics import judged
+
+    rig = truth_rig(fused)
+    cap = ~judged(fused)
+    assert cap.any() and cap.sum() < 0.2 * len(cap)
+    k = rig.names.index("eyeBlinkLeft")
+    rig.deltas[k][cap] += np.float32(0.3)  # a method that closes the lid along the surface moves the cap
+    assert key_errors(fused, rig)["eyeBlinkLeft"] == 0.0
