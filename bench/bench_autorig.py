@@ -183,6 +183,8 @@ def character_line(ch: chars.Character, rig, result: dict, seconds: float) -> li
         f"  error: median {100 * s['median']:.1f} %, {s['good_count']}/{s['keys']} keys <= 20 %; "
         + ", ".join(f"{n} {100 * s[n]:.1f} %" for n in rm.NAMED_KEYS),
         "  worst: " + ", ".join(f"{n} {100 * e:.0f} %" for n, e in worst),
+        "  leaks (largest motion where the true key moves < 0.1 mm): "
+        + ", ".join(f"{n} {v:.1f} mm" for n, v in sorted(result["leaks"].items(), key=lambda kv: -kv[1])[:5]),
         f"  locality: jawOpen forehead {100 * loc.get('jawOpen_forehead', float('nan')):.2f} %, eyeBlinkLeft "
         f"right eye {100 * loc.get('eyeBlinkLeft_right_eye', float('nan')):.2f} %",
         "  blink: " + ", ".join(f"{k} leaves {100 * v['made']:.1f} % (ICT's own {100 * v['ict']:.1f} %, open "

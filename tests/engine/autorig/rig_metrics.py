@@ -68,6 +68,21 @@ def key_errors(ch, rig) -> dict[str, float]:
     return out
 
 
+def leaks(ch, rig, still_mm: float = 0.1) -> dict[str, float]:
+    """ARKit name -> the largest motion (mm) the rig's key makes where the true key moves less than `still_mm`
+    (judged vertices): what the per-key error, taken over the true key's support, cannot see (a jaw that drags
+    the upper gums, a blink that moves the cheek)."""
+    out = {}
+    keep = judged(ch)
+    for k, name in enumerate(ch.names):
+        made = rig_key(rig, name)
+        if made is None:
+            continue
+        still = (np.linalg.norm(ch.true_deltas[k], axis=1) * ch.mm_per_unit < still_mm) & keep
+        out[name] = float(np.linalg.norm(made[still], axis=1).max() * ch.mm_per_unit) if still.any() else 0.0
+    return out
+
+
 def summary(errors: dict[str, float]) -> dict[str, float]:
     """median, count ≤ 20 %, and each named key's error."""
     values = np.array(list(errors.values()))
@@ -334,7 +349,7 @@ def evaluate(ch, rig, combinations: int = 200, frames: int = 100) -> dict:
     check_rig(ch, rig)
     errors = key_errors(ch, rig)
     fl = flips(rig, ch.triangles, ch, combinations=combinations)
-    return {"errors": errors, "summary": summary(errors), "locality": locality(ch, rig), "blink": lid_gaps(ch, rig),
+    return {"errors": errors, "summary": summary(errors), "leaks": leaks(ch, rig), "locality": locality(ch, rig), "blink": lid_gaps(ch, rig),
             "lips": lips_part(ch, rig), "flips": fl, "round_trip": round_trip(ch, rig, frames=frames),
             "missing": sorted(set(ch.names) - {str(n) for n in rig.names}), "combinations": combinations}
 
