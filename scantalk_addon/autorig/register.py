@@ -5,11 +5,10 @@ space, so what is left is a similarity (heads differ in size and the fit's datas
 smooth field of displacements (the identity). Both are found by ICP:
 1. a similarity ICP of the template's face onto the mesh (trimmed, normals compatible);
 2. a displacement field U on the template's vertices minimising
-       Σ_forward ‖x_i + u_i − c_i‖² + Σ_backward ‖B_j (X + U) − p_j‖² + α ‖L U‖²
-   (c_i: closest point of template vertex i on the mesh; p_j: a mesh vertex and B_j its closest point on the
-   template, as barycentric weights; L the template's graph Laplacian), α lowered from stiff to supple. The
-   backward term pulls the template onto the mesh's features (lips, lids, nose) that closest points from the
-   template alone slide past. Each step is one sparse symmetric solve.
+       Σ_forward ‖x_i + u_i − c_i‖² + Σ_margins (…) + α (‖L U‖² + MEMBRANE · Uᵀ K U)
+   (c_i: closest point of template vertex i on the mesh; the margins: margins.py; L the template's graph
+   Laplacian, K = D − A), α lowered from stiff to supple. Each step is one sparse symmetric solve. A backward
+   term (mesh vertices onto the template, BACKWARD_WEIGHT) is there but off: measured, it made the keys worse.
 """
 
 from __future__ import annotations
@@ -40,8 +39,9 @@ MEMBRANE = 0.05
 MARGIN_WEIGHT = 4.0
 #: weight of a margin corner pair (the eyes' canthi, the mouth's corners)
 CORNER_WEIGHT = 20.0
-#: weight of the backward pairs relative to the forward ones
-BACKWARD_WEIGHT = 1.0
+#: weight of the backward pairs relative to the forward ones: 0 (off) since the ablation (docs/auto-rig.md):
+#: at 1 they cost c2's left blink 21.3 % against 19.5 % without, c1's 15.1 against 12.7, c0's median 3.1 against 2.9
+BACKWARD_WEIGHT = 0.0
 #: the backward term uses at most this many mesh vertices (spread by index stride)
 MAX_BACKWARD = 12_000
 
@@ -179,16 +179,17 @@ def register(template: Template, v: np.ndarray, f: np.ndarray, boundary: np.ndar
             c_outer, wf_outer = target.pairs(x[outer], xn[outer], MAX_DISTANCE_M)
             c, wf = np.zeros_like(x), np.zeros(n)
             c[outer], wf[outer] = c_outer, wf_outer
-            # backward: mesh samples onto the current template's outer skin
-            p = target.v[target.samples]
-            d, tri, cb = closest(p, x, otf)
-            tri_n = _face_normals(x, otf)[tri]
-            wb = ((d < MAX_DISTANCE_M) & ((tri_n * target.sample_normals).sum(axis=1) > MIN_NORMAL_COS)).astype(float)
-            keep = wb > 0
-            b = interpolation_matrix(otf[tri[keep]], barycentric(cb[keep], x, otf[tri[keep]]), n)
-            bw = BACKWARD_WEIGHT * len(face) / max(1, keep.sum())  # the two terms weigh alike overall
-            a = scipy.sparse.diags(wf) + bw * (b.T @ b) + alpha * ltl + 1e-8 * scipy.sparse.eye(n)
-            rhs = wf[:, None] * (c - x0) + bw * (b.T @ (p[keep] - b @ x0))
+            a = scipy.sparse.diags(wf) + alpha * ltl + 1e-8 * scipy.sparse.eye(n)
+            rhs = wf[:, None] * (c - x0)
+            if BACKWARD_WEIGHT > 0:  # backward: mesh samples onto the current template's outer skin
+                p = target.v[target.samples]
+                d, tri, cb = closest(p, x, otf)
+                tri_n = _face_normals(x, otf)[tri]
+                keep = (d < MAX_DISTANCE_M) & ((tri_n * target.sample_normals).sum(axis=1) > MIN_NORMAL_COS)
+                b = interpolation_matrix(otf[tri[keep]], barycentric(cb[keep], x, otf[tri[keep]]), n)
+                bw = BACKWARD_WEIGHT * len(face) / max(1, keep.sum())  # the two terms weigh alike overall
+                a = a + bw * (b.T @ b)
+                rhs = rhs + bw * (b.T @ (p[keep] - b @ x0))
             if MARGIN_WEIGHT > 0 and len(m_seg) and len(t_seg):  # the margins, both ways
                 d, si, t = closest_on_segments(x[t_margin], target.v, m_seg)
                 ok = d < MARGIN_DISTANCE_M
