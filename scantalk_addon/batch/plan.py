@@ -3,7 +3,7 @@
 A row is *done* when its output exists and its record (`DIR/.batch/<key>.json`, written after the
 output) holds the same input hash — the sha256 of the mesh, audio and alignment files' bytes, the
 style, strength, the liveliness cells (and the jaw-follow file's bytes), the checkpoint's bytes, the
-output format and the engine version. Changing any of
+output format, the rig (issue 25: `auto`, or the rig file's bytes) and the engine version. Changing any of
 them (a re-exported mesh, a re-recorded line) makes the row run again; nothing else does.
 
 Records and outputs are both written atomically (temp file + `os.replace`), so a batch killed at
@@ -46,6 +46,7 @@ class Task:
     record: str  # absolute path of its record
     input_hash: str
     group: str  # rows of one group share their mesh operators (same mesh bytes and alignment)
+    rig: str = ""  # issue 25: "" = vertices out; "auto" = the mesh's keys made first; else a rig file's path
     live: dict = field(default_factory=dict)  # the row's liveliness cells (batch/liveliness.py)
 
 
@@ -88,8 +89,8 @@ def _output_format(name: str) -> str:
 
 
 def output_name(row: Row) -> str:
-    """The row's output, relative to the output folder: its output cell, else `<id>.pc2`."""
-    return row.output or f"{row.id}.pc2"
+    """The row's output, relative to the output folder: its output cell, else `<id>.pc2` (`<id>.json`: a rig row)."""
+    return row.output or f"{row.id}.{'json' if row.rig else 'pc2'}"
 
 
 def plan(rows: list[Row], out_dir: Path, checkpoint: Path, align: str,
@@ -99,6 +100,7 @@ def plan(rows: list[Row], out_dir: Path, checkpoint: Path, align: str,
     Two rows writing one output is a ManifestError (the manifest is wrong as a whole).
     """
     from ..formats.frames import check_output_path
+    from ..solve.exports import check_weights_output
 
     errors: dict[str, str] = {}
     owners: dict[str, Row] = {}
@@ -115,22 +117,32 @@ def plan(rows: list[Row], out_dir: Path, checkpoint: Path, align: str,
         if row.error:
             errors[row.id] = row.error
             continue
-        assert row.mesh is not None and row.audio is not None
+        assert (row.mesh is not None or row.rig) and row.audio is not None
         row_align = row.align or align
         from .liveliness import vertex_output_problem
 
-        problem = vertex_output_problem(row.live) if row.live else None
+        problem = vertex_output_problem(row.live) if row.live and not row.rig else None
+        if row.live and row.rig:  # issue 25's rig rows solve onto keys; the liveliness is not laid over them yet
+            problem = ("the batch's rig rows do not carry the liveliness columns yet; leave them empty, or animate "
+                       "the row with `animate --rig RIG --blinks ...`")
         if problem:
             errors[row.id] = problem
             continue
         try:
             output = os.path.join(out_dir, name)  # keeps a trailing slash: "take.v2/" is a folder
-            check_output_path(output)
-            parts = {"mesh": hasher(row.mesh, "mesh"), "audio": hasher(row.audio, "audio"), "style": row.style,
+            if row.rig:
+                check_weights_output(output)
+            else:
+                check_output_path(output)
+            rig_part = row.rig if row.rig in ("", "auto") else "file:" + hasher(Path(row.rig), "rig")
+            parts = {"mesh": hasher(row.mesh, "mesh") if row.mesh is not None else "",
+                     "audio": hasher(row.audio, "audio"), "style": row.style,
                      "align": (row_align if not row_align.lower().endswith(".json")
                                else "json:" + hasher(Path(row_align), "alignment")),
                      "strength": repr(float(1.0 if row.strength is None else row.strength)),
                      "checkpoint": ckpt_hash, "format": _output_format(name), "engine": engine_version}
+            if row.rig:  # only rig rows hash it, so the records of the batches before issue 25 stay valid
+                parts["rig"] = rig_part
             if row.live:  # the liveliness changes the output: its cells (and the jaw-follow file's bytes) count
                 parts["live"] = json.dumps(row.live, sort_keys=True)
                 if row.live.get("jaw_follow"):
@@ -139,11 +151,12 @@ def plan(rows: list[Row], out_dir: Path, checkpoint: Path, align: str,
             errors[row.id] = str(exc)
             continue
         digest = hashlib.sha256(json.dumps(parts, sort_keys=True).encode("utf-8")).hexdigest()
-        group = hashlib.sha256(f"{parts['mesh']};{parts['align']}".encode()).hexdigest()[:16]
-        tasks.append(Task(id=row.id, line=row.line, mesh=str(row.mesh), audio=str(row.audio), style=row.style,
+        group = hashlib.sha256(f"{parts['mesh']};{parts['align']}{';' + rig_part if row.rig else ''}".encode()
+                               ).hexdigest()[:16]
+        tasks.append(Task(id=row.id, line=row.line, mesh=str(row.mesh or ""), audio=str(row.audio), style=row.style,
                           align=row_align, strength=float(1.0 if row.strength is None else row.strength),
                           checkpoint=str(checkpoint), output=output, output_name=name,
-                          record=str(record_path(out_dir, row.id)), input_hash=digest, group=group,
+                          record=str(record_path(out_dir, row.id)), input_hash=digest, group=group, rig=row.rig,
                           live=dict(row.live)))
     return tasks, errors
 

@@ -92,3 +92,12 @@ def test_a_rows_jaw_follow_moves_its_vertices_rigidly_in_the_output(tmp_path, or
     d0 = np.linalg.norm(rest[:, None] - rest[None], axis=2)
     for frame in jaw[:, followed]:
         assert np.allclose(np.linalg.norm(frame[:, None] - frame[None], axis=2), d0, atol=1e-5)
+
+
+def test_a_rig_row_refuses_liveliness_it_would_not_carry(tmp_path, oracle_dir):
+    (tmp_path / "m.csv").write_text("id,mesh,audio,rig,output,brows\n"
+                                    f"r,{oracle_dir / 'flame_decimated.ply'},{oracle_dir / 'speech_b_16k.wav'},auto,"
+                                    "r.json,1\n")
+    tasks, errors = plan(read_manifest(tmp_path / "m.csv"), tmp_path / "out", oracle_dir / "scantalk_random.pth.tar",
+                         "auto", "test")
+    assert tasks == [] and "rig rows do not carry the liveliness columns yet" in errors["r"]
