@@ -8,7 +8,8 @@ yes/no, on/off. Each row is checked by the same engine checks as the command lin
 so a bad value is that row's error and the other rows run. The CLI batch writes vertex caches, where only the
 jaw follow (a .npy of vertex indices, relative to the manifest) has something to move: blinks, gaze, head
 motion, brows and nods drive a rig's own keys and the head's rotation, so a mesh row asking for them gets the
-CLI's own error. The Blender batch (tools/batch_animate.py) hands them to the operator, which keys them on the
+CLI's own error. A row with a rig (the `rig` column) solves onto keys, so it carries every part but the jaw
+follow, and the mood columns too (as `animate --rig` does). The Blender batch (tools/batch_animate.py) hands them to the operator, which keys them on the
 object (jaw_follow: the name of its vertex group).
 """
 
@@ -27,14 +28,30 @@ LIVELINESS_COLUMNS = ("blinks", "blink_interval", "gaze", "head_motion", "seed",
 _FLAGS = ("blinks", "gaze", "head_motion", "brows", "nods")
 _NUMBERS = {"blink_interval": float, "brow_strength": float, "nod_strength": float, "seed": int}
 _YES, _NO = ("1", "true", "yes", "on", "y"), ("0", "false", "no", "off", "n", "")
+#: the mood columns, which a mesh manifest's rig rows carry here (manifest.py reads them for Blender manifests)
+MOOD_COLUMNS = ("mood", "moods", "mood_transition")
 #: the parts that need a rig output (everything but the jaw follow)
 RIG_PARTS = ("blinks", "gaze", "head_motion", "brows", "nods")
 
 
-def parse_cells(rec: dict[str, str], base: Path, source: str) -> tuple[dict[str, Any], list[str]]:
-    """({option: value} for the non-empty cells, problems) of one row; values checked like the CLI's flags."""
+def parse_cells(rec: dict[str, str], base: Path, source: str,
+                with_moods: bool = False) -> tuple[dict[str, Any], list[str]]:
+    """({option: value} for the non-empty cells, problems) of one row; values checked like the CLI's flags.
+    `with_moods`: the row is a mesh manifest's rig row, whose mood cells (mood, moods, mood_transition) are
+    taken as `animate --rig --mood/--moods/--mood-transition` takes them."""
     live: dict[str, Any] = {}
     problems: list[str] = []
+    for col in MOOD_COLUMNS if with_moods else ():
+        text = rec.get(col, "").strip()
+        if not text:
+            continue
+        if col == "mood_transition":
+            try:
+                live[col] = float(text)
+            except ValueError:
+                problems.append(f"{col} {text!r} is not a number")
+        else:
+            live[col] = text if col == "mood" else str(_path(base, text))
     for col in LIVELINESS_COLUMNS:
         text = rec.get(col, "").strip()
         if not text:
@@ -75,7 +92,8 @@ def namespace(live: dict[str, Any]) -> argparse.Namespace:
                               blink_interval=live.get("blink_interval", BlinkSettings().interval_s),
                               jaw_follow=live.get("jaw_follow"), brows=live.get("brows", False),
                               brow_strength=live.get("brow_strength", BrowSettings().strength),
-                              nods=live.get("nods", False), nod_strength=live.get("nod_strength", NodSettings().strength))
+                              nods=live.get("nods", False), nod_strength=live.get("nod_strength", NodSettings().strength),
+                              mood=live.get("mood"), moods=live.get("moods"), mood_transition=live.get("mood_transition"))
 
 
 def check(live: dict[str, Any]) -> None:

@@ -148,16 +148,18 @@ def _strength(text: str) -> float:
     return x
 
 
-def _moods(rec: dict[str, str], base: Path, source: str, problems: list[str]) -> dict[str, object]:
-    """The row's mood columns, checked by the liveliness room's own checks; a problem is the row's error."""
+def _moods(rec: dict[str, str], base: Path, source: str, problems: list[str], rig: str = "") -> dict[str, object]:
+    """The row's mood columns, checked by the liveliness room's own checks; a problem is the row's error. A mesh
+    manifest's rig row carries them with its liveliness cells (batch/liveliness.py), as `animate --rig` does."""
     from ..live.mood_timeline import check_transition, load_moods, parse_mood
 
     cells = {c: rec.get(c, "") for c in MOOD_COLUMNS}
     if not any(cells.values()):
         return {}
     if source == "mesh":
-        problems.append("the mood columns drive a rig's own keys, and the mesh batch writes vertex outputs; give the "
-                        "moods in a Blender manifest (blend, object) or use animate --rig --mood")
+        if not rig:
+            problems.append("the mood columns drive a rig's own keys, and a row without a rig writes vertex outputs; "
+                            "give the row a rig (auto or a rig file), or the moods in a Blender manifest")
         return {}
     out: dict[str, object] = {}
     try:
@@ -220,8 +222,8 @@ def _row(n: int, rec: dict[str, str], base: Path, source: str) -> Row:
             strength = _strength(rec["strength"])
         except ValueError as exc:
             problems.append(str(exc))
-    mood_fields = _moods(rec, base, source, problems)
-    live, live_problems = parse_cells(rec, base, source)
+    mood_fields = _moods(rec, base, source, problems, rig)
+    live, live_problems = parse_cells(rec, base, source, with_moods=source == "mesh" and bool(rig))
     problems += live_problems
     output = rec.get("output", "")
     if output and source == "mesh":

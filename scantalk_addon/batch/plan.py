@@ -122,9 +122,8 @@ def plan(rows: list[Row], out_dir: Path, checkpoint: Path, align: str,
         from .liveliness import vertex_output_problem
 
         problem = vertex_output_problem(row.live) if row.live and not row.rig else None
-        if row.live and row.rig:  # issue 25's rig rows solve onto keys; the liveliness is not laid over them yet
-            problem = ("the batch's rig rows do not carry the liveliness columns yet; leave them empty, or animate "
-                       "the row with `animate --rig RIG --blinks ...`")
+        if row.rig and row.live.get("jaw_follow"):  # as `animate --rig --jaw-follow` is refused
+            problem = "jaw_follow is for vertex outputs: with a rig the rig's own jawOpen moves the teeth"
         if problem:
             errors[row.id] = problem
             continue
@@ -147,6 +146,8 @@ def plan(rows: list[Row], out_dir: Path, checkpoint: Path, align: str,
                 parts["live"] = json.dumps(row.live, sort_keys=True)
                 if row.live.get("jaw_follow"):
                     parts["jaw_follow"] = hasher(Path(row.live["jaw_follow"]), "jaw-follow")
+                if row.live.get("moods"):
+                    parts["moods"] = hasher(Path(row.live["moods"]), "moods")
         except ScanTalkError as exc:
             errors[row.id] = str(exc)
             continue

@@ -138,13 +138,28 @@ def _run_rig_task(task: Task, t0: float, worker: str) -> Result:
         rig_file, align = load_rig(task.rig), task.align
         if rig_file.triangles is None or not len(rig_file.triangles):
             raise RigError(f"the rig {task.rig} has no faces, and the network needs a mesh; give a rig with its faces")
+    settings = None
+    if task.live:  # the liveliness and moods laid over the solved weights, as `animate --rig` lays them
+        from ..live.options import check_rig_keys, settings_from
+        from .liveliness import namespace
+
+        settings = settings_from(namespace(task.live), rig_output=True)
+        check_rig_keys(settings, rig_file.rig.names, None)  # before the network: the rig has the keys
     t_rig = time.perf_counter() - t0
     anim = animate(rig_file.rig.neutral, rig_file.triangles, task.audio, task.checkpoint, style=task.style,
                    align=align, strength=task.strength)
     t1 = time.perf_counter()
     region = anim.network_region  # inner shells the network left still are no data for the keys
     result = solve(rig_file.rig, anim.frames, float(anim.fps), region=region, mm_per_unit=1000.0 * anim.scale)
-    _written, more = write_weights(task.output, result, rig_file)
+    head_and_eyes = head_turn = None
+    if settings is not None and settings.anything:
+        from ..audio.waveform import load_audio
+        from ..live.options import for_rig, laid_over
+
+        live = for_rig(settings, result.names, len(result.weights), float(anim.fps), load_audio(task.audio))
+        network_matrix = None if anim.transform is None else anim.transform.matrix
+        result, head_and_eyes, head_turn = laid_over(result, live, None, network_matrix)
+    _written, more = write_weights(task.output, result, rig_file, head_and_eyes, head_turn)
     seconds = {k: round(float(v), 4) for k, v in anim.timings.items()}
     seconds.update(rig=round(t_rig, 4), solve_and_write=round(time.perf_counter() - t1, 4),
                    wall=round(time.perf_counter() - t0, 4))

@@ -84,6 +84,16 @@ def test_rig_rows_make_the_keys_once_per_mesh_solve_onto_them_and_read_rig_files
     got = batch_task.run_task(three)
     assert got.status == "done", got.error
     assert json.loads((out / "three.json").read_text())["names"] == names
+    # the same rig row with liveliness and a mood: laid over the same solve, as `animate --rig --mood` lays them
+    (tmp_path / "l.csv").write_text("id,rig,audio,output,mood,blinks\nfour,face.npz,a.wav,four.json,happy,1\n")
+    (four,), errors = plan(read_manifest(tmp_path / "l.csv"), out, oracle_dir / "scantalk_random.pth.tar", "auto",
+                           "test")
+    assert errors == {} and four.live == {"mood": "happy", "blinks": True}
+    assert batch_task.run_task(four).status == "done"
+    plain = np.array(json.loads((out / "three.json").read_text())["weights"])
+    lively = np.array(json.loads((out / "four.json").read_text())["weights"])
+    squint = names.index("cheekSquintLeft")  # AU6, the upper face of happy: at full strength, speaking or not
+    assert lively[:, squint].mean() > plain[:, squint].mean() + 0.2
     # a rig row on a mesh that is no head fails alone, with the head fit's reason
     import trimesh
 

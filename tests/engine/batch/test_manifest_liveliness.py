@@ -94,10 +94,22 @@ def test_a_rows_jaw_follow_moves_its_vertices_rigidly_in_the_output(tmp_path, or
         assert np.allclose(np.linalg.norm(frame[:, None] - frame[None], axis=2), d0, atol=1e-5)
 
 
-def test_a_rig_row_refuses_liveliness_it_would_not_carry(tmp_path, oracle_dir):
-    (tmp_path / "m.csv").write_text("id,mesh,audio,rig,output,brows\n"
-                                    f"r,{oracle_dir / 'flame_decimated.ply'},{oracle_dir / 'speech_b_16k.wav'},auto,"
-                                    "r.json,1\n")
-    tasks, errors = plan(read_manifest(tmp_path / "m.csv"), tmp_path / "out", oracle_dir / "scantalk_random.pth.tar",
-                         "auto", "test")
-    assert tasks == [] and "rig rows do not carry the liveliness columns yet" in errors["r"]
+def test_a_rig_row_carries_its_liveliness_and_mood_cells_and_refuses_the_jaw_follow(tmp_path, oracle_dir):
+    mesh, audio = oracle_dir / "flame_decimated.ply", oracle_dir / "speech_b_16k.wav"
+    np.save(tmp_path / "teeth.npy", np.arange(10))
+    (tmp_path / "changes.json").write_text('[{"time": 1.0, "mood": "sad", "intensity": 0.5}]')
+    (tmp_path / "m.csv").write_text("id,mesh,audio,rig,output,brows,mood,moods,mood_transition,jaw_follow\n"
+                                    f"r,{mesh},{audio},auto,r.json,1,happy:0.8,changes.json,0.4,\n"
+                                    f"j,{mesh},{audio},auto,j.json,,,,,teeth.npy\n"
+                                    f"bad,{mesh},{audio},auto,bad.json,,grumpy,,,\n")
+    rows = {r.id: r for r in read_manifest(tmp_path / "m.csv")}
+    assert "unknown mood 'grumpy'" in rows["bad"].error
+    tasks, errors = plan(list(rows.values()), tmp_path / "out", oracle_dir / "scantalk_random.pth.tar", "auto", "test")
+    (task,) = tasks
+    assert task.live == {"brows": True, "mood": "happy:0.8", "moods": str(tmp_path / "changes.json"),
+                         "mood_transition": 0.4}
+    assert "jaw_follow is for vertex outputs" in errors["j"]
+    # the moods file's bytes count in the row's hash: a changed file reruns the row
+    (tmp_path / "changes.json").write_text('[{"time": 1.0, "mood": "sad", "intensity": 0.6}]')
+    (again,), _ = plan([rows["r"]], tmp_path / "out", oracle_dir / "scantalk_random.pth.tar", "auto", "test")
+    assert again.input_hash != task.input_hash
