@@ -34,20 +34,13 @@ from ..settings import (BLINK_INTERVAL_DEFAULT, BLINKS_DESCRIPTION, EYE_BONE_DES
                         HEAD_BONE_DESCRIPTION, HEAD_MOTION_DESCRIPTION, JAW_FOLLOW_ITEMS, SEED_DESCRIPTION)
 from ..settings import BROW_STRENGTH_DESCRIPTION, BROWS_DESCRIPTION, NOD_STRENGTH_DESCRIPTION, NODS_DESCRIPTION
 from . import arkitkeys, autorig, liveliness, request, results, rig, warm
+from .modal import RUNNING, WorkerModal
 
 Report = Callable[[set, str], None]
 
 
 def _console(line: str) -> None:
     print(f"[ScanTalk worker] {line}", file=sys.stderr)
-
-
-def _redraw(context: bpy.types.Context) -> None:
-    wm = context.window_manager
-    for window in getattr(wm, "windows", ()):
-        for area in window.screen.areas:
-            if area.type == "VIEW_3D":
-                area.tag_redraw()
 
 
 class Run:
@@ -305,19 +298,18 @@ def network_matrix(req: request.Request, done: jobs.Done) -> list:
     return fixed_alignment(str(req.align)).matrix.tolist()
 
 
-_RUN: dict[str, Run] = {}  # the one running modal Run, for Cancel and unregister
-
-
 def active_run() -> Run | None:
-    return _RUN.get("run")
+    """The running Animate, for Cancel and unregister."""
+    return RUNNING.get("animate")
 
 
-class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
+class SCANTALK_OT_animate_from_audio(WorkerModal, bpy.types.Operator):
     """Animate the active mesh from speech with the ScanTalk network (runs in a separate process)"""
 
     bl_idname = "scantalk.animate_from_audio"
     bl_label = "Animate from Audio"
     bl_options = {"REGISTER", "UNDO"}
+    run_kind = "animate"  # modal.RUNNING's key
 
     audio_path: StringProperty(name="Audio", description="Speech audio file, WAV or any format Blender plays "
                                "(empty: the object's ScanTalk setting)", subtype="FILE_PATH")
@@ -386,7 +378,7 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
         return {name: getattr(self, name) for name in request.PUBLIC_PROPERTIES + liveliness.PROPERTIES
                 if props.is_property_set(name)}
 
-    def _prepare(self, context: bpy.types.Context) -> Run | None:
+    def _start(self, context: bpy.types.Context) -> Run | None:
         try:
             given = self._given()
             req = request.gather(context, given)
@@ -398,61 +390,6 @@ class SCANTALK_OT_animate_from_audio(bpy.types.Operator):
             self.report({"ERROR"}, f"ScanTalk: {exc}")
             return None
         return run
-
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        run = self._prepare(context)
-        if run is None:
-            return {"CANCELLED"}
-        try:
-            while (status := run.tick(context)) is None:
-                time.sleep(0.05)
-        except BaseException:  # KeyboardInterrupt in a terminal: stop the worker, leave the object
-            run.abort(context)
-            raise
-        return status
-
-    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
-        if bpy.app.background:
-            return self.execute(context)
-        run = self._prepare(context)
-        if run is None:
-            return {"CANCELLED"}
-        self._run = run
-        _RUN["run"] = run
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.1, window=context.window)
-        wm.modal_handler_add(self)
-        _redraw(context)
-        return {"RUNNING_MODAL"}
-
-    def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
-        run = self._run
-        if run is None:
-            return {"CANCELLED"}
-        if event.type == "ESC" and event.value == "PRESS":
-            context.window_manager.scantalk_job.cancel_requested = True
-            return {"RUNNING_MODAL"}
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        status = run.tick(context)
-        _redraw(context)
-        if status is None:
-            return {"RUNNING_MODAL"}
-        self._end(context)
-        return status
-
-    def cancel(self, context: bpy.types.Context) -> None:
-        # Blender calls this when the modal operator is torn down (file load, window closed).
-        if self._run is not None:
-            self._run.abort(context)
-        self._end(context)
-
-    def _end(self, context: bpy.types.Context) -> None:
-        if self._timer is not None:
-            context.window_manager.event_timer_remove(self._timer)
-            self._timer = None
-        self._run = None
-        _RUN.pop("run", None)
 
 
 class SCANTALK_OT_cancel(bpy.types.Operator):

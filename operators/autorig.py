@@ -23,6 +23,7 @@ from ..scantalk_addon.worker import jobs
 from ..scantalk_addon.worker.madekeys import read_made_keys
 from ..settings import keep_loaded_seconds, preferences
 from . import arkitkeys, request, results, rig, warm
+from .modal import RUNNING, WorkerModal
 
 
 def _console(line: str) -> None:
@@ -159,14 +160,12 @@ def apply_with_made_keys(ob: bpy.types.Object, done: jobs.Done, pending: request
     return list(keys.warnings) + warnings, arkitkeys.summary_line(info)
 
 
-_RUN: dict[str, MakeKeysRun] = {}
-
-
 def active_run() -> MakeKeysRun | None:
-    return _RUN.get("run")
+    """The running Make ARKit Keys, for Cancel and unregister."""
+    return RUNNING.get("make_keys")
 
 
-class SCANTALK_OT_make_arkit_keys(bpy.types.Operator):
+class SCANTALK_OT_make_arkit_keys(WorkerModal, bpy.types.Operator):
     """Make the 52 ARKit expression shape keys for this head on its own topology (from the ICT Face Model), so the
     Character's Shape Keys output, blinks and gaze work on it; runs in a separate process, Esc cancels"""
 
@@ -177,8 +176,7 @@ class SCANTALK_OT_make_arkit_keys(bpy.types.Operator):
     replace: BoolProperty(name="Replace", description="Give keys of the same names already on the object the made "
                           "shapes (off: such keys are refused, nothing is changed)", default=False)
 
-    _run = None
-    _timer = None
+    run_kind = "make_keys"
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -190,61 +188,6 @@ class SCANTALK_OT_make_arkit_keys(bpy.types.Operator):
         except ScanTalkError as exc:
             self.report({"ERROR"}, f"ScanTalk: {exc}")
             return None
-
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        run = self._start(context)
-        if run is None:
-            return {"CANCELLED"}
-        try:
-            while (status := run.tick(context)) is None:
-                time.sleep(0.05)
-        except BaseException:  # KeyboardInterrupt in a terminal: stop the worker, leave the object
-            run.abort(context)
-            raise
-        return status
-
-    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
-        if bpy.app.background:
-            return self.execute(context)
-        run = self._start(context)
-        if run is None:
-            return {"CANCELLED"}
-        self._run = run
-        _RUN["run"] = run
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.1, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
-
-    def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
-        run = self._run
-        if run is None:
-            return {"CANCELLED"}
-        if event.type == "ESC" and event.value == "PRESS":
-            context.window_manager.scantalk_job.cancel_requested = True
-            return {"RUNNING_MODAL"}
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        status = run.tick(context)
-        for area in context.screen.areas if context.screen is not None else ():
-            if area.type == "VIEW_3D":
-                area.tag_redraw()
-        if status is None:
-            return {"RUNNING_MODAL"}
-        self._end(context)
-        return status
-
-    def cancel(self, context: bpy.types.Context) -> None:
-        if self._run is not None:
-            self._run.abort(context)
-        self._end(context)
-
-    def _end(self, context: bpy.types.Context) -> None:
-        if self._timer is not None:
-            context.window_manager.event_timer_remove(self._timer)
-            self._timer = None
-        self._run = None
-        _RUN.pop("run", None)
 
 
 CLASSES = (SCANTALK_OT_make_arkit_keys,)

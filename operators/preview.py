@@ -34,6 +34,7 @@ from ..scantalk_addon.align import preview
 from ..scantalk_addon.errors import CancelledError, OutputError, ScanTalkError
 from ..settings import PREVIEW_CAMERA_NAME, PREVIEW_ENGINE_ITEMS
 from . import audio_source, request, results
+from .modal import redraw_3d_views
 
 Report = Callable[[set, str], None]
 OWNED_TAG = results.OWNED_TAG
@@ -426,7 +427,7 @@ class SCANTALK_OT_render_preview(bpy.types.Operator):
                 job.encode()
             else:
                 st.preview_progress = job.fraction
-                _redraw(context)
+                redraw_3d_views(context)
                 return {"RUNNING_MODAL"}
         except BaseException as exc:
             self._end(context)
@@ -445,14 +446,7 @@ class SCANTALK_OT_render_preview(bpy.types.Operator):
             self._timer = None
         self._job = None
         _PREVIEW.pop("job", None)
-        _redraw(context)
-
-
-def _redraw(context: bpy.types.Context) -> None:
-    for window in getattr(context.window_manager, "windows", ()):
-        for area in window.screen.areas:
-            if area.type == "VIEW_3D":
-                area.tag_redraw()
+        redraw_3d_views(context)
 
 
 class SCANTALK_OT_cancel_preview(bpy.types.Operator):
