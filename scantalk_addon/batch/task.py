@@ -154,11 +154,11 @@ def _run_rig_task(task: Task, t0: float, worker: str) -> Result:
     head_and_eyes = head_turn = None
     if settings is not None and settings.anything:
         from ..audio.waveform import load_audio
-        from ..live.options import for_rig, laid_over
+        from ..live.options import for_rig
 
         live = for_rig(settings, result.names, len(result.weights), float(anim.fps), load_audio(task.audio))
         network_matrix = None if anim.transform is None else anim.transform.matrix
-        result, head_and_eyes, head_turn = laid_over(result, live, None, network_matrix)
+        result, head_and_eyes, head_turn = live.laid_over(result, None, network_matrix)
     _written, more = write_weights(task.output, result, rig_file, head_and_eyes, head_turn)
     seconds = {k: round(float(v), 4) for k, v in anim.timings.items()}
     seconds.update(rig=round(t_rig, 4), solve_and_write=round(time.perf_counter() - t1, 4),

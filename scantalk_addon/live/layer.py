@@ -111,6 +111,15 @@ class Liveliness:
             w[:, k] = np.clip(w[:, k] + curve, 0.0, 1.0)
         return w
 
+    def laid_over(self, result, mapping: dict[str, str | None] | None = None, network_matrix=None):
+        """(a rig solve's result (`solve.solver.RigSolve`) with this layer laid over its weights, the Live Link
+        head and eye columns, the .glb's head turn about the neck): the one way `animate --rig` and the batch's
+        rig rows write liveliness (a method, so that `solve/command.py` needs no import of this room)."""
+        import dataclasses
+
+        weights = self.onto_weights(result.weights, result.names, mapping).astype(result.weights.dtype)
+        return (dataclasses.replace(result, weights=weights), self.live_link_columns(), self.head_turn(network_matrix))
+
 
 def keys_for(key_names: list[str] | tuple[str, ...], mapping: dict[str, str | None] | None = None) -> dict[str, bool]:
     """Which parts a rig has keys for: {"blinks": both blink keys found, "gaze": any eyeLook key found}."""

@@ -155,15 +155,6 @@ def for_rig(settings: LivelinessSettings, key_names: list[str] | tuple[str, ...]
     return make_liveliness(settings, n_frames, fps, samples)
 
 
-def laid_over(result, live: Liveliness, mapping: dict[str, str | None] | None, network_matrix=None):
-    """(the solve's result with the liveliness laid over its weights, the Live Link head and eye columns, the
-    .glb's head turn about the neck): the one way `animate --rig` and the batch's rig rows write liveliness."""
-    import dataclasses
-
-    weights = live.onto_weights(result.weights, result.names, mapping).astype(result.weights.dtype)
-    return (dataclasses.replace(result, weights=weights), live.live_link_columns(), live.head_turn(network_matrix))
-
-
 def load_followed(path: str | os.PathLike[str], n_vertices: int) -> np.ndarray:
     """The --jaw-follow file as vertex indices (a .npy of indices or a per-vertex bool mask), read by the same
     checked loader as --region (mesh/region.read_vertex_file)."""

@@ -58,9 +58,7 @@ def solve_and_write(args: argparse.Namespace, rig_file, frames, fps: float, mm_p
     if lively is not None:  # issue 20: blinks and gaze laid over the solved weights, head and eye columns
         live = lively(len(result.weights), fps, result.names, mapping)
         if live is not None:
-            from ..live.options import laid_over
-
-            result, head_and_eyes, head_turn = laid_over(result, live, mapping, network_matrix)
+            result, head_and_eyes, head_turn = live.laid_over(result, mapping, network_matrix)
             say(f"liveliness: {len(live.blink_starts)} blinks, gaze {'on' if live.gaze is not None else 'off'}, "
                  f"head motion {'on' if live.head is not None else 'off'} (seed {args.seed})"
                  + (f", mood on {len(live.added)} ARKit keys" if live.added else "")

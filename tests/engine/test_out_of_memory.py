@@ -161,7 +161,12 @@ def small_rig(oracle_dir, tmp_path) -> Path:
 @pytest.mark.parametrize("command", ["solve", "animate --rig"])
 def test_cli_rig_commands_out_of_memory_exit_2_with_one_line(command, small_rig, oracle_dir, short_wav, tmp_path,
                                                               capsys, monkeypatch) -> None:
-    monkeypatch.setattr(cli, "_rig_solve_and_write", lambda *a, **k: np.empty(1 << 50))
+    from scantalk_addon.animate import command as animate_command
+    from scantalk_addon.solve import command as solve_command
+
+    huge = lambda *a, **k: np.empty(1 << 50)  # noqa: E731  (the solve's allocation fails in either command)
+    monkeypatch.setattr(solve_command, "solve_and_write", huge)
+    monkeypatch.setattr(animate_command, "solve_and_write", huge)
     out = tmp_path / "out"
     out.mkdir()
     if command == "solve":
@@ -176,9 +181,9 @@ def test_cli_rig_commands_out_of_memory_exit_2_with_one_line(command, small_rig,
 
 
 def test_cli_align_out_of_memory_exits_2_with_one_line(oracle_dir, tmp_path, capsys, monkeypatch) -> None:
-    from scantalk_addon.align import alignment
+    from scantalk_addon.align import headfit
 
-    monkeypatch.setattr(alignment, "fit_head", lambda *a, **k: torch.empty(1 << 42))
+    monkeypatch.setattr(headfit, "fit_head", lambda *a, **k: torch.empty(1 << 42))  # align/head.py's one fit
     rc = cli.main(["align", "--mesh", str(oracle_dir / "flame_decimated.ply"), "--output", str(tmp_path / "T.json")])
     assert rc == 2 and _last_error_line(capsys).startswith("error: out of memory: ")
     assert not (tmp_path / "T.json").exists()
