@@ -653,7 +653,7 @@ def s_killed_and_cancelled(p: dict) -> dict:
     run2 = animate_mod.Run(request.gather(bpy.context, {"audio_path": p["audio"], "checkpoint_path": p["checkpoint"]}),
                            lambda kind, text: reports2.append((sorted(kind), text)))
     run2.start(bpy.context)
-    fake = SimpleNamespace(_run=run2, _timer=None)
+    fake = SimpleNamespace(_run=run2, _timer=None, run_kind=op_cls.run_kind)  # the operator instance modal() runs on
     fake._end = lambda ctx: op_cls._end(fake, ctx)
     timer, esc = SimpleNamespace(type="TIMER", value="NOTHING"), SimpleNamespace(type="ESC", value="PRESS")
     mouse = SimpleNamespace(type="MOUSEMOVE", value="NOTHING")

@@ -174,7 +174,7 @@ def s_make_arkit_keys(p: dict) -> dict:
     op_cls = autorig.SCANTALK_OT_make_arkit_keys
     reports: list = []
     run = autorig.MakeKeysRun(bpy.context, False, lambda kind, text: reports.append((sorted(kind), text)))
-    fake = SimpleNamespace(_run=run, _timer=None)
+    fake = SimpleNamespace(_run=run, _timer=None, run_kind=op_cls.run_kind)  # the operator instance modal() runs on
     fake._end = lambda ctx: op_cls._end(fake, ctx)
     timer, esc = SimpleNamespace(type="TIMER", value="NOTHING"), SimpleNamespace(type="ESC", value="PRESS")
     state = bpy.context.window_manager.scantalk_job
