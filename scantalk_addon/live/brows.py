@@ -41,6 +41,13 @@ OUTER_SHARE = 0.8
 MAX_STRENGTH = 2.0
 
 
+def check_strength(s: object, what: str) -> None:
+    """LivelinessError unless `s` is a number from 0 to MAX_STRENGTH (the brows' and the nods' one rule)."""
+    if isinstance(s, bool) or not isinstance(s, (int, float, np.floating)) or not (
+            np.isfinite(s) and 0.0 <= s <= MAX_STRENGTH):
+        raise LivelinessError(f"{what} strength must be a number from 0 to {MAX_STRENGTH:g}, got {s!r}")
+
+
 @dataclass(frozen=True)
 class BrowSettings:
     """How strong the raises are: 0 (none) to 2 (twice the default height)."""
@@ -48,10 +55,7 @@ class BrowSettings:
     strength: float = 1.0
 
     def checked(self) -> BrowSettings:
-        s = self.strength
-        if isinstance(s, bool) or not isinstance(s, (int, float, np.floating)) or not (
-                np.isfinite(s) and 0.0 <= s <= MAX_STRENGTH):
-            raise LivelinessError(f"brow strength must be a number from 0 to {MAX_STRENGTH:g}, got {s!r}")
+        check_strength(self.strength, "brow")
         return self
 
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..audio.prosody import Accents
-from ..errors import LivelinessError
-from .brows import choose_accents
+from .brows import MAX_STRENGTH as BROWS_MAX_STRENGTH
+from .brows import check_strength, choose_accents
 
 SHARE = 0.45
 MAX_SHARE = 0.6
@@ -30,7 +30,7 @@ UP_S = 0.35
 DEGREES = 1.5
 REFERENCE_ST = 4.0
 DEPTH_RANGE = (0.5, 1.5)
-MAX_STRENGTH = 2.0
+MAX_STRENGTH = BROWS_MAX_STRENGTH  # one rule for both (brows.check_strength)
 
 
 @dataclass(frozen=True)
@@ -40,10 +40,7 @@ class NodSettings:
     strength: float = 1.0
 
     def checked(self) -> NodSettings:
-        s = self.strength
-        if isinstance(s, bool) or not isinstance(s, (int, float, np.floating)) or not (
-                np.isfinite(s) and 0.0 <= s <= MAX_STRENGTH):
-            raise LivelinessError(f"nod strength must be a number from 0 to {MAX_STRENGTH:g}, got {s!r}")
+        check_strength(self.strength, "nod")
         return self
 
 
