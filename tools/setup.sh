@@ -25,6 +25,21 @@ pick() {  # pick VERSION CANDIDATE...: the first interpreter that is Python VERS
 step() {  # step NAME COMMAND...: run, print its duration
     local t0=$SECONDS; "${@:2}"; echo "setup: $1 took $((SECONDS - t0)) s"
 }
+together() {  # together NAME COMMAND... [-- NAME COMMAND...]...: run the steps at once; print each one's log and duration
+    local logs; logs=$(mktemp -d)
+    local names=() pids=() cmd=()
+    run_one() { local name=$1; shift; step "$name" "$@" >"$logs/${#names[@]}.log" 2>&1 & pids+=($!); names+=("$name"); }
+    for arg in "$@" --; do
+        if [ "$arg" = -- ]; then run_one "${cmd[@]}"; cmd=(); else cmd+=("$arg"); fi
+    done
+    local failed=0
+    for i in "${!pids[@]}"; do
+        wait "${pids[$i]}" || { echo "setup: ${names[$i]} FAILED:" >&2; failed=1; }
+        cat "$logs/$i.log"
+    done
+    rm -rf "$logs"
+    [ "$failed" = 0 ] || exit 2
+}
 venv() {  # venv DIR PYTHON REQUIREMENTS...
     local dir=$1 py=$2; shift 2
     [ -x "$dir/bin/python" ] || "$py" -m venv "$dir"
@@ -56,12 +71,15 @@ case "${1:-}" in
     --blender-lines|--bpy42)
         PY313=$(pick 3.13 "${PYTHON313:-}" python3.13 "${PYENV_ROOT:-$HOME/.pyenv}/versions/3.13.0/bin/python3.13") || {
             echo "error: Python 3.13 is required for bpy 5.2 (.venv-bpy52); set PYTHON313=/path/to/python3.13" >&2; exit 2; }
-        step ".venv-bpy42" venv .venv-bpy42 "$PY311" requirements-bpy42.txt
-        step ".venv-bpy45" venv .venv-bpy45 "$PY311" requirements-bpy45.txt
-        step ".venv-bpy52" venv .venv-bpy52 "$PY313" requirements-bpy52.txt
-        # test-only tools (the main job needs neither npm nor root)
-        step "gltf-validator" gltf_validator
-        step "ffprobe" ffprobe_tool
+        # The three Blender lines and the test-only tools (the main job needs neither npm nor root) are
+        # independent downloads and unpacks, mostly waiting on the disk and the network: run them side by
+        # side, each logged to its own file, and fail if any fails.
+        together \
+            ".venv-bpy42" venv .venv-bpy42 "$PY311" requirements-bpy42.txt -- \
+            ".venv-bpy45" venv .venv-bpy45 "$PY311" requirements-bpy45.txt -- \
+            ".venv-bpy52" venv .venv-bpy52 "$PY313" requirements-bpy52.txt -- \
+            "gltf-validator" gltf_validator -- \
+            "ffprobe" ffprobe_tool
         ;;
     "") ;;
     *) echo "error: unknown option $1 (use --blender-lines)" >&2; exit 2 ;;
