@@ -33,20 +33,28 @@ STYLE_ITEMS = [
     ("MULTIFACE", "Multiface", "Speaking style learnt on Multiface (30 fps)"),
     ("BIWI", "BIWI", "Speaking style learnt on BIWI (25 fps)"),
 ]
+#: The order is the stored enum values of saved files: append new items, never reorder.
 OUTPUT_ITEMS = [
-    ("COMPACT_KEYS", "Compact Shape Keys", "A few basis shape keys (ScanTalk_B00, ...) with keyed weights that "
-     "reproduce every frame (within 0.2 mm); plays in real time, exports to glTF/FBX as morph targets"),
-    ("SHAPE_KEYS", "Shape Keys", "One relative shape key per output frame, values keyed: exact at every frame, but "
-     "slow to play above a few hundred frames"),
-    ("MESH_CACHE", "Mesh Cache", "A PC2 file next to the .blend read by a Mesh Cache modifier; small .blend, fast playback"),
-    ("RIG", "Character's Shape Keys", "Solve the motion onto the object's own shape keys (ARKit or any set): their "
-     "weights keyed in ScanTalk's own action on its own NLA track, so the artist's keys and drivers stay"),
+    ("COMPACT_KEYS", "Compact Shape Keys", "The network's per-vertex motion as a few basis shape keys "
+     "(ScanTalk_B00, ...) with keyed weights that reproduce every vertex at every frame within 0.2 mm; plays in "
+     "real time, exports to glTF/FBX as morph targets"),
+    ("SHAPE_KEYS", "Shape Keys", "The network's exact per-vertex motion, one relative shape key per output frame, "
+     "values keyed: exact at every frame, but slow to play above a few hundred frames"),
+    ("MESH_CACHE", "Mesh Cache", "The network's exact per-vertex motion in a PC2 file next to the .blend, read by a "
+     "Mesh Cache modifier; small .blend, fast playback"),
+    ("RIG", "Character's Shape Keys", "The default: the motion solved onto the object's own ARKit shape keys (or "
+     "any set), made first when it has none, so blinks and gaze work on a raw scan; weights keyed in ScanTalk's "
+     "own action on its own NLA track, the artist's keys and drivers stay. Not the exact per-vertex motion: "
+     "what the keys can express (Keep Residual adds the rest)"),
 ]
-OUTPUT_DEFAULT = "COMPACT_KEYS"
+#: Issue 25: every head gets a rig, so the default is ARKit weights on the character's own keys (made first
+#: where it has none); Compact Shape Keys (within 0.2 mm), Shape Keys and Mesh Cache are the exact per-vertex outputs.
+OUTPUT_DEFAULT = "RIG"
 OUTPUT_LABELS = {identifier: name for identifier, name, _d in OUTPUT_ITEMS}
 #: Above this many output frames the panel recommends Compact Shape Keys or Mesh Cache over Shape Keys.
 SHAPE_KEYS_FRAME_LIMIT = 600
-OBJECT_OUTPUT_ITEMS = [("DEFAULT", "Default", "Use the default output from the add-on preferences")] + OUTPUT_ITEMS
+OBJECT_OUTPUT_ITEMS = [("DEFAULT", "Default", "Use the default output from the add-on preferences "
+                        "(Character's Shape Keys unless changed)")] + OUTPUT_ITEMS
 ALIGN_ITEMS = [
     ("AUTO", "Auto", "Find the head and fit it into the network's space (any units, up axis, facing, position); "
      "refused when the mesh does not look like a head. Show Alignment shows the fit"),
@@ -174,7 +182,10 @@ class ScanTalkPreferences(bpy.types.AddonPreferences):
         min=0,
         max=256,
     )
-    default_output: EnumProperty(name="Default Output", items=OUTPUT_ITEMS, default=OUTPUT_DEFAULT)
+    default_output: EnumProperty(name="Default Output", description="The output of an object whose Output is "
+                                 "Default: Character's Shape Keys (ARKit weights, the keys made first where there "
+                                 "are none), or one of the exact per-vertex outputs", items=OUTPUT_ITEMS,
+                                 default=OUTPUT_DEFAULT)
     compact_max_k: IntProperty(
         name="Max Compact Keys",
         description="Compact Shape Keys: the most basis keys a result may use (fewer when fewer reach 0.2 mm)",
@@ -269,8 +280,8 @@ class ScanTalkObjectSettings(bpy.types.PropertyGroup):
                                "keys: keys, ARKit names found, keys without effect, residual (mm and object units)")
 
     # --- the ScanTalk result on this object (written by the operators, read by Clear/re-run) ---
-    result_output: StringProperty(name="Result Output", description="'COMPACT_KEYS', 'SHAPE_KEYS', 'MESH_CACHE' "
-                                  "or empty")
+    result_output: StringProperty(name="Result Output", description="'COMPACT_KEYS', 'SHAPE_KEYS', 'MESH_CACHE', "
+                                  "'RIG' or empty")
     result_key_count: IntProperty(name="Result Keys")
     result_created_basis: BoolProperty(name="Result Created Basis")
     result_action: StringProperty(name="Result Action", description="Action that holds ScanTalk's F-curves")

@@ -145,8 +145,11 @@ class Run:
             st.message = str(exc)
             self.status = {"CANCELLED"}
         except ScanTalkError as exc:
-            self.report({"ERROR"}, f"ScanTalk: {exc}")
-            st.message = str(exc)
+            message = str(exc)
+            if self.req.make_keys and exc is self.job.error:  # refused in the worker (no head), before any write
+                message += f" ('{self.req.object_name}' has no ARKit keys; none were added and nothing changed)"
+            self.report({"ERROR"}, f"ScanTalk: {message}")
+            st.message = message
             self.status = {"CANCELLED"}
         finally:
             self.job.cleanup()

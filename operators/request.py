@@ -57,7 +57,7 @@ class Request:
     region: np.ndarray | None  # (V,) float32 vertex-group weights, None: the whole mesh
     strength: float
     proxy_vertices: int  # above this many animated vertices the network runs on a proxy; 0 = off
-    output: str  # COMPACT_KEYS | SHAPE_KEYS | MESH_CACHE
+    output: str  # RIG (the default) | COMPACT_KEYS | SHAPE_KEYS | MESH_CACHE
     frame_start: int
     add_sound_strip: bool
     threads: int

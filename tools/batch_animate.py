@@ -13,7 +13,7 @@ With a manifest (the CLI batch's format, `blend, object` columns instead of `mes
     and the liveliness columns: blinks, blink_interval, gaze, head_motion, seed, jaw_follow (a vertex group),
     brows, brow_strength, nods, nod_strength]; paths relative to
     the manifest; `output` is the output mode (SHAPE_KEYS or MESH_CACHE, default: --output or the
-    preference), `align` one of auto, none, blender, empty. Each .blend is opened once, its rows run,
+    preference, Character's Shape Keys unless changed), `align` one of auto, none, blender, empty. Each .blend is opened once, its rows run,
     and it is saved as animated/<stem>/<name>.blend (Mesh Cache files in animated/<stem>/scantalk/),
     or over itself with --in-place. A bad row is reported and the others run; animated/report.json
     and report.csv list every row.
@@ -48,7 +48,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--pair", nargs=2, action="append", default=[], metavar=("OBJECT", "AUDIO"))
     ap.add_argument("--jobs", help="CSV file: object,audio[,output[,style[,frame_start]]]")
     ap.add_argument("--output", choices=["COMPACT_KEYS", "SHAPE_KEYS", "MESH_CACHE"], default=None,
-                    help="default: the preference (Compact Shape Keys unless changed)")
+                    help="default: the preference (Character's Shape Keys unless changed: ARKit weights, "
+                         "the keys made first where an object has none)")
     ap.add_argument("--style", choices=["VOCASET", "MULTIFACE", "BIWI"], default="VOCASET")
     ap.add_argument("--align", choices=["AUTO", "NONE", "BLENDER", "EMPTY"], default="NONE",
                     help="EMPTY reads each object's Align Empty setting (default: NONE)")

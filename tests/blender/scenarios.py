@@ -616,7 +616,8 @@ def s_killed_and_cancelled(p: dict) -> dict:
     animate_mod = addon_module("operators.animate")
     request = addon_module("operators.request")
     reports = []
-    req = request.gather(bpy.context, {"audio_path": p["audio"], "checkpoint_path": p["checkpoint"]})
+    req = request.gather(bpy.context, {"audio_path": p["audio"], "checkpoint_path": p["checkpoint"],
+                                       "output": "COMPACT_KEYS"})  # the network's own motion, no keys made
     run = animate_mod.Run(req, lambda kind, text: reports.append((sorted(kind), text)))
     assert run.job.job["proxy_vertices"] == 30000  # the object's setting reaches the worker's job
     off = request.gather(bpy.context, {"audio_path": p["audio"], "checkpoint_path": p["checkpoint"], "proxy_vertices": 0})
@@ -650,7 +651,8 @@ def s_killed_and_cancelled(p: dict) -> dict:
 
     op_cls = animate_mod.SCANTALK_OT_animate_from_audio
     reports2 = []
-    run2 = animate_mod.Run(request.gather(bpy.context, {"audio_path": p["audio"], "checkpoint_path": p["checkpoint"]}),
+    run2 = animate_mod.Run(request.gather(bpy.context, {"audio_path": p["audio"], "checkpoint_path": p["checkpoint"],
+                                                        "output": "COMPACT_KEYS"}),
                            lambda kind, text: reports2.append((sorted(kind), text)))
     run2.start(bpy.context)
     fake = SimpleNamespace(_run=run2, _timer=None, run_kind=op_cls.run_kind)  # the operator instance modal() runs on

@@ -48,17 +48,18 @@ def _fcurve_objects(id_data) -> dict:
 
 
 def s_compact_keys(p: dict) -> dict:
-    """FLAME oracle as Compact Shape Keys (the default output) on an artist's object; the glTF
-    exporter/importer round trip; Clear; the motion settings as job keys (blend_frames end to end: s_preview)."""
+    """FLAME oracle as Compact Shape Keys (chosen as the preferences' default output) on an artist's object; the
+    glTF exporter/importer round trip; Clear; the motion settings as job keys (blend_frames end to end: s_preview)."""
     fresh_scene(30)
     info: dict = {}
     props = bpy.ops.scantalk.animate_from_audio.get_rna_type().properties
-    assert props["output"].default == "COMPACT_KEYS", props["output"].default
+    assert props["output"].default == "RIG", props["output"].default  # issue 25: ARKit weights by default
     prefs = bpy.context.preferences.addons[addon_module("settings").ADDON_ID].preferences
-    assert prefs.default_output == "COMPACT_KEYS" and prefs.compact_max_k == 64
+    assert prefs.default_output == "RIG" and prefs.compact_max_k == 64
+    prefs.default_output = "COMPACT_KEYS"  # the exact per-vertex output, picked in the preferences
     ob, artist_action = _artist_setup(p)
     initial = snapshot(ob)
-    assert ob.scantalk.output == "DEFAULT"  # -> the preference's default: Compact Shape Keys
+    assert ob.scantalk.output == "DEFAULT"  # -> the preference's default: now Compact Shape Keys
     # The oracle's checkpoint has random weights: its motion is far less low-rank than speech from the real
     # weights (64 keys leave 1.25 mm), so the cap goes up to reach the 0.2 mm target (K <= T always does).
     prefs.compact_max_k = 128
@@ -247,7 +248,7 @@ def s_long_clip_advice(p: dict) -> dict:
     s.audio_path, s.output = p["short_audio"], "SHAPE_KEYS"
     shown["short"] = advice()
     assert shown["SHAPE_KEYS"] and not shown["COMPACT_KEYS"] and not shown["MESH_CACHE"] and not shown["short"], shown
-    assert not shown["DEFAULT"], shown  # the default output is Compact Shape Keys
+    assert not shown["DEFAULT"], shown  # the default output is Character's Shape Keys
     # The estimate is the audio's duration at the style's rate: 7 x 3.83 s at 30 fps, at 25 fps for BIWI.
     with wave.open(long_wav, "rb") as w:
         seconds = w.getnframes() / w.getframerate()

@@ -1,4 +1,4 @@
-"""Issue 8 in Blender: Compact Shape Keys (the default), motion controls, glTF round trip, preview movie.
+"""Issue 8 in Blender: Compact Shape Keys (the exact per-vertex output), motion controls, glTF round trip, preview movie.
 
 Four bpy processes in all, kept short for the four Blender lines: the compact scenario animates the
 FLAME oracle once and reuses it for the glTF round trip; the preview renders a 0.7 s clip small.
