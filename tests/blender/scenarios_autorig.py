@@ -58,24 +58,44 @@ def _key_name(path: str) -> str:
     return path.split('"')[1]
 
 
+def _box() -> bpy.types.Object:
+    """A closed box: no head for the head fit."""
+    v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float32) * 0.1
+    t = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1], [2, 3, 7], [2, 7, 6],
+                  [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    return make_mesh_object("Box", v, t)
+
+
 def s_autorig_one_click(p: dict) -> dict:
-    """A raw scan, no keys, default settings but Output Character's Shape Keys: one Animate from Audio makes its
-    ARKit keys, solves the motion onto them, and blinks and looks around on them."""
+    """A raw scan, no keys, every setting at its default (the output too: Character's Shape Keys): one Animate from
+    Audio makes its ARKit keys, solves the motion onto them, and blinks and looks around on them, in one undo step.
+    The same default on a mesh that is no head: refused with the head fit's reason, nothing changed."""
     sc = fresh_scene(30)
     sc.frame_end = 10
+    prefs = bpy.context.preferences.addons[ADDON].preferences
+    prefs.checkpoint_path = p["checkpoint"]
+    op_default = bpy.ops.scantalk.animate_from_audio.get_rna_type().properties["output"].default
+    box = _box()
+    activate(box)
+    box.scantalk.audio_path = p["audio"]
+    before_box = snapshot(box)
+    no_head = expect_refusal(lambda: bpy.ops.scantalk.animate_from_audio(), "head")
+    box_unchanged = snapshot(box) == before_box and box.data.shape_keys is None
+    no_job_left()
     ob = _raw_scan(p)
     assert ob.data.shape_keys is None
     rest = np.array([v.co for v in ob.data.vertices])
-    prefs = bpy.context.preferences.addons[ADDON].preferences
-    prefs.checkpoint_path = p["checkpoint"]
     s = ob.scantalk
-    defaults = {"align": s.align, "blinks": s.blinks, "gaze": s.gaze, "style": s.style, "vertex_group": s.vertex_group}
+    defaults = {"output": s.output, "default_output": prefs.default_output, "operator_output": op_default,
+                "align": s.align, "blinks": s.blinks, "gaze": s.gaze, "style": s.style,
+                "vertex_group": s.vertex_group}
     s.audio_path = p["audio"]
-    s.output = "RIG"
     log = draw_panel()
     offered = ("operator", "scantalk.make_arkit_keys") in [(k, n) for k, n in log]
+    said_first = "No ARKit keys yet: Animate makes them first" in " ".join(n for k, n in log if k == "label")
+    bpy.ops.ed.undo_push(message="before the click")  # the bpy module starts without an undo stack
     t0 = time.perf_counter()
-    status = bpy.ops.scantalk.animate_from_audio()
+    status = bpy.ops.scantalk.animate_from_audio("EXEC_DEFAULT", True)  # True: its undo step, as a click pushes
     click_s = time.perf_counter() - t0
     key = ob.data.shape_keys
     names = [kb.name for kb in key.key_blocks]
@@ -94,15 +114,24 @@ def s_autorig_one_click(p: dict) -> dict:
     jaw = solved['key_blocks["jawOpen"].value'][:, 1]
     after_panel = [(k, n) for k, n in draw_panel()]
     no_job_left()
-    return {"status": sorted(status), "defaults": defaults, "offered_before": offered,
-            "offered_after": ("operator", "scantalk.make_arkit_keys") in after_panel,
-            "keys": names, "made": made, "result_output": s.result_output, "rig": json.loads(s.result_rig),
-            "solved_keys": sorted(_key_name(k) for k in solved), "jaw_range": float(jaw.max() - jaw.min()),
-            "blink_max": float(blink[:, 1].max()), "blink_keys": sorted(_key_name(k) for k in live if "Blink" in k),
-            "looks": looks, "lid_travel_mm": lid_travel_mm, "click_s": click_s, "frames": s.last_frames,
-            "timings": json.loads(s.last_timings or "{}"), "engine_s": s.last_engine_s,
-            "worker_s": s.last_worker_s, "write_s": s.last_write_s, "n_vertices": len(rest),
-            "frame_end": sc.frame_end}
+    out = {"status": sorted(status), "defaults": defaults, "offered_before": offered, "said_first": said_first,
+           "offered_after": ("operator", "scantalk.make_arkit_keys") in after_panel,
+           "keys": names, "made": made, "result_output": s.result_output, "rig": json.loads(s.result_rig),
+           "solved_keys": sorted(_key_name(k) for k in solved), "jaw_range": float(jaw.max() - jaw.min()),
+           "blink_max": float(blink[:, 1].max()), "blink_keys": sorted(_key_name(k) for k in live if "Blink" in k),
+           "looks": looks, "lid_travel_mm": lid_travel_mm, "click_s": click_s, "frames": s.last_frames,
+           "timings": json.loads(s.last_timings or "{}"), "engine_s": s.last_engine_s,
+           "worker_s": s.last_worker_s, "write_s": s.last_write_s, "n_vertices": len(rest),
+           "frame_end": sc.frame_end, "no_head": no_head, "no_head_unchanged": box_unchanged}
+    # One undo takes the whole click back: the keys, the solved and lively tracks, the result (memfile undo
+    # reloads the data: look the object up again)
+    name = ob.name
+    bpy.ops.ed.undo()
+    ob = bpy.data.objects[name]
+    out["undone"] = {"keys": ob.data.shape_keys is not None, "result_output": ob.scantalk.result_output,
+                     "made_keys": ob.scantalk.made_keys, "frame_end": bpy.context.scene.frame_end,
+                     "more_to_undo": bpy.ops.ed.undo.poll()}
+    return out
 
 
 def _artist_keys(ob) -> None:
@@ -198,10 +227,7 @@ def s_make_arkit_keys(p: dict) -> dict:
     no_job_left()
 
     # A mesh that is no head: the head fit's reason; no Basis added
-    v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float32) * 0.1
-    t = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1], [2, 3, 7], [2, 7, 6],
-                  [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
-    box = make_mesh_object("Box", v, t)
+    box = _box()
     activate(box)
     out["no_head"] = expect_refusal(lambda: bpy.ops.scantalk.make_arkit_keys(), "head")
     out["no_head_unchanged"] = box.data.shape_keys is None
@@ -217,6 +243,35 @@ def s_make_arkit_keys(p: dict) -> dict:
     before = _key_state(placed)
     out["no_face"] = expect_refusal(lambda: bpy.ops.scantalk.make_arkit_keys(), "region")
     out["no_face_unchanged"] = _key_state(placed) == before and placed.data.shape_keys is None
+    no_job_left()
+    return out
+
+
+def s_make_arkit_keys_one_undo_step(p: dict) -> dict:
+    """Make ARKit Keys is one undo step: one Undo leaves the artist's keys, their action and driver, and no new
+    key or Basis; there is no second step to undo; one Redo brings every made key back."""
+    fresh_scene(30)
+    ob = _raw_scan(p)
+    _artist_keys(ob)
+    name = ob.name
+    sc = bpy.context.scene
+    sc.frame_set(sc.frame_current)  # the driver and the curve write their values, as they do after the undo
+    before = dict(_key_state(ob), made_keys=ob.scantalk.made_keys)
+    bpy.ops.ed.undo_push(message="before Make ARKit Keys")  # the bpy module starts without an undo stack
+    assert bpy.ops.scantalk.make_arkit_keys("EXEC_DEFAULT", True) == {"FINISHED"}  # True: its undo step
+    made = [kb.name for kb in ob.data.shape_keys.key_blocks]
+    bpy.ops.ed.undo()
+    ob = bpy.data.objects[name]  # memfile undo reloads the data: look the object up again
+    sc = bpy.context.scene
+    sc.frame_set(sc.frame_current)
+    undone = dict(_key_state(ob), made_keys=ob.scantalk.made_keys)
+    out = {"made": made, "undone_diff": {k: (before[k], undone[k]) for k in before if before[k] != undone[k]},
+           "undone_keys": [kb.name for kb in ob.data.shape_keys.key_blocks],
+           "more_to_undo": bpy.ops.ed.undo.poll()}
+    bpy.ops.ed.redo()
+    ob = bpy.data.objects[name]
+    out["redone_keys"] = [kb.name for kb in ob.data.shape_keys.key_blocks]
+    out["redone_made"] = json.loads(ob.scantalk.made_keys or "{}").get("keys")
     no_job_left()
     return out
 
@@ -297,4 +352,5 @@ def s_made_keys_all_or_nothing(p: dict) -> dict:
 
 
 SCENARIOS = {"autorig_one_click": s_autorig_one_click, "make_arkit_keys": s_make_arkit_keys,
-             "made_keys_all_or_nothing": s_made_keys_all_or_nothing}
+             "made_keys_all_or_nothing": s_made_keys_all_or_nothing,
+             "make_arkit_keys_one_undo_step": s_make_arkit_keys_one_undo_step}

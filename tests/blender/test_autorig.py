@@ -16,7 +16,10 @@ def test_a_raw_obj_scan_goes_to_arkit_weights_on_its_own_new_keys_blinking_and_l
         blender, autorig_params):
     info = blender.run("autorig_one_click", **autorig_params)
     assert info["status"] == ["FINISHED"], info
-    assert info["defaults"] == {"align": "AUTO", "blinks": True, "gaze": True, "style": "VOCASET", "vertex_group": ""}
+    assert info["defaults"] == {"output": "DEFAULT", "default_output": "RIG", "operator_output": "RIG",
+                                "align": "AUTO", "blinks": True, "gaze": True, "style": "VOCASET",
+                                "vertex_group": ""}, "the one click ran on settings that are not the defaults"
+    assert info["said_first"], "the panel did not say that Animate makes the keys first"
     assert info["offered_before"] and not info["offered_after"], "the panel's Make ARKit Keys button is wrong"
     made = info["keys"][1:]
     assert info["keys"][0] == "Basis" and set(made) <= set(ARKIT_NAMES) and len(made) == info["made"]["keys"] >= 51
@@ -28,6 +31,10 @@ def test_a_raw_obj_scan_goes_to_arkit_weights_on_its_own_new_keys_blinking_and_l
     assert len(info["looks"]) >= 4 and max(info["looks"].values()) > 0.01, info["looks"]
     assert info["lid_travel_mm"] > 2.0, "the blink does not move the scan's lids (mm: the OBJ is in millimetres)"
     assert "had no ARKit keys, so they were made first" in blender.last_output, "the click did not say so"
+    assert info["undone"] == {"keys": False, "result_output": "", "made_keys": "", "frame_end": 10,
+                              "more_to_undo": False}, "one undo did not take the whole click back"
+    # the same defaults on a mesh that is no head: the head fit's reason, nothing changed
+    assert "fit a head" in info["no_head"] and info["no_head_unchanged"], info["no_head"]
     print(f"\n[scantalk] one click on a raw {info['n_vertices']}-vertex OBJ scan: {len(made)} ARKit keys made and "
           f"{info['frames']} frames solved onto them in {info['click_s']:.1f} s (keys "
           f"{info['made']['seconds']:.1f} s in the worker, worker process {info['worker_s']:.1f} s, Blender write "
@@ -56,6 +63,15 @@ def test_make_arkit_keys_adds_beside_the_artists_keys_refuses_taken_names_and_ca
     assert "region holds no part of the face" in info["no_face"] and info["no_face_unchanged"], info["no_face"]
     print(f"\n[scantalk] Make ARKit Keys on {len(keys) - 3} keys: {info['make_s']:.1f} s; Esc at stage "
           f"{info['cancel_stage']!r} ended in {info['cancel_s']:.1f} s")
+
+
+def test_make_arkit_keys_is_one_undo_step(blender, autorig_params):
+    info = blender.run("make_arkit_keys_one_undo_step", **autorig_params)
+    made = info["made"]
+    assert made[:3] == ["Basis", "Fat", "Custom"] and len(made[3:]) >= 51, made
+    assert info["undone_diff"] == {} and info["undone_keys"] == ["Basis", "Fat", "Custom"], info["undone_diff"]
+    assert not info["more_to_undo"], "Make ARKit Keys left more than one undo step"
+    assert info["redone_keys"] == made and info["redone_made"] == len(made) - 3, info
 
 
 def test_the_made_keys_are_written_all_or_nothing(blender, autorig_params):
