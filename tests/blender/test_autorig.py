@@ -34,7 +34,8 @@ def test_a_raw_obj_scan_goes_to_arkit_weights_on_its_own_new_keys_blinking_and_l
     assert info["undone"] == {"keys": False, "result_output": "", "made_keys": "", "frame_end": 10,
                               "more_to_undo": False}, "one undo did not take the whole click back"
     # the same defaults on a mesh that is no head: the head fit's reason, nothing changed
-    assert "fit a head" in info["no_head"] and info["no_head_unchanged"], info["no_head"]
+    assert "fit a head" in info["no_head"] and "none were added and nothing changed" in info["no_head"], info
+    assert info["no_head_unchanged"], "a refused default run changed the mesh"
     print(f"\n[scantalk] one click on a raw {info['n_vertices']}-vertex OBJ scan: {len(made)} ARKit keys made and "
           f"{info['frames']} frames solved onto them in {info['click_s']:.1f} s (keys "
           f"{info['made']['seconds']:.1f} s in the worker, worker process {info['worker_s']:.1f} s, Blender write "
