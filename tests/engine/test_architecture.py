@@ -1,8 +1,9 @@
 """House rules that keep the engine usable outside Blender and Blender free of torch.
 
 1. `scantalk_addon/` never imports bpy (or any Blender-only module), not even inside a function.
-2. What `operators/` and `ui/` import from the engine does not pull in torch, scipy or trimesh,
-   so enabling the add-on stays instant and the network only ever runs in the worker process.
+2. What `operators/` and `ui/` import from the engine does not pull in torch, scipy, trimesh, libigl or
+   parselmouth (Praat), so enabling the add-on stays instant and the network and the pitch tracker only
+   ever run in the worker process.
 3. Data flows one way in the add-on: settings.py -> operators/ -> ui/. Nothing imports against it,
    so no import has to be made lazy to dodge a cycle.
 4. The engine is a house of rooms (sub-packages, docs/architecture.md): each room imports only the rooms
@@ -20,7 +21,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 ENGINE = REPO / "scantalk_addon"
 BLENDER_ONLY = {"bpy", "bpy_extras", "bmesh", "mathutils", "gpu", "aud", "bl_ui", "addon_utils"}
-HEAVY = ("torch", "scipy", "trimesh", "igl")
+HEAVY = ("torch", "scipy", "trimesh", "igl", "parselmouth")
 
 
 def imported_modules(path: Path) -> set[str]:
@@ -78,7 +79,7 @@ def test_every_engine_module_imports_in_a_fresh_interpreter_where_bpy_cannot_be_
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
 
 
-def test_engine_modules_the_addon_imports_do_not_load_torch_scipy_or_trimesh() -> None:
+def test_engine_modules_the_addon_imports_do_not_load_torch_scipy_trimesh_igl_or_parselmouth() -> None:
     used = engine_modules_used_by_the_addon()
     # the add-on really goes through these (alignment: Show Alignment runs fit_head in Blender's process)
     assert {"worker.jobs", "errors", "align.alignment", "align.placement", "mesh.region"} <= used

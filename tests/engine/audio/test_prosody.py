@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
@@ -79,3 +81,23 @@ def test_bad_input_is_one_clear_error(samples, rate, fragment):
 def test_a_bad_pitch_range_is_refused():
     with pytest.raises(AudioError, match="pitch range"):
         track_pitch(np.zeros(16000), f0_min=300.0, f0_max=100.0)
+
+
+@pytest.mark.parametrize("rate", [11025, 16000, 22050, 44100])
+def test_the_frames_stay_on_the_clips_time_at_any_sample_rate(rate):
+    """Praat's frames and the level's are read onto j x 10 ms: a voiced stretch 25.0-28.0 s into a 30 s clip
+    is found there (a level window rounded per frame would drift by tens of ms at 11025 Hz)."""
+    t = np.arange(30 * rate) / rate
+    tone = sum(np.sin(2 * np.pi * 150.0 * k * t) / k for k in range(1, 6)) * ((t >= 25.0) & (t < 28.0))
+    p = track_pitch(tone, rate)
+    onset, offset = np.flatnonzero(p.voiced)[[0, -1]]
+    assert abs(onset - 2500) <= 3 and abs(offset - 2800) <= 3, (onset, offset)
+    loud = np.flatnonzero(p.level_db > p.level_db.max() - 6.0)
+    assert abs(loud[0] - 2500) <= 2 and abs(loud[-1] - 2800) <= 2, (loud[0], loud[-1])
+    assert np.median(p.f0_hz[p.voiced]) == pytest.approx(150.0, rel=0.005)
+
+
+def test_a_python_without_parselmouth_is_one_clear_error_naming_the_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, "parselmouth", None)  # `import parselmouth` raises ImportError
+    with pytest.raises(AudioError, match=r"needs praat-parselmouth.*pip install praat-parselmouth==0\.4\.7"):
+        track_pitch(np.zeros(16000))
