@@ -17,8 +17,10 @@ Printed per clip and seed:
 * determinism: the same seed twice, bit-identical; another seed, different;
 * cost: CPU seconds (process time) of make_liveliness(brows + nods + head motion) per 60 s, pitch tracking
   included, median of `--repeat`.
-With --trackers also the pitch tracker comparison (audio/prosody.track_pitch against Praat through
-praat-parselmouth, WORLD's Harvest and DIO through pyworld and librosa's pYIN, each where importable):
+With --trackers also the pitch tracker comparison (audio/prosody.track_pitch, which is Praat read onto our
+frames with our energy gate, against Praat's own frames through praat-parselmouth, WORLD's Harvest and DIO
+through pyworld and librosa's pYIN, each where importable; our former numpy YIN's figures are in
+docs/liveliness.md):
 cost per 60 s and, on the synthetic voice, the gross error rate (> 50 cents off the true F0 on frames both
 call voiced), the median error in cents, voicing recall and false voicing; on the sample speech the gross
 disagreement with Praat.
@@ -169,8 +171,8 @@ def _dio(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t, pyworld.stonemask(x.astype(np.float64), f0, t, RATE)
 
 
-TRACKERS = {"ours (numpy YIN)": _ours, "Praat ac (parselmouth)": _praat, "WORLD Harvest (pyworld)": _harvest,
-            "WORLD DIO+StoneMask (pyworld)": _dio, "librosa pYIN": _pyin}
+TRACKERS = {"track_pitch (Praat ac, our frames)": _ours, "Praat ac (parselmouth)": _praat,
+            "WORLD Harvest (pyworld)": _harvest, "WORLD DIO+StoneMask (pyworld)": _dio, "librosa pYIN": _pyin}
 
 
 def bench_trackers(seconds: float, repeat: int) -> None:

@@ -4,8 +4,8 @@
     python tools/build_extension.py [--line py311|py313|all] [--platform linux-x64|windows-x64|macos-arm64|all]
         [--torch-wheel PATH]... [--torch-index URL] [--output-dir dist] [--offline]
 
-Blender embeds one Python per release line, and compiled wheels (torch, scipy, libigl) are built for
-one CPython, so there is one zip per (Python line, platform):
+Blender embeds one Python per release line, and compiled wheels (torch, scipy, libigl, praat-parselmouth)
+are built for one CPython, so there is one zip per (Python line, platform):
 
 | line  | Blender                 | Python | numpy Blender ships | zip                                  |
 |-------|-------------------------|--------|---------------------|--------------------------------------|
@@ -17,9 +17,10 @@ the wrong zip at install time. (Blender's extension tool would also accept ONE z
 sets — `bl_pkg` installs only the wheels whose CPython tag matches the running Blender — but that zip
 would hold two torch builds, ~430 MB for linux-x64; see docs/blender.md.)
 
-1. Gathers the runtime wheels into `wheels/` (emptied first): torch CPU, scipy, trimesh, libigl and
-   everything they require. numpy is NOT bundled: Blender ships it and its copy always wins on
-   sys.path; the scipy pins below accept every numpy the line's Blenders ship.
+1. Gathers the runtime wheels into `wheels/` (emptied first): torch CPU, scipy, trimesh, libigl,
+   praat-parselmouth (Praat's pitch tracker, audio/prosody.py) and everything they require. numpy is
+   NOT bundled: Blender ships it and its copy always wins on sys.path; the scipy pins below (and
+   praat-parselmouth's numpy>=1.7) accept every numpy the line's Blenders ship.
    torch: Windows and macOS take PyPI's (CPU) build. PyPI's linux torch is the multi-GB CUDA build,
    so linux-x64 takes a CPU wheel given with `--torch-wheel PATH` (repeatable, one per Python line;
    default: the cp311 wheel on this machine's disk) or downloaded from `--torch-index URL`
@@ -83,10 +84,11 @@ class Line:
 LINES = {
     # 4.2 ships numpy 1.24.3, 4.5/5.0 1.26.4; scipy 1.15.3 is the newest scipy that accepts numpy 1.24.
     "py311": Line("3.11", "4.2.0", "5.1.0", ("1.24.3", "1.26.4"),
-                  {"scipy": "1.15.3", "libigl": "2.6.3", "MarkupSafe": "3.0.4"}, ".venv"),
+                  {"scipy": "1.15.3", "libigl": "2.6.3", "MarkupSafe": "3.0.4", "praat-parselmouth": "0.4.7"}, ".venv"),
     # 5.1+ require numpy >= 2.2 (bpy 5.2.3: numpy<3.0,>=2.2).
     "py313": Line("3.13", "5.1.0", None, ("2.2.0", "2.3.4", "2.5.5"),
-                  {"scipy": "1.17.1", "libigl": "2.6.3", "MarkupSafe": "3.0.4"}, ".venv-bpy52"),
+                  {"scipy": "1.17.1", "libigl": "2.6.3", "MarkupSafe": "3.0.4", "praat-parselmouth": "0.4.7"},
+                  ".venv-bpy52"),
 }
 
 #: Pure-Python wheels (py3-none-any), shared by every zip.

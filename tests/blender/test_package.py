@@ -47,7 +47,7 @@ def test_manifest_and_contents(extension_zip, python_line, bpy_python):
         tag, abi = Path(w).name[:-4].split("-")[-3:-1]
         assert tag.startswith("py3") or tag == py or ("abi3" in abi and int(tag[3:]) <= int(py[3:])), w
     base = {Path(w).name.split("-")[0].lower() for w in wheels}
-    assert {"scipy", "trimesh", "libigl", "sympy", "networkx", "jinja2", "markupsafe"} <= base
+    assert {"scipy", "trimesh", "libigl", "praat_parselmouth", "sympy", "networkx", "jinja2", "markupsafe"} <= base
     assert "numpy" not in base, "numpy must come from Blender"
     torch = [w for w in wheels if Path(w).name.startswith("torch-")]
     if extension_zip.endswith("-notorch.zip"):  # linux py313 built without PyTorch's CPU wheel
