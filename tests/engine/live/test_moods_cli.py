@@ -97,3 +97,38 @@ def test_animate_rig_carries_the_timed_moods_in_the_json_and_live_link_csv(testd
     for key in ("browInnerUp_L", "browInnerUp_R"):
         assert w[-15:, doc["names"].index(key)].min() >= signature("sad")["browInnerUp"] - 1e-6
     np.testing.assert_allclose(w[:, doc["names"].index("cheekSquint_L")], cheek, atol=1e-5)
+
+
+def test_animate_rig_carries_the_mood_in_the_glbs_morph_weights_and_in_no_other_key(testdata_dir, oracle_dir,
+                                                                                   tmp_path, cut_wav):
+    """`--mood happy:1 --output OUT.glb` against the same run without it: the weights animation of happy's keys
+    differs (the cheeks hold the signature all through: the upper face is never capped), every other key's is
+    the same."""
+    from scantalk_addon.solve.names import arkit_name
+    from scantalk_addon.solve.rigfile import parse_gltf, read_accessor
+
+    audio = cut_wav(oracle_dir / "speech_b_16k.wav", 1.0, out=tmp_path / "speech.wav")
+    common = ["--rig", str(testdata_dir / "ict_facekit" / "ict_face_arkit.npz"), "--audio", audio, "--checkpoint",
+              str(oracle_dir / "scantalk_random.pth.tar"), "--align", "auto"]
+    weights, names = {}, None
+    for label, extra in (("plain", []), ("happy", ["--mood", "happy:1"])):
+        out = tmp_path / f"{label}.glb"
+        proc = _cli([*common, *extra, "--output", str(out)], tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        doc, buffers = parse_gltf(out)
+        (mesh_node,) = [n for n in doc["nodes"] if "mesh" in n]
+        names = doc["meshes"][mesh_node["mesh"]]["extras"]["targetNames"]
+        (channel,) = [c for c in doc["animations"][-1]["channels"] if c["target"]["path"] == "weights"]
+        sampler = doc["animations"][-1]["samplers"][channel["sampler"]]
+        times = read_accessor(doc, buffers, sampler["input"])[:, 0]
+        weights[label] = read_accessor(doc, buffers, sampler["output"]).reshape(len(times), len(names))
+    happy = signature("happy")
+    mine = [i for i, n in enumerate(names) if arkit_name(n) in happy]
+    assert {arkit_name(names[i]) for i in mine} == set(happy)
+    diff = weights["happy"] - weights["plain"]
+    for i in mine:
+        assert np.abs(diff[:, i]).max() > 0.05, names[i]
+        if arkit_name(names[i]).startswith("cheek"):
+            assert weights["happy"][:, i].min() >= happy[arkit_name(names[i])] - 1e-5, names[i]
+    others = [i for i in range(len(names)) if i not in mine]
+    np.testing.assert_array_equal(weights["happy"][:, others], weights["plain"][:, others])
