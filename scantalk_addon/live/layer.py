@@ -1,10 +1,11 @@
-"""The liveliness layer: blinks, gaze, head motion, brow raises and nods for a clip, and where they go on a rig (numpy only).
+"""The liveliness layer: blinks, gaze, head motion, brow raises and nods for a clip, and where they go on a rig.
 
 One seed drives everything, split (numpy's SeedSequence.spawn) into one stream per part, so turning gaze
 on or off never changes the blinks. The result is curves, not geometry: ARKit channel weights for the keys
 a rig already has (found by name through solve/names.py), head and eye angles for the object, a bone or
 the Live Link columns. Nothing here touches the network's motion: the blink and eyeLook keys are the
-rig's own, and head rotation is the object's transform, not its vertices.
+rig's own, and head rotation is the object's transform, not its vertices. numpy only, but for the pitch
+under the brows and nods (audio/prosody.track_pitch: Praat, loaded only when they are on, in the worker).
 """
 
 from __future__ import annotations
