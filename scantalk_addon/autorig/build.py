@@ -207,8 +207,13 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
     fill = fused.CapFill(f, n_v, cap) if len(cap) else None
 
     shift = (reg.vertices - template.vertices)[template.part == 2].mean(axis=0)  # the mouth's registration shift
-    lower = jaw.lower_shells(net, shell_of_vertex, hidden_shells, template, shift) if hidden_shells else []
-    lower_idx = np.flatnonzero(np.isin(shell_of_vertex, lower))
+    hidden_idx = np.flatnonzero(hidden & used)
+    jaw_share = np.zeros(0)
+    if len(hidden_idx):
+        local = np.full(n_v, -1, dtype=np.int64)
+        local[hidden_idx] = np.arange(len(hidden_idx))
+        jaw_share = jaw.lower_weights(net[hidden_idx], template, shift, local[f[hidden[f].all(axis=1)]])
+    lower_idx, jaw_share = hidden_idx[jaw_share > 0], jaw_share[jaw_share > 0]
     jaw_k = set(jaw.jaw_keys(template))
     eye_groups = eyes.eyeball_groups(net, shell_of_vertex, eyeball_shells) if eyeball_shells else []
 
@@ -227,7 +232,7 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         if fill is not None:
             fill(d)
         if k in jaw_k and len(lower_idx):
-            d[lower_idx] = jaw.jaw_delta(template, k, net[lower_idx], shift)
+            d[lower_idx] = jaw_share[:, None] * jaw.jaw_delta(template, k, net[lower_idx], shift)
         if name in eyes.LOOK_KEYS and eye_groups:
             eye_idx, centre = eye_groups[eyes.LOOK_KEYS[name][0]]
             if len(eye_idx):
@@ -247,7 +252,8 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         scale=float(transform.scale), registration_residual_mm=reg.residual_mm,
         registration_vertices=len(reg_v) if proxy_vertices is None else proxy_vertices, proxy_vertices=proxy_vertices,
         far_vertices=int((dist > 0.015).sum()), eyeballs=len(eye_groups) and sum(1 for g in eye_groups if len(g[0])),
-        jaw_shells=len(lower), fused_eye_vertices=len(cap), timings=stages.timings, total_s=time.perf_counter() - t_start,
+        jaw_shells=len(np.unique(shell_of_vertex[lower_idx])), jaw_vertices=len(lower_idx),
+        fused_eye_vertices=len(cap), timings=stages.timings, total_s=time.perf_counter() - t_start,
         left_out=None if shells is None else shells.describe(),
     )
     return MadeRig(neutral=np.asarray(vertices, dtype=np.float32).copy(), names=tuple(names), deltas=deltas,

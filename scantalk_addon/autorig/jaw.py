@@ -1,13 +1,17 @@
 """The lower teeth, gums and tongue move rigidly with the jaw.
 
 The ICT kit's jaw keys turn its lower teeth rigidly (jawOpen 25.3 degrees); tools/make_autorig_template.py
-stores each key's rigid motion of them (Kabsch). A mesh's inner shells that lie nearer the kit's lower teeth
-and gums than its upper ones (after the registration's shift of the mouth) take that motion; the others stay.
+stores each key's rigid motion of them (Kabsch). Each vertex of a mesh's inner shells takes that motion in
+the share of its LOWER_NEIGHBOURS nearest kit teeth, gums and tongue points (after the registration's shift of
+the mouth) that the kit's jaw moves: per vertex, not per shell, because a gums-and-tongue shell is one piece
+from the palate to the floor of the mouth, and ICT's jawOpen moves only its lower part (moving the whole shell
+moved the upper gums by 40 mm, which cost the round trip on heads with shells: docs/auto-rig.md).
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse
 from scipy.spatial import cKDTree
 
 from .template import Template
@@ -16,17 +20,31 @@ from .template import Template
 MOVES_M = 1e-5
 
 
-def lower_shells(net: np.ndarray, shell_of_vertex: np.ndarray, hidden: list[int], template: Template,
-                 shift: np.ndarray) -> list[int]:
-    """The hidden shells that move with the jaw: most of their vertices are nearest the kit's lower parts."""
-    tree = cKDTree(template.inner_points)
-    out = []
-    for s in hidden:
-        p = net[shell_of_vertex == s] - shift
-        _, nearest = tree.query(p)
-        if template.inner_lower[nearest].mean() > 0.5:
-            out.append(s)
-    return out
+#: a vertex's jaw share is the lower share of this many nearest kit inner points
+LOWER_NEIGHBOURS = 8
+
+
+#: Jacobi rounds of neighbour averaging of the share along the shells' own edges (a smooth hinge, as ICT's)
+SMOOTH_ROUNDS = 20
+
+
+def lower_weights(net_points: np.ndarray, template: Template, shift: np.ndarray,
+                  triangles: np.ndarray | None = None) -> np.ndarray:
+    """(N,) in [0, 1]: how much of the jaw's rigid motion each inner-shell point takes (module docstring);
+    `triangles` (over the N points): the shells' faces, along which the share is smoothed."""
+    _, nearest = cKDTree(template.inner_points).query(net_points - shift, k=LOWER_NEIGHBOURS)
+    share = template.inner_lower[nearest].mean(axis=1)
+    if triangles is None or not len(triangles):
+        return share
+    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    n = len(net_points)
+    a = scipy.sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    a = ((a + a.T) > 0).astype(np.float64)
+    a = (a + scipy.sparse.eye(n)).tocsr()
+    a = scipy.sparse.diags(1.0 / np.asarray(a.sum(axis=1)).ravel()) @ a
+    for _ in range(SMOOTH_ROUNDS):
+        share = a @ share
+    return share
 
 
 def jaw_keys(template: Template) -> list[int]:
