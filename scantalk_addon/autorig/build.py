@@ -208,12 +208,12 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
 
     shift = (reg.vertices - template.vertices)[template.part == 2].mean(axis=0)  # the mouth's registration shift
     hidden_idx = np.flatnonzero(hidden & used)
-    jaw_share = np.zeros(0)
+    lower_idx = hidden_idx
     if len(hidden_idx):
         local = np.full(n_v, -1, dtype=np.int64)
         local[hidden_idx] = np.arange(len(hidden_idx))
-        jaw_share = jaw.lower_weights(net[hidden_idx], template, shift, local[f[hidden[f].all(axis=1)]])
-    lower_idx, jaw_share = hidden_idx[jaw_share > 0], jaw_share[jaw_share > 0]
+        inner_faces = local[f[(local[f] >= 0).all(axis=1)]]
+        lower_idx = hidden_idx[jaw.lower_vertices(net[hidden_idx], template, shift, inner_faces)]
     jaw_k = set(jaw.jaw_keys(template))
     eye_groups = eyes.eyeball_groups(net, shell_of_vertex, eyeball_shells) if eyeball_shells else []
 
@@ -232,7 +232,7 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         if fill is not None:
             fill(d)
         if k in jaw_k and len(lower_idx):
-            d[lower_idx] = jaw_share[:, None] * jaw.jaw_delta(template, k, net[lower_idx], shift)
+            d[lower_idx] = jaw.jaw_delta(template, k, net[lower_idx], shift)
         if name in eyes.LOOK_KEYS and eye_groups:
             eye_idx, centre = eye_groups[eyes.LOOK_KEYS[name][0]]
             if len(eye_idx):

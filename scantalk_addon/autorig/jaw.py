@@ -1,9 +1,9 @@
 """The lower teeth, gums and tongue move rigidly with the jaw.
 
 The ICT kit's jaw keys turn its lower teeth rigidly (jawOpen 25.3 degrees); tools/make_autorig_template.py
-stores each key's rigid motion of them (Kabsch). Each vertex of a mesh's inner shells takes that motion in
-the share of its LOWER_NEIGHBOURS nearest kit teeth, gums and tongue points (after the registration's shift of
-the mouth) that the kit's jaw moves: per vertex, not per shell, because a gums-and-tongue shell is one piece
+stores each key's rigid motion of them (Kabsch). Each vertex of a mesh's inner shells takes that motion when
+its nearest kit teeth, gums or tongue point (after the registration's shift of the mouth) is one the kit's jaw
+moves: per vertex, not per shell, because a gums-and-tongue shell is one piece
 from the palate to the floor of the mouth, and ICT's jawOpen moves only its lower part (moving the whole shell
 moved the upper gums by 40 mm, which cost the round trip on heads with shells: docs/auto-rig.md).
 """
@@ -16,35 +16,33 @@ from scipy.spatial import cKDTree
 
 from .template import Template
 
+#: a point's vote is the moving share of this many nearest kit inner points, averaged this many times
+LOWER_NEIGHBOURS = 8
+SMOOTH_ROUNDS = 20
 #: a key moves the jaw when its rigid motion moves a point 1 cm from the hinge by more than this (metres)
 MOVES_M = 1e-5
 
 
-#: a vertex's jaw share is the lower share of this many nearest kit inner points
-LOWER_NEIGHBOURS = 8
-
-
-#: Jacobi rounds of neighbour averaging of the share along the shells' own edges (a smooth hinge, as ICT's)
-SMOOTH_ROUNDS = 20
-
-
-def lower_weights(net_points: np.ndarray, template: Template, shift: np.ndarray,
-                  triangles: np.ndarray | None = None) -> np.ndarray:
-    """(N,) in [0, 1]: how much of the jaw's rigid motion each inner-shell point takes (module docstring);
-    `triangles` (over the N points): the shells' faces, along which the share is smoothed."""
+def lower_vertices(net_points: np.ndarray, template: Template, shift: np.ndarray,
+                   triangles: np.ndarray | None = None) -> np.ndarray:
+    """(N,) bool: the inner-shell points that move with the jaw (module docstring). ICT's own jawOpen moves each
+    of its inner points fully or not at all, so the choice is per point, not a blend: the share of a point's
+    LOWER_NEIGHBOURS nearest kit points that move, averaged SMOOTH_ROUNDS times over its neighbours along the
+    shells' `triangles` (over the N points), over one half. The averaging is what keeps the line between the
+    moving and the still part clean where the mesh's inner shells lie a little off the kit's (another identity):
+    the nearest kit point alone interleaves them there, and the faces between turn over (c2: 1,354 faces flipped
+    by the jaw keys at weight 1; 36 with the averaging, where a whole shell moved 5)."""
     _, nearest = cKDTree(template.inner_points).query(net_points - shift, k=LOWER_NEIGHBOURS)
     share = template.inner_lower[nearest].mean(axis=1)
-    if triangles is None or not len(triangles):
-        return share
-    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
-    n = len(net_points)
-    a = scipy.sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-    a = ((a + a.T) > 0).astype(np.float64)
-    a = (a + scipy.sparse.eye(n)).tocsr()
-    a = scipy.sparse.diags(1.0 / np.asarray(a.sum(axis=1)).ravel()) @ a
-    for _ in range(SMOOTH_ROUNDS):
-        share = a @ share
-    return share
+    if triangles is not None and len(triangles):
+        e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+        n = len(net_points)
+        a = scipy.sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+        a = (((a + a.T) > 0).astype(np.float64) + scipy.sparse.eye(n)).tocsr()
+        a = scipy.sparse.diags(1.0 / np.asarray(a.sum(axis=1)).ravel()) @ a
+        for _ in range(SMOOTH_ROUNDS):
+            share = a @ share
+    return share > 0.5
 
 
 def jaw_keys(template: Template) -> list[int]:
