@@ -94,6 +94,16 @@ def test_the_lower_teeth_move_rigidly_with_the_jaw_and_the_upper_teeth_stay(head
     assert np.linalg.norm(jaw[moving] - truth) / np.linalg.norm(truth) < 0.1
 
 
+def test_jaw_open_moves_the_gums_and_tongue_only_where_the_kits_own_jaw_open_does(head: dict, rig: MadeRig) -> None:
+    gums = head["part_of"]["gums_and_tongue"]
+    made = np.linalg.norm(rig.deltas[rig.names.index("jawOpen")][gums].astype(np.float64), axis=1)
+    true = np.linalg.norm(head["truth"]["jawOpen"][gums], axis=1)
+    still, moving = true < 0.01, true > 0.1  # cm: the palate's gums stay, the floor of the mouth follows the jaw
+    assert still.mean() > 0.2 and moving.mean() > 0.2
+    assert (made[still] == 0.0).mean() > 0.95
+    assert (made[moving] > 0.1).mean() > 0.95
+
+
 def test_keys_are_zero_outside_the_region(head: dict) -> None:
     n = head["n_skin"]  # the skin alone: one shell, no visibility pass
     v, f = head["vertices"][:n], head["triangles"][(head["triangles"] < n).all(axis=1)]
