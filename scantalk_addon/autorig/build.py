@@ -207,8 +207,13 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
     fill = fused.CapFill(f, n_v, cap) if len(cap) else None
 
     shift = (reg.vertices - template.vertices)[template.part == 2].mean(axis=0)  # the mouth's registration shift
-    lower = jaw.lower_shells(net, shell_of_vertex, hidden_shells, template, shift) if hidden_shells else []
-    lower_idx = np.flatnonzero(np.isin(shell_of_vertex, lower))
+    hidden_idx = np.flatnonzero(hidden & used)
+    lower_idx = hidden_idx
+    if len(hidden_idx):
+        local = np.full(n_v, -1, dtype=np.int64)
+        local[hidden_idx] = np.arange(len(hidden_idx))
+        inner_faces = local[f[(local[f] >= 0).all(axis=1)]]
+        lower_idx = hidden_idx[jaw.lower_vertices(net[hidden_idx], template, shift, inner_faces)]
     jaw_k = set(jaw.jaw_keys(template))
     eye_groups = eyes.eyeball_groups(net, shell_of_vertex, eyeball_shells) if eyeball_shells else []
 
@@ -247,7 +252,8 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         scale=float(transform.scale), registration_residual_mm=reg.residual_mm,
         registration_vertices=len(reg_v) if proxy_vertices is None else proxy_vertices, proxy_vertices=proxy_vertices,
         far_vertices=int((dist > 0.015).sum()), eyeballs=len(eye_groups) and sum(1 for g in eye_groups if len(g[0])),
-        jaw_shells=len(lower), fused_eye_vertices=len(cap), timings=stages.timings, total_s=time.perf_counter() - t_start,
+        jaw_shells=len(np.unique(shell_of_vertex[lower_idx])), jaw_vertices=len(lower_idx),
+        fused_eye_vertices=len(cap), timings=stages.timings, total_s=time.perf_counter() - t_start,
         left_out=None if shells is None else shells.describe(),
     )
     return MadeRig(neutral=np.asarray(vertices, dtype=np.float32).copy(), names=tuple(names), deltas=deltas,
