@@ -14,3 +14,11 @@ def ict_placed(ict_head) -> dict:
     shells = find_shells(ict_head["neutral"], ict_head["triangles"])
     fit = fit_head(ict_head["neutral"], ict_head["triangles"], shells.fit_mask.astype(float))
     return {**ict_head, "shells": shells, "to_network": fit.transform}
+
+
+
+@pytest.fixture
+def animate_cli(run_cli, tmp_path):
+    """run(args) -> CompletedProcess: `python -m scantalk_addon animate ARGS` in this process (the engine conftest's
+    run_cli) with the test's own operator cache."""
+    return lambda args: run_cli(["animate", *args], tmp_path / "cache")

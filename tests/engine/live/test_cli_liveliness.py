@@ -1,5 +1,8 @@
 """The CLI's liveliness flags: checked before any compute, refused where nothing could carry them, and the
-jaw follow end to end on the ICT head (its lower teeth and tongue follow the fitted jaw, rigidly)."""
+jaw follow end to end on the ICT head (its lower teeth and tongue follow the fitted jaw, rigidly).
+
+The jaw follow runs the CLI in a subprocess (the process's exit status and stderr); the rest call cli.main in this
+process (conftest's animate_cli), which is the same contract without Python's start and torch's import each time."""
 
 from __future__ import annotations
 
@@ -34,10 +37,10 @@ def short_audio(oracle_dir, tmp_path_factory, cut_wav) -> str:
     (["--seed", "-3"], "--seed must be 0 or more"),
 ])
 def test_liveliness_flags_that_cannot_work_are_one_error_line_and_write_nothing(flags, fragment, tmp_path, oracle_dir,
-                                                                               short_audio):
+                                                                               short_audio, animate_cli):
     out = tmp_path / "out.npy"
-    proc = _cli(["--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", short_audio, "--checkpoint",
-                 str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(out), *flags], tmp_path)
+    proc = animate_cli(["--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", short_audio, "--checkpoint",
+                        str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(out), *flags])
     assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
     assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in proc.stderr
@@ -75,7 +78,8 @@ def test_jaw_follow_moves_the_ict_heads_lower_teeth_and_tongue_with_the_chin(ict
 
 
 def test_animate_rig_lays_blinks_and_gaze_over_the_solve_and_fills_the_live_link_head_columns(testdata_dir, oracle_dir,
-                                                                                             tmp_path, cut_wav):
+                                                                                             tmp_path, cut_wav,
+                                                                                             animate_cli):
     """`animate --rig ICT.npz --blinks --gaze --head-motion`: the CSV's blink columns close the eyes, its
     head columns move within the caps; the JSON's weights carry the same blinks on the rig's own keys, and its
     head_and_eyes the same head columns."""
@@ -86,7 +90,7 @@ def test_animate_rig_lays_blinks_and_gaze_over_the_solve_and_fills_the_live_link
     rig = str(testdata_dir / "ict_facekit" / "ict_face_arkit.npz")
     common = ["--rig", rig, "--audio", audio, "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"),
               "--align", "auto", "--blinks", "--blink-interval", "1.2", "--gaze", "--head-motion", "--seed", "2"]
-    proc = _cli([*common, "--output", str(tmp_path / "out.csv")], tmp_path)
+    proc = animate_cli([*common, "--output", str(tmp_path / "out.csv")])
     assert proc.returncode == 0, proc.stderr
     assert "shells: left out" in proc.stderr and "liveliness:" in proc.stderr
     with open(tmp_path / "out.csv", newline="") as fh:
@@ -99,7 +103,7 @@ def test_animate_rig_lays_blinks_and_gaze_over_the_solve_and_fills_the_live_link
     assert 0 < np.abs(yaw).max() <= np.radians(4.0) + 1e-6 and np.abs(pitch).max() <= np.radians(3.0) + 1e-6
     assert abs(yaw.mean()) <= np.radians(0.2)
     assert any(float(r["EyeLookInLeft"]) > 0 or float(r["EyeLookOutLeft"]) > 0 for r in rows)
-    proc = _cli([*common, "--output", str(tmp_path / "out.json")], tmp_path)
+    proc = animate_cli([*common, "--output", str(tmp_path / "out.json")])
     assert proc.returncode == 0, proc.stderr
     doc = json.loads((tmp_path / "out.json").read_text())
     w = np.array(doc["weights"])
@@ -110,7 +114,7 @@ def test_animate_rig_lays_blinks_and_gaze_over_the_solve_and_fills_the_live_link
 
 
 def test_animate_rig_refuses_jaw_follow_and_blinks_on_a_rig_without_blink_keys(testdata_dir, oracle_dir, tmp_path,
-                                                                             short_audio):
+                                                                             short_audio, animate_cli):
     data = np.load(testdata_dir / "ict_facekit" / "ict_face_arkit.npz")
     keep = [i for i, n in enumerate(data["names"]) if not str(n).startswith("eyeBlink")]
     np.savez(tmp_path / "noblink.npz", neutral=data["neutral"], names=data["names"][keep], deltas=data["deltas"][keep],
@@ -119,7 +123,7 @@ def test_animate_rig_refuses_jaw_follow_and_blinks_on_a_rig_without_blink_keys(t
             "--output", str(tmp_path / "o.json")]
     for extra, fragment in ((["--rig", str(tmp_path / "noblink.npz"), "--blinks"], "no eyeBlink keys"),
                             (["--rig", str(tmp_path / "noblink.npz"), "--jaw-follow", "x.npy"], "--jaw-follow is for")):
-        proc = _cli([*base, *extra], tmp_path)
+        proc = animate_cli([*base, *extra])
         lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
         assert proc.returncode == 2 and len(lines) == 1 and fragment in lines[0], proc.stderr
         assert not (tmp_path / "o.json").exists()

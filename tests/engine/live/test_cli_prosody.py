@@ -26,14 +26,10 @@ def short_audio(oracle_dir, tmp_path_factory, cut_wav) -> str:
     (["--nods"], "out.npy", "--nods go on the head motion's pitch: add --head-motion"),
 ])
 def test_prosody_flags_that_cannot_work_are_one_error_line_and_write_nothing(flags, output, fragment, tmp_path,
-                                                                            oracle_dir, short_audio):
+                                                                            oracle_dir, short_audio, animate_cli):
     out = tmp_path / output
-    env = dict(os.environ, SCANTALK_CACHE_DIR=str(tmp_path / "cache"))
-    env.pop("SCANTALK_CHECKPOINT", None)
-    proc = subprocess.run([sys.executable, "-m", "scantalk_addon", "animate", "--mesh",
-                           str(oracle_dir / "flame_decimated.ply"), "--audio", short_audio, "--checkpoint",
-                           str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(out), *flags],
-                          cwd=REPO, capture_output=True, text=True, timeout=600, env=env)
+    proc = animate_cli(["--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", short_audio, "--checkpoint",
+                        str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(out), *flags])
     assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
     assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in proc.stderr

@@ -5,24 +5,12 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from scantalk_addon.live.moods import signature
-
-REPO = Path(__file__).resolve().parents[3]
-
-
-def _cli(args: list[str], tmp_path: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, SCANTALK_CACHE_DIR=str(tmp_path / "cache"))
-    env.pop("SCANTALK_CHECKPOINT", None)
-    return subprocess.run([sys.executable, "-m", "scantalk_addon", "animate", *args], cwd=REPO, capture_output=True,
-                          text=True, timeout=600, env=env)
 
 
 def _moods_file(tmp_path: Path, content) -> str:
@@ -52,28 +40,27 @@ BAD = [
 
 @pytest.mark.parametrize("case, flags, fragment", BAD, ids=[b[0] for b in BAD])
 def test_bad_mood_input_is_one_error_line_exit_2_and_nothing_written(case, flags, fragment, tmp_path, testdata_dir,
-                                                                     oracle_dir, short_wav):
+                                                                     oracle_dir, short_wav, animate_cli):
     out = tmp_path / "out.json"
-    proc = _cli(["--rig", str(testdata_dir / "ict_facekit" / "ict_face_arkit.npz"), "--audio", short_wav,
-                 "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(out), *flags(tmp_path)],
-                tmp_path)
+    proc = animate_cli(["--rig", str(testdata_dir / "ict_facekit" / "ict_face_arkit.npz"), "--audio", short_wav,
+                        "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(out), *flags(tmp_path)])
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
     assert proc.returncode == 2 and len(lines) == 1 and fragment in lines[0], proc.stderr
     assert "Traceback" not in proc.stderr and "shape keys; checkpoint" not in proc.stderr  # before any set-up
     assert not out.exists()
 
 
-def test_a_mood_on_a_vertex_output_is_refused_saying_it_needs_a_rig(tmp_path, oracle_dir, short_wav):
+def test_a_mood_on_a_vertex_output_is_refused_saying_it_needs_a_rig(tmp_path, oracle_dir, short_wav, animate_cli):
     out = tmp_path / "out.npy"
-    proc = _cli(["--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", short_wav, "--checkpoint",
-                 str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(out), "--mood", "happy"], tmp_path)
+    proc = animate_cli(["--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", short_wav, "--checkpoint",
+                        str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(out), "--mood", "happy"])
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
     assert proc.returncode == 2 and len(lines) == 1 and "--mood/--moods drive a rig's own keys" in lines[0]
     assert not out.exists()
 
 
 def test_animate_rig_carries_the_timed_moods_in_the_json_and_live_link_csv(testdata_dir, oracle_dir, tmp_path,
-                                                                          cut_wav):
+                                                                          cut_wav, animate_cli):
     """A clip that starts happy and turns sad at 1 s: the brows of the .csv and .json follow (the upper face is
     never capped), both outputs carry the same weights, and the mood is laid over the rig's own split keys."""
     audio = cut_wav(oracle_dir / "speech_b_16k.wav", 2.5, out=tmp_path / "speech.wav")
@@ -81,7 +68,7 @@ def test_animate_rig_carries_the_timed_moods_in_the_json_and_live_link_csv(testd
     common = ["--rig", str(testdata_dir / "ict_facekit" / "ict_face_arkit.npz"), "--audio", audio, "--checkpoint",
               str(oracle_dir / "scantalk_random.pth.tar"), "--align", "auto", "--mood", "happy:0.8", "--moods", moods,
               "--mood-transition", "0.4"]
-    proc = _cli([*common, "--output", str(tmp_path / "out.csv")], tmp_path)
+    proc = animate_cli([*common, "--output", str(tmp_path / "out.csv")])
     assert proc.returncode == 0, proc.stderr
     with open(tmp_path / "out.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
@@ -90,7 +77,7 @@ def test_animate_rig_carries_the_timed_moods_in_the_json_and_live_link_csv(testd
     assert cheek[:20].min() >= 0.8 * signature("happy")["cheekSquintLeft"] - 1e-6  # happy from the start
     assert inner[-15:].min() >= signature("sad")["browInnerUp"] - 1e-6  # sad at the end: the inner brows up
     assert cheek[-15:].max() <= cheek[:20].min() - 0.3  # and the happy cheeks gone
-    proc = _cli([*common, "--output", str(tmp_path / "out.json")], tmp_path)
+    proc = animate_cli([*common, "--output", str(tmp_path / "out.json")])
     assert proc.returncode == 0, proc.stderr
     doc = json.loads((tmp_path / "out.json").read_text())
     w = np.array(doc["weights"])
