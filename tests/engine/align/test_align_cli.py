@@ -1,11 +1,9 @@
-"""`align` and `animate --align auto|T.json` through the CLI, against the official reference output."""
+"""`align` and `animate --align auto|T.json` through the CLI (cli.main in this process: the engine conftest's
+run_cli), against the official reference output."""
 
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,15 +13,6 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from scantalk_addon.mesh.meshio import load_mesh
-
-REPO_ROOT = Path(__file__).resolve().parents[3]
-
-
-def run_cli(args: list[str], cache_dir: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, SCANTALK_CACHE_DIR=str(cache_dir))
-    env.pop("SCANTALK_CHECKPOINT", None)
-    return subprocess.run([sys.executable, "-m", "scantalk_addon", *args], cwd=REPO_ROOT, env=env,
-                          capture_output=True, text=True, timeout=600)
 
 
 def _rot(axis: int, deg: float) -> np.ndarray:
@@ -48,7 +37,7 @@ def moved_flame(oracle_dir, tmp_path_factory) -> Path:
     return write_ply(tmp_path_factory.mktemp("moved") / "flame_mm_zup.ply", moved, mesh.triangles)
 
 
-def test_align_writes_the_transform_as_json(moved_flame, tmp_path):
+def test_align_writes_the_transform_as_json(moved_flame, tmp_path, run_cli):
     out = tmp_path / "T.json"
     proc = run_cli(["align", "--mesh", str(moved_flame), "--output", str(out)], tmp_path / "cache")
     assert proc.returncode == 0, proc.stderr
@@ -65,7 +54,7 @@ def test_align_writes_the_transform_as_json(moved_flame, tmp_path):
     assert "confidence" in proc.stderr and str(out) in proc.stderr
 
 
-def test_align_refuses_a_non_head_with_one_error_line_and_writes_nothing(tmp_path):
+def test_align_refuses_a_non_head_with_one_error_line_and_writes_nothing(tmp_path, run_cli):
     sphere = trimesh.creation.icosphere(4, radius=100.0)
     mesh = write_ply(tmp_path / "ball.ply", np.asarray(sphere.vertices), np.asarray(sphere.faces))
     out = tmp_path / "T.json"
@@ -76,12 +65,12 @@ def test_align_refuses_a_non_head_with_one_error_line_and_writes_nothing(tmp_pat
     assert "--align blender" in lines[0] and not out.exists()
 
 
-def test_align_into_a_missing_folder_is_an_output_error(moved_flame, tmp_path):
+def test_align_into_a_missing_folder_is_an_output_error(moved_flame, tmp_path, run_cli):
     proc = run_cli(["align", "--mesh", str(moved_flame), "--output", str(tmp_path / "no" / "T.json")], tmp_path)
     assert proc.returncode == 2 and "does not exist" in proc.stderr
 
 
-def test_animate_auto_on_moved_flame_reproduces_the_reference(moved_flame, oracle_dir, tmp_path):
+def test_animate_auto_on_moved_flame_reproduces_the_reference(moved_flame, oracle_dir, tmp_path, run_cli):
     """issue 6: FLAME in mm, Z up, turned, far away, with --align auto gives the oracle's output mapped back
     to within 2 mm at every vertex of every frame.
 
@@ -101,7 +90,7 @@ def test_animate_auto_on_moved_flame_reproduces_the_reference(moved_flame, oracl
     assert dist.max() <= 0.002, f"max {dist.max() * 1000:.2f} mm"
 
 
-def test_animate_with_a_json_alignment_uses_exactly_that_transform(oracle_dir, tmp_path):
+def test_animate_with_a_json_alignment_uses_exactly_that_transform(oracle_dir, tmp_path, run_cli):
     """A hand-written T.json with the true transform gives the oracle output exactly (mapped back)."""
     mesh = load_mesh(oracle_dir / "flame_decimated.ply")
     moved = write_ply(tmp_path / "moved.ply", (mesh.vertices @ R_MOVE.T + T_MOVE) * 1000.0, mesh.triangles)
@@ -126,7 +115,7 @@ def _short_wav(path: Path) -> Path:
     return path
 
 
-def test_closed_mouth_is_warned_about_by_animate(oracle_dir, tmp_path):
+def test_closed_mouth_is_warned_about_by_animate(oracle_dir, tmp_path, run_cli):
     from test_headfit import _fill_mouth
 
     mesh = load_mesh(oracle_dir / "FLAME_sample.ply")
@@ -143,7 +132,7 @@ def test_closed_mouth_is_warned_about_by_animate(oracle_dir, tmp_path):
     assert open_proc.returncode == 0 and "mouth looks closed" not in open_proc.stderr
 
 
-def test_default_none_warns_to_use_align_auto(moved_flame, oracle_dir, tmp_path):
+def test_default_none_warns_to_use_align_auto(moved_flame, oracle_dir, tmp_path, run_cli):
     wav = _short_wav(tmp_path / "short.wav")
     proc = run_cli(["animate", "--mesh", str(moved_flame), "--audio", str(wav),
                     "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--output",

@@ -6,9 +6,6 @@ that cut-out sub-mesh by itself, bit for bit; everything outside keeps its input
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +14,6 @@ import pytest
 from scantalk_addon.errors import RegionError
 from scantalk_addon.mesh.meshio import load_mesh
 from scantalk_addon.mesh.region import load_region, region_weights, submesh
-
-REPO = Path(__file__).resolve().parents[3]
 
 
 # ----------------------------------------------------------------------------- validation (no network)
@@ -146,11 +141,10 @@ def test_a_bad_region_stops_the_run_before_any_work(case):
 # ----------------------------------------------------------------------------- CLI
 
 
-def _cli(args, tmp_path):
-    env = dict(os.environ, SCANTALK_CACHE_DIR=str(tmp_path / "cache"))
-    env.pop("SCANTALK_CHECKPOINT", None)
-    return subprocess.run([sys.executable, "-m", "scantalk_addon", "animate", *args], cwd=REPO, capture_output=True,
-                          text=True, timeout=600, env=env)
+@pytest.fixture
+def cli(run_cli, tmp_path):
+    """`animate ARGS` through cli.main in this process (the engine conftest's run_cli), the test's own cache."""
+    return lambda args: run_cli(["animate", *args], tmp_path / "cache")
 
 
 @pytest.mark.parametrize("content, fragment", [
@@ -158,28 +152,28 @@ def _cli(args, tmp_path):
     (np.array([3, 99999]), "out of range (valid 0..2532, found 99999)"),
     (None, "region file not found"),
 ])
-def test_cli_bad_region_is_one_error_line_and_writes_nothing(case, tmp_path, content, fragment, oracle_dir):
+def test_cli_bad_region_is_one_error_line_and_writes_nothing(case, tmp_path, content, fragment, oracle_dir, cli):
     region = tmp_path / "region.npy"
     if content is not None:
         np.save(region, content)
     out = tmp_path / "out.npy"
-    proc = _cli(["--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", case["audio"], "--checkpoint", case["ckpt"],
-                 "--region", str(region), "--output", str(out)], tmp_path)
+    proc = cli(["--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", case["audio"], "--checkpoint", case["ckpt"],
+                "--region", str(region), "--output", str(out)])
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert lines[-1].startswith("error: ") and fragment in lines[-1], proc.stderr
     assert "Traceback" not in proc.stderr and not out.exists()
 
 
-def test_cli_region_and_strength(case, tmp_path, oracle_dir):
+def test_cli_region_and_strength(case, tmp_path, oracle_dir, cli):
     region = tmp_path / "head.npy"
     np.save(region, case["inside"].astype(np.float32) * 0.5)
     out = tmp_path / "out.npy"
-    proc = _cli(["--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", case["audio"], "--checkpoint", case["ckpt"],
-                 "--region", str(region), "--strength", "2", "--output", str(out)], tmp_path)
+    proc = cli(["--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", case["audio"], "--checkpoint", case["ckpt"],
+                "--region", str(region), "--strength", "2", "--output", str(out)])
     assert proc.returncode == 0, proc.stderr
     frames = np.load(out)
     ref = _run(case, region=case["inside"]).frames  # 0.5 x 2 = the full motion
     np.testing.assert_allclose(frames, ref, rtol=0, atol=2e-7)
-    bad = _cli(["--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", case["audio"], "--strength", "3"], tmp_path)
+    bad = cli(["--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", case["audio"], "--strength", "3"])
     assert bad.returncode == 2 and "outside 0..2" in bad.stderr.strip().splitlines()[-1]
