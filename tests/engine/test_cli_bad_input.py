@@ -1,6 +1,11 @@
-"""The CLI end to end in a subprocess: every bad input is one `error:` line and exit 2, with no
-traceback and no output file; the awkward-but-valid inputs (degenerate faces, unreferenced
-vertices, silent / 8-bit / 24-bit / float64 / 6-channel WAVs) work and give finite frames.
+"""The CLI end to end: every bad input is one `error:` line and exit 2, with no traceback and no
+output file; the awkward-but-valid inputs (degenerate faces, unreferenced vertices, silent / 8-bit /
+24-bit / float64 / 6-channel WAVs) work and give finite frames.
+
+A real subprocess (run_process) where the process itself is the point: missing files, the checkpoint
+that would run code, no checkpoint anywhere, argparse's errors, install-weights, the --timings last
+line, batch. The other cases call cli.main in this process (the engine conftest's run_cli: the same
+exit status and stderr, without Python's start and torch's import for each of them).
 
 Uses the small oracle checkpoint, a 642-vertex icosphere head-sized at 0.1 m and ~1 s of audio to
 keep each run to a few seconds. SCANTALK_CACHE_DIR points at a tmp dir (never the user cache).
@@ -145,7 +150,7 @@ def cache_dir(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("cache")
 
 
-def run_cli(args: list[str], cache: Path, **env_extra: str) -> subprocess.CompletedProcess[str]:
+def run_process(args: list[str], cache: Path, **env_extra: str) -> subprocess.CompletedProcess[str]:
     env = {k: v for k, v in os.environ.items() if k != "SCANTALK_CHECKPOINT"}
     env["SCANTALK_CACHE_DIR"] = str(cache)
     env.update(env_extra)
@@ -190,7 +195,7 @@ def test_missing_file_is_a_one_line_error(inputs, cache_dir, tmp_path, case, key
     kw[key] = tmp_path / "does_not_exist.bin"
     out_dir = tmp_path / "out"
     out_dir.mkdir()
-    proc = run_cli(animate_args(inputs, out_dir / "a.npy", kw["mesh"], kw["audio"], kw["ckpt"]), cache_dir)
+    proc = run_process(animate_args(inputs, out_dir / "a.npy", kw["mesh"], kw["audio"], kw["ckpt"]), cache_dir)
     msg = assert_user_error(proc, out_dir, *needles)
     assert "does_not_exist.bin" in msg
 
@@ -201,7 +206,7 @@ def test_missing_file_is_a_one_line_error(inputs, cache_dir, tmp_path, case, key
     ("nan", ("3 of 642",)),
     ("inf", ("2 of 642",)),
 ])
-def test_bad_mesh_is_a_one_line_error(inputs, cache_dir, tmp_path, mesh_key, needles):
+def test_bad_mesh_is_a_one_line_error(inputs, cache_dir, tmp_path, mesh_key, needles, run_cli):
     out_dir = tmp_path / "out"
     out_dir.mkdir()
     msg = assert_user_error(run_cli(animate_args(inputs, out_dir / "a.npy", mesh_key), cache_dir), out_dir, *needles)
@@ -216,7 +221,7 @@ def test_bad_mesh_is_a_one_line_error(inputs, cache_dir, tmp_path, mesh_key, nee
     ("corrupt_audio", ("wav", "audio")),
     ("garbage_audio", ("wav", "audio")),
 ])
-def test_bad_audio_is_a_one_line_error(inputs, cache_dir, tmp_path, audio_key, needles):
+def test_bad_audio_is_a_one_line_error(inputs, cache_dir, tmp_path, audio_key, needles, run_cli):
     out_dir = tmp_path / "out"
     out_dir.mkdir()
     msg = assert_user_error(run_cli(animate_args(inputs, out_dir / "a.npy", audio=audio_key), cache_dir),
@@ -230,7 +235,7 @@ def test_bad_audio_is_a_one_line_error(inputs, cache_dir, tmp_path, audio_key, n
     ("truncated_ckpt", ("truncated", "corrupt")),
     ("garbage_ckpt", ("truncated", "corrupt", "not a readable")),
 ])
-def test_wrong_checkpoint_is_a_one_line_error(inputs, cache_dir, tmp_path, ckpt_key, needles):
+def test_wrong_checkpoint_is_a_one_line_error(inputs, cache_dir, tmp_path, ckpt_key, needles, run_cli):
     out_dir = tmp_path / "out"
     out_dir.mkdir()
     assert_user_error(run_cli(animate_args(inputs, out_dir / "a.npy", ckpt=ckpt_key), cache_dir), out_dir, *needles)
@@ -239,7 +244,7 @@ def test_wrong_checkpoint_is_a_one_line_error(inputs, cache_dir, tmp_path, ckpt_
 def test_checkpoint_that_would_run_code_is_refused_without_running_it(inputs, cache_dir, tmp_path):
     out_dir = tmp_path / "out"
     out_dir.mkdir()
-    proc = run_cli(animate_args(inputs, out_dir / "a.npy", ckpt="evil_ckpt"), cache_dir)
+    proc = run_process(animate_args(inputs, out_dir / "a.npy", ckpt="evil_ckpt"), cache_dir)
     assert_user_error(proc, out_dir, "refused", "would import or run code", "unsafe")
     assert not inputs["marker"].exists(), "the checkpoint's pickle ran code"
 
@@ -248,12 +253,12 @@ def test_no_checkpoint_anywhere_says_how_to_install_weights(inputs, tmp_path):
     empty_cache = tmp_path / "cache"
     out_dir = tmp_path / "out"
     out_dir.mkdir()
-    proc = run_cli(animate_args(inputs, out_dir / "a.npy", ckpt=None), empty_cache)
+    proc = run_process(animate_args(inputs, out_dir / "a.npy", ckpt=None), empty_cache)
     msg = assert_user_error(proc, out_dir, "install-weights")
     assert "github.com/miccunifi/ScanTalk" in msg and str(empty_cache / "weights") in msg
 
 
-def test_unsupported_output_suffix_fails_before_computing(inputs, cache_dir, tmp_path):
+def test_unsupported_output_suffix_fails_before_computing(inputs, cache_dir, tmp_path, run_cli):
     out_dir = tmp_path / "out"
     out_dir.mkdir()
     proc = run_cli(animate_args(inputs, out_dir / "a.fbx"), cache_dir)
@@ -261,14 +266,14 @@ def test_unsupported_output_suffix_fails_before_computing(inputs, cache_dir, tmp
 
 
 def test_bad_arguments_exit_2_with_one_error_line(inputs, cache_dir):
-    proc = run_cli(["animate", "--mesh", str(inputs["mesh"]), "--audio", str(inputs["audio"]), "--style", "opera"],
-                   cache_dir)
+    proc = run_process(["animate", "--mesh", str(inputs["mesh"]), "--audio", str(inputs["audio"]), "--style", "opera"],
+                       cache_dir)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines()[-1].startswith("error:") and "opera" in proc.stderr
 
 
 def test_install_weights_refuses_a_bad_file(inputs, tmp_path):
-    proc = run_cli(["install-weights", str(inputs["other_ckpt"])], tmp_path / "cache")
+    proc = run_process(["install-weights", str(inputs["other_ckpt"])], tmp_path / "cache")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines()[-1].startswith("error:")
     assert not (tmp_path / "cache" / "weights" / "other_model.pth.tar").exists()
@@ -277,8 +282,8 @@ def test_install_weights_refuses_a_bad_file(inputs, tmp_path):
 # ---------------------------------------------------------------- must work
 
 
-def _run_ok(inputs, cache, out: Path, *args, **kw) -> tuple[np.ndarray, subprocess.CompletedProcess[str]]:
-    proc = run_cli(animate_args(inputs, out, *args), cache, **kw)
+def _run_ok(run_cli, inputs, cache, out: Path, *args) -> tuple[np.ndarray, subprocess.CompletedProcess[str]]:
+    proc = run_cli(animate_args(inputs, out, *args), cache)
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr
     frames = np.load(out)
@@ -287,11 +292,11 @@ def _run_ok(inputs, cache, out: Path, *args, **kw) -> tuple[np.ndarray, subproce
     return frames, proc
 
 
-def test_degenerate_faces_and_unreferenced_vertices_work(inputs, cache_dir, tmp_path):
+def test_degenerate_faces_and_unreferenced_vertices_work(inputs, cache_dir, tmp_path, run_cli):
     from scantalk_addon.mesh.meshio import load_mesh
 
     mesh = load_mesh(inputs["degenerate"])
-    frames, _ = _run_ok(inputs, cache_dir, tmp_path / "a.npy", "degenerate")
+    frames, _ = _run_ok(run_cli, inputs, cache_dir, tmp_path / "a.npy", "degenerate")
     assert frames.shape[1] == len(mesh.vertices) == 646
     unref = ~mesh.referenced
     assert unref.sum() == 3
@@ -302,8 +307,8 @@ def test_degenerate_faces_and_unreferenced_vertices_work(inputs, cache_dir, tmp_
 
 
 @pytest.mark.parametrize("audio_key", ["silent", "pcm8", "pcm24", "float64", "six_channels", "stereo_44k"])
-def test_unusual_but_valid_wavs_work(inputs, cache_dir, tmp_path, audio_key):
-    frames, _ = _run_ok(inputs, cache_dir, tmp_path / "a.npy", "mesh", audio_key)
+def test_unusual_but_valid_wavs_work(inputs, cache_dir, tmp_path, audio_key, run_cli):
+    frames, _ = _run_ok(run_cli, inputs, cache_dir, tmp_path / "a.npy", "mesh", audio_key)
     # 1 s = 16,000 samples -> 49 HuBERT frames at 50 Hz -> int(49 / 50 * 30) = 29 frames at 30 fps
     assert frames.shape == (29, 642, 3)
 
@@ -314,8 +319,8 @@ def test_timings_json_is_the_last_stderr_line_and_pc2_output(inputs, cache_dir, 
     from scantalk_addon.formats.frames import read_pc2
 
     out = tmp_path / "a.pc2"
-    proc = run_cli(animate_args(inputs, out, "mesh", "audio", "oracle_ckpt", "--timings", "--style", "biwi",
-                                "--no-cache"), cache_dir)
+    proc = run_process(animate_args(inputs, out, "mesh", "audio", "oracle_ckpt", "--timings", "--style", "biwi",
+                                    "--no-cache"), cache_dir)
     assert proc.returncode == 0, proc.stderr
     timings = json.loads(proc.stderr.strip().splitlines()[-1])
     assert set(timings) == {"load", "audio", "operators", "network", "write"}
@@ -325,24 +330,25 @@ def test_timings_json_is_the_last_stderr_line_and_pc2_output(inputs, cache_dir, 
     assert "25 fps" in proc.stderr
 
 
-def test_blender_alignment_maps_back_to_the_callers_space(inputs, cache_dir, tmp_path):
+def test_blender_alignment_maps_back_to_the_callers_space(inputs, cache_dir, tmp_path, run_cli):
     from scantalk_addon.align.alignment import from_network
     from scantalk_addon.mesh.meshio import load_mesh
 
-    net, _ = _run_ok(inputs, cache_dir, tmp_path / "net.npy")
+    net, _ = _run_ok(run_cli, inputs, cache_dir, tmp_path / "net.npy")
     mesh = load_mesh(inputs["mesh"])
     blender_mesh = write_ply(tmp_path / "blender.ply", from_network(mesh.vertices, "blender"), mesh.triangles)
-    bl, _ = _run_ok(inputs, cache_dir, tmp_path / "bl.npy", blender_mesh, "audio", "oracle_ckpt", "--align", "blender")
+    bl, _ = _run_ok(run_cli, inputs, cache_dir, tmp_path / "bl.npy", blender_mesh, "audio", "oracle_ckpt", "--align",
+                    "blender")
     np.testing.assert_allclose(bl, from_network(net, "blender"), atol=1e-6)
 
 
 def test_install_weights_then_animate_finds_them_without_checkpoint(inputs, tmp_path):
     cache = tmp_path / "cache"
-    proc = run_cli(["install-weights", str(inputs["oracle_ckpt"])], cache)
+    proc = run_process(["install-weights", str(inputs["oracle_ckpt"])], cache)
     assert proc.returncode == 0, proc.stderr
     assert (cache / "weights" / "scantalk_random.pth.tar").read_bytes() == inputs["oracle_ckpt"].read_bytes()
     out = tmp_path / "frames"  # no suffix: one PLY per frame
-    proc = run_cli(animate_args(inputs, out, "mesh", "audio", None), cache)
+    proc = run_process(animate_args(inputs, out, "mesh", "audio", None), cache)
     assert proc.returncode == 0, proc.stderr
     assert str(cache / "weights" / "scantalk_random.pth.tar") in proc.stderr
     names = sorted(os.listdir(out))
@@ -365,7 +371,7 @@ def _broken_glb(path: Path) -> Path:
     return path
 
 
-def test_solve_with_a_broken_glb_rig_is_one_error_line_naming_the_accessor(tmp_path, cache_dir):
+def test_solve_with_a_broken_glb_rig_is_one_error_line_naming_the_accessor(tmp_path, cache_dir, run_cli):
     rig = _broken_glb(tmp_path / "rig.glb")
     np.save(tmp_path / "motion.npy", np.zeros((3, 5, 3), dtype=np.float32))
     out_dir = tmp_path / "out"
@@ -375,7 +381,7 @@ def test_solve_with_a_broken_glb_rig_is_one_error_line_naming_the_accessor(tmp_p
     assert "accessor 2" in assert_user_error(proc, out_dir, "bufferView 2")
 
 
-def test_animate_rig_with_a_broken_glb_is_one_error_line(inputs, tmp_path, cache_dir):
+def test_animate_rig_with_a_broken_glb_is_one_error_line(inputs, tmp_path, cache_dir, run_cli):
     rig = _broken_glb(tmp_path / "rig.glb")
     out_dir = tmp_path / "out"
     out_dir.mkdir()
@@ -384,7 +390,7 @@ def test_animate_rig_with_a_broken_glb_is_one_error_line(inputs, tmp_path, cache
     assert_user_error(proc, out_dir, "accessor 2")
 
 
-def test_solve_with_a_nan_motion_names_the_file_and_frame(tmp_path, cache_dir):
+def test_solve_with_a_nan_motion_names_the_file_and_frame(tmp_path, cache_dir, run_cli):
     sys.path.insert(0, str(REPO / "tests" / "engine" / "solve"))
     from gltf_rig import rig_glb
 
@@ -404,8 +410,8 @@ def test_batch_out_under_a_file_is_one_error_line(inputs, tmp_path, cache_dir):
     out_dir = tmp_path / "out"
     out_dir.mkdir()
     (out_dir / "afile").write_text("x")
-    proc = run_cli(["batch", str(tmp_path / "m.csv"), "--out", str(out_dir / "afile" / "run"),
-                    "--checkpoint", str(inputs["oracle_ckpt"])], cache_dir)
+    proc = run_process(["batch", str(tmp_path / "m.csv"), "--out", str(out_dir / "afile" / "run"),
+                        "--checkpoint", str(inputs["oracle_ckpt"])], cache_dir)
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert lines[-1].startswith("error: --out") and "not a folder" in lines[-1]

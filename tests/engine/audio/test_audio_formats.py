@@ -7,8 +7,6 @@ so CI needs no ffmpeg.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -24,7 +22,6 @@ from scantalk_addon.errors import AudioError
 from scantalk_addon.formats.frames import read_pc2
 from scantalk_addon.mesh.meshio import load_mesh
 
-REPO = Path(__file__).resolve().parents[3]
 TOL_MAX, TOL_RMS = 1e-5, 1e-6
 
 
@@ -162,23 +159,22 @@ def test_sample_range_takes_the_first_sample_at_or_after_each_time() -> None:
 # ------------------------------------------------------------------ end to end
 
 
-def _cli(oracle_dir: Path, tmp_path: Path, audio: Path, out: Path) -> np.ndarray:
-    env = dict(os.environ, SCANTALK_CACHE_DIR=str(tmp_path / "cache"), PYTHONPATH=str(REPO))
-    env.pop("SCANTALK_CHECKPOINT", None)
-    r = subprocess.run([sys.executable, "-m", "scantalk_addon", "animate", "--mesh", str(oracle_dir / "FLAME_sample.ply"),
-                        "--audio", str(audio), "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--align", "none",
-                        "--output", str(out)], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
+def _cli(run_cli, oracle_dir: Path, tmp_path: Path, audio: Path, out: Path) -> np.ndarray:
+    """`animate` through cli.main in this process (the engine conftest's run_cli)."""
+    r = run_cli(["animate", "--mesh", str(oracle_dir / "FLAME_sample.ply"), "--audio", str(audio), "--checkpoint",
+                 str(oracle_dir / "scantalk_random.pth.tar"), "--align", "none", "--output", str(out)], tmp_path / "cache")
     assert r.returncode == 0, r.stderr[-3000:]
     return np.load(out)
 
 
-def test_cli_flac_gives_the_wav_oracle_result_and_mp3_the_same_frame_count(oracle_dir, tmp_path, encoded) -> None:
+def test_cli_flac_gives_the_wav_oracle_result_and_mp3_the_same_frame_count(oracle_dir, tmp_path, encoded,
+                                                                            run_cli) -> None:
     expected = np.load(oracle_dir / "flame_speech_b_expected.npy")
-    flac = _cli(oracle_dir, tmp_path, encoded["flac"], tmp_path / "flac.npy")
+    flac = _cli(run_cli, oracle_dir, tmp_path, encoded["flac"], tmp_path / "flac.npy")
     d = flac.astype(np.float64) - expected
     assert flac.shape == expected.shape
     assert np.abs(d).max() <= TOL_MAX and np.sqrt((d ** 2).mean()) <= TOL_RMS
-    mp3 = _cli(oracle_dir, tmp_path, encoded["mp3"], tmp_path / "mp3.npy")
+    mp3 = _cli(run_cli, oracle_dir, tmp_path, encoded["mp3"], tmp_path / "mp3.npy")
     assert mp3.shape == expected.shape and np.isfinite(mp3).all()
 
 

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +13,6 @@ from scipy.spatial import cKDTree
 from scantalk_addon.mesh import proxy
 from scantalk_addon.audio.waveform import Waveform
 from scantalk_addon.errors import MeshError
-
-REPO_ROOT = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture(scope="module")
@@ -163,19 +158,18 @@ def test_pipeline_through_a_proxy(flame, speech, oracle_dir: Path, tmp_path: Pat
     assert np.linalg.norm(anim.frames[:, ~still] - vv[~still].astype(np.float32), axis=2).max() > 1e-4  # it moves
 
 
-def test_cli_proxy_flag(oracle_dir: Path, tmp_path: Path) -> None:
+def test_cli_proxy_flag(oracle_dir: Path, tmp_path: Path, run_cli) -> None:
+    """Through cli.main in this process (the engine conftest's run_cli)."""
     rate, samples = wavfile.read(oracle_dir / "speech_b_16k.wav")
     wav = tmp_path / "short.wav"
     wavfile.write(wav, rate, samples[: rate // 2])
     out = tmp_path / "out.npy"
-    env = dict(os.environ, SCANTALK_CACHE_DIR=str(tmp_path / "cache"))
-    base = [sys.executable, "-m", "scantalk_addon", "animate", "--mesh", str(oracle_dir / "FLAME_sample.ply"),
-            "--audio", str(wav), "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(out)]
-    bad = subprocess.run(base + ["--proxy", "lots"], cwd=REPO_ROOT, env=env, capture_output=True, text=True)
+    base = ["animate", "--mesh", str(oracle_dir / "FLAME_sample.ply"), "--audio", str(wav), "--checkpoint",
+            str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(out)]
+    bad = run_cli(base + ["--proxy", "lots"], tmp_path / "cache")
     assert bad.returncode == 2 and "--proxy" in bad.stderr and "auto, off or a vertex count" in bad.stderr
     assert "Traceback" not in bad.stderr and not out.exists()
-    ok = subprocess.run(base + ["--proxy", "2000", "--timings"], cwd=REPO_ROOT, env=env, capture_output=True,
-                        text=True, timeout=300)
+    ok = run_cli(base + ["--proxy", "2000", "--timings"], tmp_path / "cache")
     assert ok.returncode == 0, ok.stderr
     assert "proxy: the network ran on" in ok.stderr and '"transfer"' in ok.stderr.splitlines()[-1]
     assert np.load(out).shape[1:] == (5023, 3)
