@@ -43,7 +43,8 @@ def test_bad_mood_input_is_one_error_line_exit_2_and_nothing_written(case, flags
                                                                      oracle_dir, short_wav, animate_cli):
     out = tmp_path / "out.json"
     proc = animate_cli(["--rig", str(testdata_dir / "ict_facekit" / "ict_face_arkit.npz"), "--audio", short_wav,
-                        "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(out), *flags(tmp_path)])
+                        "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--output", str(out),
+                        *flags(tmp_path)])
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
     assert proc.returncode == 2 and len(lines) == 1 and fragment in lines[0], proc.stderr
     assert "Traceback" not in proc.stderr and "shape keys; checkpoint" not in proc.stderr  # before any set-up

@@ -152,7 +152,8 @@ def cli(run_cli, tmp_path):
     (np.array([3, 99999]), "out of range (valid 0..2532, found 99999)"),
     (None, "region file not found"),
 ])
-def test_cli_bad_region_is_one_error_line_and_writes_nothing(case, tmp_path, content, fragment, oracle_dir, cli):
+def test_cli_bad_region_is_one_error_line_and_writes_nothing(case, tmp_path, content, fragment, oracle_dir,
+                                                            cli):
     region = tmp_path / "region.npy"
     if content is not None:
         np.save(region, content)
