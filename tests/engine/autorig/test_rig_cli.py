@@ -167,7 +167,7 @@ def raw_scan(tmp_path_factory, head) -> Path:
 
 
 def test_animate_rig_auto_makes_the_keys_of_a_raw_scan_then_blinks_and_gazes_on_them(raw_scan, oracle_dir,
-                                                                                    tmp_path) -> None:
+                                                                                    tmp_path, short_wav) -> None:
     checkpoint = str(oracle_dir / "scantalk_random.pth.tar")
     audio = str(oracle_dir / "speech_a_16k.wav")
     status, err = _cli("animate", "--mesh", str(raw_scan), "--rig", "auto", "--audio", audio, "--checkpoint",
@@ -184,8 +184,9 @@ def test_animate_rig_auto_makes_the_keys_of_a_raw_scan_then_blinks_and_gazes_on_
     assert max(w[:, names.index(n)].max() for n in names if n.startswith("eyeLook")) > 0.01
     assert np.ptp(w[:, names.index("jawOpen")]) > 0.05
     assert "liveliness:" in err and "gaze on" in err
-    # the same one step to a .glb: the scan with its made keys as morph targets and the solved weights
-    status, err = _cli("animate", "--mesh", str(raw_scan), "--rig", "auto", "--audio", audio, "--checkpoint",
+    # the same one step to a .glb: the scan with its made keys as morph targets and the solved weights (half a
+    # second of speech: what is checked here is the file, not the motion)
+    status, err = _cli("animate", "--mesh", str(raw_scan), "--rig", "auto", "--audio", short_wav, "--checkpoint",
                        checkpoint, "--output", str(tmp_path / "w.glb"), "--no-cache")
     assert status == 0, err
     glb = load_rig(tmp_path / "w.glb")

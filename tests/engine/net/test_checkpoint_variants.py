@@ -3,9 +3,10 @@ oracle's motion), every hostile pickle is refused without running anything (issu
 
 The variants are built once per session from the oracle checkpoint. Variants that differ only in
 packaging are checked by state-dict equality with the oracle's weights; a Namespace + numpy
-variant and the fp16 one are run through the CLI against the oracle output. Each hostile file
-would create a marker file if its pickle ran; the CLI must exit 2 with one `error:` line naming
-what was refused, write nothing, and the marker must never appear.
+variant and the fp16 one are run through the CLI (cli.main in this process) against the oracle
+output. Each hostile file would create a marker file if its pickle ran; the CLI (a real subprocess)
+must exit 2 with one `error:` line naming what was refused, write nothing, and the marker must
+never appear.
 """
 
 from __future__ import annotations
@@ -270,10 +271,11 @@ def test_the_allowlist_is_gone_after_loading(benign) -> None:
 
 
 @pytest.mark.parametrize("name, tol", [("namespace_and_numpy", 1e-5), ("fp16", 1e-3)])
-def test_variant_reproduces_the_oracle_through_the_cli(benign, oracle_dir, op_cache, tmp_path, name, tol) -> None:
+def test_variant_reproduces_the_oracle_through_the_cli(benign, oracle_dir, op_cache, tmp_path, name, tol,
+                                                      run_cli) -> None:
     out = tmp_path / "out.npy"
-    proc = _cli(["animate", "--mesh", str(oracle_dir / CASE["mesh"]), "--audio", str(oracle_dir / CASE["audio"]),
-                 "--style", CASE["style"], "--checkpoint", str(benign[name]), "--output", str(out)], op_cache)
+    proc = run_cli(["animate", "--mesh", str(oracle_dir / CASE["mesh"]), "--audio", str(oracle_dir / CASE["audio"]),
+                    "--style", CASE["style"], "--checkpoint", str(benign[name]), "--output", str(out)], op_cache)
     assert proc.returncode == 0, proc.stderr
     diff = np.abs(np.load(out).astype(np.float64) - np.load(oracle_dir / CASE["expected"]))
     assert diff.max() <= tol, f"max |Δ| {diff.max():.3g} m"
@@ -343,10 +345,10 @@ def test_no_weights_anywhere_lists_the_top_level_keys(tmp_path) -> None:
 # ----------------------------------------------------------------------------- inspect-checkpoint
 
 
-def test_inspect_reports_what_the_release_file_holds(oracle_ckpt, release, tmp_path) -> None:
+def test_inspect_reports_what_the_release_file_holds(oracle_ckpt, release, tmp_path, run_cli) -> None:
     import hashlib
 
-    proc = _cli(["inspect-checkpoint", str(oracle_ckpt), "--json"], tmp_path)
+    proc = run_cli(["inspect-checkpoint", str(oracle_ckpt), "--json"], tmp_path)
     assert proc.returncode == 0, proc.stderr
     report = json.loads(proc.stdout)
     assert report["usable"] is True and report["problem"] == ""
@@ -379,10 +381,10 @@ def test_inspect_text_names_extras_prefix_and_precision(benign) -> None:
     assert fp16.dtypes == {"float16": fp16.tensors} and len(fp16.warnings) == 1
 
 
-def test_inspect_a_file_without_weights_exits_2_with_the_report(tmp_path) -> None:
+def test_inspect_a_file_without_weights_exits_2_with_the_report(tmp_path, run_cli) -> None:
     path = tmp_path / "optimizer_only.pt"
     torch.save({"epoch": 3, "optimizer_state_dict": {"state": {}, "param_groups": []}}, path)
-    proc = _cli(["inspect-checkpoint", str(path)], tmp_path)
+    proc = run_cli(["inspect-checkpoint", str(path)], tmp_path)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "optimizer_state_dict  dict, 2 entries: state, param_groups" in proc.stdout, proc.stdout
     assert "usable      no:" in proc.stdout

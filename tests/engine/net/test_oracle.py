@@ -35,7 +35,9 @@ def _cases() -> list[dict]:
     return json.loads(meta.read_text())["cases"]
 
 
-def run_cli(args: list[str], cache_dir: Path) -> subprocess.CompletedProcess:
+def run_process(args: list[str], cache_dir: Path) -> subprocess.CompletedProcess:
+    """The CLI as its own process: the official cases run so, end to end; the other tests call cli.main in this
+    process (the engine conftest's run_cli fixture), which skips Python's start and torch's import."""
     env = dict(os.environ, SCANTALK_CACHE_DIR=str(cache_dir))
     env.pop("SCANTALK_CHECKPOINT", None)
     return subprocess.run([sys.executable, "-m", "scantalk_addon", *args], cwd=REPO_ROOT, env=env,
@@ -57,9 +59,10 @@ def assert_close(actual: np.ndarray, expected: np.ndarray) -> None:
 @pytest.mark.parametrize("case", _cases(), ids=lambda c: c["name"])
 def test_cli_output_matches_the_official_reference(case: dict, oracle_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "out.npy"
-    proc = run_cli(["animate", "--mesh", str(oracle_dir / case["mesh"]), "--audio", str(oracle_dir / case["audio"]),
-                    "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--style", case["style"],
-                    "--align", "none", "--output", str(out), "--timings"], tmp_path / "cache")
+    proc = run_process(["animate", "--mesh", str(oracle_dir / case["mesh"]), "--audio",
+                        str(oracle_dir / case["audio"]), "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"),
+                        "--style", case["style"], "--align", "none", "--output", str(out), "--timings"],
+                       tmp_path / "cache")
     assert proc.returncode == 0, proc.stderr
     frames = np.load(out)
     assert frames.dtype == np.float32
@@ -68,8 +71,10 @@ def test_cli_output_matches_the_official_reference(case: dict, oracle_dir: Path,
     assert set(timings_of(proc)) == {"load", "audio", "operators", "network", "write"}
 
 
-def test_second_run_on_the_same_mesh_hits_the_operator_cache(oracle_dir: Path, tmp_path: Path) -> None:
-    args = ["animate", "--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", str(oracle_dir / "speech_a_16k.wav"),
+def test_second_run_on_the_same_mesh_hits_the_operator_cache(oracle_dir: Path, tmp_path: Path, short_wav,
+                                                              run_cli) -> None:
+    # half a second of speech: the operators are the mesh's alone (the official output is checked above)
+    args = ["animate", "--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", short_wav,
             "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--style", "BIWI", "--timings"]
     first = run_cli([*args, "--output", str(tmp_path / "a.npy")], tmp_path / "cache")
     assert first.returncode == 0, first.stderr
@@ -84,15 +89,15 @@ def test_second_run_on_the_same_mesh_hits_the_operator_cache(oracle_dir: Path, t
     np.testing.assert_array_equal(np.load(tmp_path / "a.npy"), np.load(tmp_path / "b.npy"))
 
 
-def test_no_cache_flag_leaves_the_cache_empty(oracle_dir: Path, tmp_path: Path) -> None:
+def test_no_cache_flag_leaves_the_cache_empty(oracle_dir: Path, tmp_path: Path, short_wav, run_cli) -> None:
     proc = run_cli(["animate", "--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio",
-                    str(oracle_dir / "speech_a_16k.wav"), "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"),
+                    short_wav, "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"),
                     "--no-cache", "--output", str(tmp_path / "a.npy")], tmp_path / "cache")
     assert proc.returncode == 0, proc.stderr
     assert not any((tmp_path / "cache").rglob("*.npz"))
 
 
-def test_shuffled_vertex_order_permutes_the_output_the_same_way(oracle_dir: Path, tmp_path: Path) -> None:
+def test_shuffled_vertex_order_permutes_the_output_the_same_way(oracle_dir: Path, tmp_path: Path, run_cli) -> None:
     mesh = trimesh.load(oracle_dir / "flame_decimated.ply", process=False)
     perm = np.random.default_rng(7).permutation(len(mesh.vertices))
     inverse = np.argsort(perm)
@@ -106,7 +111,7 @@ def test_shuffled_vertex_order_permutes_the_output_the_same_way(oracle_dir: Path
     assert_close(np.load(tmp_path / "out.npy"), expected)
 
 
-def test_pc2_output_holds_the_same_frames_as_npy(oracle_dir: Path, tmp_path: Path) -> None:
+def test_pc2_output_holds_the_same_frames_as_npy(oracle_dir: Path, tmp_path: Path, run_cli) -> None:
     from scantalk_addon.formats.frames import read_pc2
 
     common = ["animate", "--mesh", str(oracle_dir / "flame_decimated.ply"), "--audio", str(oracle_dir / "speech_a_16k.wav"),
@@ -119,7 +124,7 @@ def test_pc2_output_holds_the_same_frames_as_npy(oracle_dir: Path, tmp_path: Pat
 
 @pytest.mark.parametrize("name", sorted(scanlike.CASES))
 def test_default_animate_on_a_scan_like_flame_gives_the_official_output(name: str, oracle_dir: Path, cut_wav,
-                                                                        tmp_path: Path) -> None:
+                                                                        tmp_path: Path, run_cli) -> None:
     """Holes, noise, a lash-like strip, specks and a loose piece around FLAME's skin and eyeballs: the network's
     own kind of mesh, so the defaults (inner-shell pass on) feed it whole, as the official code does."""
     mesh_name, subdivided, audio, seconds, style, seed = scanlike.CASES[name]
