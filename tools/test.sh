@@ -21,7 +21,10 @@ stage() {  # stage NAME COMMAND...
 PYTEST=(.venv/bin/python -m pytest -q -p no:cacheprovider --rootdir=tests)
 
 stage lint .venv/bin/ruff check .
-stage engine "${PYTEST[@]}" tests/engine
+# The engine tests on two pytest-xdist workers: most of a test's seconds are a process starting, torch
+# importing or a worker waiting, so two at once finish in ~0.55x the time even on 2 cores (the tests share
+# no paths, ports or files; each has its own tmp_path and cache dir).
+stage engine "${PYTEST[@]}" -n 2 tests/engine
 stage build .venv/bin/python tools/build_extension.py
 stage "blender 5.0.1" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv/bin/python"
 stage "blender 4.2" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv-bpy42/bin/python"

@@ -88,7 +88,7 @@ def test_animate_rig_carries_the_timed_moods_in_the_json_and_live_link_csv(testd
 
 
 def test_animate_rig_carries_the_mood_in_the_glbs_morph_weights_and_in_no_other_key(testdata_dir, oracle_dir,
-                                                                                   tmp_path, cut_wav):
+                                                                                   tmp_path, cut_wav, animate_cli):
     """`--mood happy:1 --output OUT.glb` against the same run without it: the weights animation of happy's keys
     differs (the cheeks hold the signature all through: the upper face is never capped), every other key's is
     the same."""
@@ -101,7 +101,7 @@ def test_animate_rig_carries_the_mood_in_the_glbs_morph_weights_and_in_no_other_
     weights, names = {}, None
     for label, extra in (("plain", []), ("happy", ["--mood", "happy:1"])):
         out = tmp_path / f"{label}.glb"
-        proc = _cli([*common, *extra, "--output", str(out)], tmp_path)
+        proc = animate_cli([*common, *extra, "--output", str(out)])
         assert proc.returncode == 0, proc.stderr
         doc, buffers = parse_gltf(out)
         (mesh_node,) = [n for n in doc["nodes"] if "mesh" in n]
