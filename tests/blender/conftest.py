@@ -14,6 +14,12 @@ the zip of that interpreter's Python line (dist/scantalk-*-py311-linux_x64.zip f
 `--engine-python=PATH` (or `$SCANTALK_ENGINE_PYTHON`) sets the Engine Python the scenarios' worker
 runs under; needed where the line's zip carries no torch (linux py313 built without the wheel).
 
+`--blender-line-role=primary|secondary` (or `$SCANTALK_BLENDER_LINE_ROLE`; default primary): what a line
+runs. The primary line runs every test. A secondary line leaves out (deselects, so they are not collected
+there: never skipped) the tests marked `primary_line`: engine and worker behaviour reached through
+Blender whose Blender side another test covers on every line (docs/blender.md, *Tests*, says which and why).
+tools/test.sh runs 5.0.1 as primary and 4.2, 4.5 and 5.2 as secondary.
+
 The zip is installed once per session (torch's wheel is extracted then) into a session temp
 BLENDER_USER_RESOURCES, which every scenario process reuses. A missing interpreter or zip FAILS
 the tests; nothing is skipped.
@@ -31,6 +37,7 @@ import pytest
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
+LINE_ROLES = ("primary", "secondary")
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -42,6 +49,38 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                          "Python line)")
     group.addoption("--engine-python", default=None,
                     help="Engine Python for the worker (default: $SCANTALK_ENGINE_PYTHON, else Blender's own)")
+    group.addoption("--blender-line-role", default=None, choices=LINE_ROLES,
+                    help="primary: every test; secondary: without the tests marked primary_line (deselected) "
+                         "(default: $SCANTALK_BLENDER_LINE_ROLE or primary)")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "primary_line: runs on the primary Blender line only; a secondary line "
+                                       "(--blender-line-role=secondary) deselects it (see docs/blender.md)")
+
+
+def line_role(config: pytest.Config) -> str:
+    role = _option(config, "--blender-line-role", "SCANTALK_BLENDER_LINE_ROLE") or "primary"
+    if role not in LINE_ROLES:
+        raise pytest.UsageError(f"--blender-line-role / $SCANTALK_BLENDER_LINE_ROLE must be one of {LINE_ROLES}, "
+                                f"not {role!r}")
+    return role
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """A secondary line deselects the primary_line tests (they are not collected there, not skipped)."""
+    if line_role(config) != "secondary":
+        return
+    left = [it for it in items if it.get_closest_marker("primary_line") is not None]
+    if left:
+        config.hook.pytest_deselected(items=left)
+        items[:] = [it for it in items if it.get_closest_marker("primary_line") is None]
+
+
+def pytest_report_header(config: pytest.Config) -> str:
+    role = line_role(config)
+    what = "every test" if role == "primary" else "without the primary_line tests (deselected, see docs/blender.md)"
+    return f"scantalk blender line role: {role} ({what})"
 
 
 def _option(config: pytest.Config, name: str, env: str):

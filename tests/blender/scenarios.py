@@ -674,26 +674,6 @@ def s_killed_and_cancelled(p: dict) -> dict:
             "cancel_s": t_cancel, "reports": reports, "esc_reports": reports2}
 
 
-def s_timing(p: dict) -> dict:
-    """Click-to-result for the FLAME case: cold operator cache, then warm, for both outputs."""
-    import json
-    import shutil
-
-    shutil.rmtree(bpy.utils.extension_path_user(ADDON, path="cache"), ignore_errors=True)  # really cold
-    runs = []
-    for label, output in (("cold", "SHAPE_KEYS"), ("warm", "SHAPE_KEYS"), ("warm", "MESH_CACHE")):
-        fresh_scene(30)
-        ob = flame(p)
-        t0 = time.perf_counter()
-        animate(p, output=output)
-        click = time.perf_counter() - t0
-        s = ob.scantalk
-        runs.append({"cache": label, "output": output, "click_to_result_s": round(click, 3),
-                     "worker_process_s": round(s.last_worker_s, 3), "blender_write_s": round(s.last_write_s, 3),
-                     "worker": json.loads(s.last_timings)})
-    return {"runs": runs}
-
-
 def s_make_batch_blend(p: dict) -> dict:
     fresh_scene(24)
     flame(p, "FaceA")
@@ -857,7 +837,15 @@ def s_character(p: dict) -> dict:
     animate(p, audio_path=p["short_audio"], align="EMPTY", align_empty=shown.name, vertex_group="Head",
             output="MESH_CACHE")
     info["show_vs_auto_cm"] = max(float(np.abs(evaluated(ob, f) - a).max()) for f, a in zip((2, 6), auto_frames))
-    info["auto_vs_oracle_mm"] = _auto_on_moved_flame(p)
+    assert "torch" not in sys.modules, "torch was imported into Blender's process"
+    no_job_left()
+    return info
+
+
+def s_auto_on_moved_flame(p: dict) -> dict:
+    """AUTO on the whole of a moved FLAME against the oracle (the engine's fit, reached through Blender)."""
+    fresh_scene(30)
+    info = _auto_on_moved_flame(p)
     assert "torch" not in sys.modules, "torch was imported into Blender's process"
     no_job_left()
     return info

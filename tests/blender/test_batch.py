@@ -19,6 +19,9 @@ def faces_blend(blender, oracle, short_audio, session_dir) -> Path:
     return src
 
 
+# The Blender side (open the .blend, both outputs, save a copy, re-open it) runs on every line in the manifest test
+# below; this one adds the tool's own argument forms (--pair, --jobs) and exit code, the same Python on every line.
+@pytest.mark.primary_line
 def test_batch_animate_many_pairs(blender, params, session_dir, faces_blend):
     work = session_dir / "batch"
     work.mkdir(exist_ok=True)

@@ -1,8 +1,16 @@
-"""The installed extension inside Blender (bpy 5.0.1 and 4.2 LTS): oracle, re-run, clear, bad input."""
+"""The installed extension inside Blender (every line): oracle, re-run, clear, bad input."""
 
 import pytest
 
 TOL_MAX, TOL_RMS = 1e-5, 1e-6
+
+# The oracle on every line: Mesh Cache at 24 fps from frame 11 (the PC2 modifier's frame mapping, the saved
+# file's `//` path) runs everywhere; the other three cases (the engine's frame maths, the same on every line)
+# on the primary line. Exact Shape Keys against the oracle on every line: test_head_of_character (the EMPTY run).
+ORACLE_CASES = [pytest.param("SHAPE_KEYS", 30, marks=pytest.mark.primary_line, id="SHAPE_KEYS-30"),
+                pytest.param("MESH_CACHE", 30, marks=pytest.mark.primary_line, id="MESH_CACHE-30"),
+                pytest.param("SHAPE_KEYS", 24, marks=pytest.mark.primary_line, id="SHAPE_KEYS-24"),
+                pytest.param("MESH_CACHE", 24, id="MESH_CACHE-24")]
 
 
 def test_install_register_and_poll_messages(blender, params):
@@ -11,8 +19,7 @@ def test_install_register_and_poll_messages(blender, params):
     assert info["torch_loaded"] is False
 
 
-@pytest.mark.parametrize("output", ["SHAPE_KEYS", "MESH_CACHE"])
-@pytest.mark.parametrize("fps", [30, 24])
+@pytest.mark.parametrize(("output", "fps"), ORACLE_CASES)
 def test_flame_oracle_on_the_evaluated_mesh(blender, params, output, fps, session_dir):
     extra = {}
     if fps == 24:
@@ -45,17 +52,10 @@ def test_bad_inputs_are_refused_and_change_nothing(blender, params):
     assert info["job_dirs_left"] == []
 
 
+# The SIGKILL and the cancel file are the worker's (tests/engine/test_jobs.py, test_warm_worker.py); the operators'
+# one modal loop (operators/modal.WorkerModal) is driven with Esc on every line by test_autorig's Make ARKit Keys.
+@pytest.mark.primary_line
 def test_worker_killed_and_cancel_mid_run(blender, params):
     info = blender.run("killed_and_cancelled", **params)
     assert "SIGKILL" in info["kill_msg"]  # (the scenario asserts the cancel itself; its cancel_s is no test's to time)
 
-
-def test_click_to_result_timing(blender, params):
-    """Not a speed target: records engine time vs Blender write time for the FLAME case (pytest -s)."""
-    info = blender.run("timing", **params)
-    for r in info["runs"]:
-        w = r["worker"]
-        print(f"\n[scantalk] timing {r['output']} ({r['cache']} operator cache): click->result {r['click_to_result_s']:.2f} s"
-              f" = worker process {r['worker_process_s']:.2f} s (imports {w.get('imports', 0):.2f}, load {w['load']:.2f},"
-              f" audio {w['audio']:.2f}, operators {w['operators']:.2f}, network {w['network']:.2f},"
-              f" write {w['write']:.2f}) + Blender write {r['blender_write_s']:.3f} s + the rest")
