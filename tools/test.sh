@@ -7,6 +7,9 @@
 #      bpy 5.0.1 (.venv) and 4.2 LTS, 4.5 LTS (py311 zip), 5.2 LTS (py313 zip, Python 3.13).
 #      5.2: this machine has no CPU torch for Python 3.13, so its worker runs under the Engine Python
 #      .venv/bin/python ($SCANTALK_ENGINE_PYTHON; see docs/blender.md).
+#      5.0.1 is the primary line (every test); 4.2, 4.5 and 5.2 are secondary (--blender-line-role=secondary:
+#      the tests marked primary_line, engine behaviour reached through Blender whose Blender side other tests
+#      cover on every line, are deselected there, not skipped). Which tests and why: docs/blender.md, Tests.
 # Prints the seconds each stage took.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -23,8 +26,10 @@ PYTEST=(.venv/bin/python -m pytest -q -p no:cacheprovider --rootdir=tests)
 stage lint .venv/bin/ruff check .
 stage engine "${PYTEST[@]}" tests/engine
 stage build .venv/bin/python tools/build_extension.py
-stage "blender 5.0.1" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv/bin/python"
-stage "blender 4.2" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv-bpy42/bin/python"
-stage "blender 4.5" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv-bpy45/bin/python"
+stage "blender 5.0.1" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv/bin/python" --blender-line-role=primary
+stage "blender 4.2" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv-bpy42/bin/python" \
+    --blender-line-role=secondary
+stage "blender 4.5" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv-bpy45/bin/python" \
+    --blender-line-role=secondary
 stage "blender 5.2" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv-bpy52/bin/python" \
-    --engine-python="$PWD/.venv/bin/python"
+    --engine-python="$PWD/.venv/bin/python" --blender-line-role=secondary
