@@ -17,10 +17,12 @@ def test_second_click_reuses_the_worker_and_unregister_stops_it(blender, params)
     info = blender.run("warm_worker", **params)
     first, second = info["clicks"]
     assert second["pid"] == first["pid"], info
-    assert second["timings"]["imports"] < 0.05 <= first["timings"]["imports"], info  # torch stayed imported
+    # The checkpoint was read by the first click and held for the second: the worker kept its torch model.
+    # (load is exactly 0.0 when the process already held it: pipeline.py; no time is compared with a bound.)
+    assert first["timings"]["load"] > 0.0 == second["timings"]["load"], info
     assert info["gone_after_disable"] and not info["warm_left"] and not info["timer_left"], info
     pre = info["prewarmed_timings"]  # the tab started the worker and loaded the checkpoint before the click
-    assert pre["imports"] < 0.05 and pre["load"] < 0.05, pre
+    assert pre["load"] == 0.0, pre
     # The scenario's process ended without atexit (os._exit): the worker saw its stdin close and left.
     pid = info["left_running"]
     deadline = time.monotonic() + 15
