@@ -383,7 +383,10 @@ def s_registered(p: dict) -> dict:
     activate(ob)
     s.last_frames, s.result_output = 0, ""
     prefs.checkpoint_path = ""
-    addon_utils.disable(ADDON, default_set=True)
+    # Unregistered, but left in the preferences: default_set=True would make Blender delete the extension's
+    # wheels (torch's 17,000 files) and the enable below extract them again, Blender's own wheel sync that
+    # took 20-90 s of this scenario and protects nothing of ScanTalk's (the install fixture extracts them).
+    addon_utils.disable(ADDON, default_set=False)
     try:
         bpy.ops.scantalk.animate_from_audio.get_rna_type()
         raise AssertionError("operator still registered after disabling")
