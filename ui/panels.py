@@ -80,8 +80,9 @@ class SCANTALK_PT_animate(bpy.types.Panel):
             sub.prop(s, "frame_start", text="Start")
             if not from_strip:
                 col.prop(s, "add_sound_strip")
-            _draw_liveliness(col, ob, _output(context, s) == "RIG" and request.needs_keys(ob))
-            _draw_mood(col, ob)
+            keys_made_first = _output(context, s) == "RIG" and request.needs_keys(ob)
+            _draw_liveliness(col, ob, keys_made_first)
+            _draw_mood(col, ob, keys_made_first)
 
             if mouth.lip_line(ob) is not None:
                 box = layout.box()
@@ -199,17 +200,18 @@ def _draw_liveliness(layout: bpy.types.UILayout, ob, keys_made_first: bool = Fal
         arm = bpy.data.objects.get(s.head_armature)
         if arm is not None and arm.type == "ARMATURE":
             row.prop_search(s, "head_bone", arm.data, "bones", text="")
-    _draw_prosody(box, ob)
+    _draw_prosody(box, ob, keys_made_first)
     box.prop(s, "jaw_follow")
     if s.jaw_follow == "GROUP":
         box.prop_search(s, "jaw_follow_group", ob, "vertex_groups")
     box.prop(s, "liveliness_seed")
 
 
-def _draw_prosody(box: bpy.types.UILayout, ob) -> None:
-    """Brows and Nods (issue 26): brows greyed out without brow keys, nods without Head Motion."""
+def _draw_prosody(box: bpy.types.UILayout, ob, keys_made_first: bool = False) -> None:
+    """Brows and Nods (issue 26): brows greyed out without brow keys (not where the click makes the ARKit keys
+    first: they carry the brows), nods without Head Motion."""
     s = ob.scantalk
-    reason = liveliness.missing_reason(ob, "brows")
+    reason = None if keys_made_first else liveliness.missing_reason(ob, "brows")
     row = box.row()
     row.enabled = reason is None
     row.prop(s, "brows")
@@ -236,14 +238,15 @@ class SCANTALK_UL_timed_moods(bpy.types.UIList):
         row.prop(item, "intensity", text="", slider=True)
 
 
-def _draw_mood(layout: bpy.types.UILayout, ob) -> None:
-    """The collapsible Mood box (issue 26): mood, keyable intensity, transition and the timed changes."""
+def _draw_mood(layout: bpy.types.UILayout, ob, keys_made_first: bool = False) -> None:
+    """The collapsible Mood box (issue 26): mood, keyable intensity, transition and the timed changes; greyed out
+    without ARKit keys, unless the click makes them first (issue 25: every head gets moods)."""
     s = ob.scantalk
     box = layout.box()
     box.prop(s, "show_mood", icon="TRIA_DOWN" if s.show_mood else "TRIA_RIGHT", emboss=False)
     if not s.show_mood:
         return
-    reason = liveliness.mood_keys_reason(ob)
+    reason = None if keys_made_first else liveliness.mood_keys_reason(ob)
     col = box.column()
     col.enabled = reason is None
     col.prop(s, "mood")

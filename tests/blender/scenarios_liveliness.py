@@ -179,6 +179,10 @@ def s_liveliness(p: dict) -> dict:
     out["no_keys_refusal"] = expect_refusal(lambda: animate(p, blinks=True), "eyeBlink")
     out["no_keys_unchanged"] = snapshot(plain) == before
     plain.scantalk.show_liveliness = True
+    plain.scantalk.show_mood = True
+    # with the default output (Character's Shape Keys) the click makes the ARKit keys first: nothing is greyed out
+    out["made_first_panel"] = [text for kind, text in draw_panel() if kind == "label" and "on this mesh" in text]
+    plain.scantalk.output = "SHAPE_KEYS"  # a vertex output keeps the mesh's own keys: none to blink with
     out["no_keys_panel"] = [text for kind, text in draw_panel() if kind == "label" and "No eyeBlink" in text]
     return out
 
@@ -250,6 +254,7 @@ def s_prosody(p: dict) -> dict:
     plain = flame(p, "Plain")
     activate(plain)
     plain.scantalk.show_liveliness = True
+    plain.scantalk.output = "SHAPE_KEYS"  # the default (Character's Shape Keys) would make the keys first
     out["no_keys_panel"] = [text for kind, text in draw_panel() if kind == "label" and "No brow keys" in text]
     out["no_keys_refusal"] = expect_refusal(lambda: animate(p, audio_path=p["voice"], brows=True), "brow keys")
     return out

@@ -98,7 +98,9 @@ def s_moods(p: dict) -> dict:
     plain.scantalk.mood = "ANGRY"
     plain.scantalk.show_mood = True
     activate(plain)
-    out["plain_panel"] = [t for kind, t in draw_panel() if kind == "label" and "No ARKit keys" in t]
+    out["made_first_panel"] = [t for kind, t in draw_panel() if kind == "label" and "for a mood" in t]
+    plain.scantalk.output = "SHAPE_KEYS"  # the default (Character's Shape Keys) would make the keys first
+    out["plain_panel"] = [t for kind, t in draw_panel() if kind == "label" and "No ARKit keys for a mood" in t]
     animate(p, blinks=False, gaze=False)
     pk = plain.data.shape_keys
     out["plain_tracks"] = len(_tracks(pk)) if pk is not None else 0

@@ -31,6 +31,7 @@ def test_liveliness_keys_on_scantalks_own_tracks_and_clear_removes_only_them(ble
     assert info["after_clear_tracks"] == [0, 0, 0, 0, 0] and info["actions_removed"] >= 2 and info["artist_action_after_clear"]
     assert "eyeBlink" in info["no_keys_refusal"] and info["no_keys_unchanged"]
     assert info["no_keys_panel"]
+    assert info["made_first_panel"] == [], "the panel greys out what the click's made ARKit keys will carry"
 
 
 def test_brows_and_nods_key_on_scantalks_own_tracks_from_the_liveliness_box(blender, params, tmp_path):

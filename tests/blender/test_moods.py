@@ -25,3 +25,4 @@ def test_mood_box_keys_scantalks_liveliness_track_follows_keyed_intensity_and_cl
     assert info["after_clear_tracks"] == 0 and info["owned_left"] == [] and info["artist_after_clear"]
     assert info["intensity_curve_kept"]
     assert info["plain_panel"] and info["plain_tracks"] == 0
+    assert info["made_first_panel"] == [], "the Mood box is greyed out though the click makes the ARKit keys first"
