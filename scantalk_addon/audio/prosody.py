@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import AudioError
+from .pauses import pause_runs
 
 SAMPLE_RATE = 16_000
 #: frames every 10 ms; the level is the RMS of the 40 ms around each (two periods of the lowest voice, 60 Hz)
@@ -144,18 +145,12 @@ def _praat_f0(x: np.ndarray, rate: int, n: int, f0_min: float, f0_max: float) ->
     return np.where(both, np.exp(log_f), np.where(frac < 0.5, f[lo], f[hi]))
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    p = np.concatenate([[False], mask, [False]])
-    edges = np.flatnonzero(p[1:] != p[:-1])
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
-
-
 def _smooth_voiced(st: np.ndarray, width: int) -> np.ndarray:
     """A moving average within each voiced run (NaN stays NaN; never across a gap)."""
     out = st.copy()
     if width <= 1:
         return out
-    for a, b in _runs(np.isfinite(st)):
+    for a, b in pause_runs(np.isfinite(st)):
         seg = st[a:b]
         k = min(width, b - a)
         pad = np.pad(seg, (k // 2, k - 1 - k // 2), mode="edge")
