@@ -135,9 +135,11 @@ def _bone(armature: str, bone: str, what: str) -> tuple[str, str]:
     return armature, bone
 
 
-def missing_reason(ob: bpy.types.Object, part: str, given: Mapping[str, Any] | None = None) -> str | None:
-    """Why blinks, gaze or brows cannot act on `ob` (the panel's and poll's message), or None."""
-    if available(ob)[part] or (part == "gaze" and (_eye_names(ob, given) or _eye_bone_names(ob, given)[1])):
+def missing_reason(ob: bpy.types.Object, part: str, given: Mapping[str, Any] | None = None,
+                   made_first: bool = False) -> str | None:
+    """Why blinks, gaze or brows cannot act on `ob` (the panel's and poll's message), or None. `made_first`: the
+    click makes the ARKit keys before it animates, and the made keys carry every part."""
+    if made_first or available(ob)[part] or (part == "gaze" and (_eye_names(ob, given) or _eye_bone_names(ob, given)[1])):
         return None
     keys = {"blinks": "eyeBlink keys for both eyes (eyeBlinkLeft/Right, eyeBlink_L/_R, ...)",
             "gaze": "eyeLook keys (eyeLookInLeft, eyeLookUp_L, ...)",
@@ -148,8 +150,10 @@ def missing_reason(ob: bpy.types.Object, part: str, given: Mapping[str, Any] | N
 MOOD_PATH = "scantalk.mood_intensity"
 
 
-def mood_keys_reason(ob: bpy.types.Object) -> str | None:
-    """Why a mood cannot act on `ob` (none of the moods' ARKit keys), or None."""
+def mood_keys_reason(ob: bpy.types.Object, made_first: bool = False) -> str | None:
+    """Why a mood cannot act on `ob` (none of the moods' ARKit keys), or None; `made_first` as missing_reason."""
+    if made_first:
+        return None
     found = set(match_rig(key_names(ob)).channel_keys())
     if found & {k for m in ("happy", "sad", "surprised", "angry") for k in signature(m)}:
         return None
@@ -223,8 +227,9 @@ def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str, frame_st
         live.eyes = eyes
         live.eye_bones = tuple(_bone(eye_armature, b, "Eye Armature") for b in eye_bones)
     mood = mood_request(ob, frame_start)
-    if mood is not None and not made_keys and mood_keys_reason(ob) is not None:  # made keys carry them
-        live.notes.append(f"mood skipped: {mood_keys_reason(ob)}")
+    mood_reason = mood_keys_reason(ob, made_first=bool(made_keys))
+    if mood is not None and mood_reason is not None:
+        live.notes.append(f"mood skipped: {mood_reason}")
     elif mood is not None and output == "MESH_CACHE":
         live.notes.append("mood skipped: the Mesh Cache output overwrites the shape keys it drives; use Shape Keys, "
                           "Compact Shape Keys or Character's Shape Keys")

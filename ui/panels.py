@@ -173,7 +173,7 @@ def _draw_liveliness(layout: bpy.types.UILayout, ob, keys_made_first: bool = Fal
     if not s.show_liveliness:
         return
     for part, extra in (("blinks", "blink_interval"), ("gaze", None)):
-        reason = None if keys_made_first else liveliness.missing_reason(ob, part)
+        reason = liveliness.missing_reason(ob, part, made_first=keys_made_first)
         row = box.row()
         row.enabled = reason is None
         row.prop(s, part)
@@ -211,7 +211,7 @@ def _draw_prosody(box: bpy.types.UILayout, ob, keys_made_first: bool = False) ->
     """Brows and Nods (issue 26): brows greyed out without brow keys (not where the click makes the ARKit keys
     first: they carry the brows), nods without Head Motion."""
     s = ob.scantalk
-    reason = None if keys_made_first else liveliness.missing_reason(ob, "brows")
+    reason = liveliness.missing_reason(ob, "brows", made_first=keys_made_first)
     row = box.row()
     row.enabled = reason is None
     row.prop(s, "brows")
@@ -246,7 +246,7 @@ def _draw_mood(layout: bpy.types.UILayout, ob, keys_made_first: bool = False) ->
     box.prop(s, "show_mood", icon="TRIA_DOWN" if s.show_mood else "TRIA_RIGHT", emboss=False)
     if not s.show_mood:
         return
-    reason = None if keys_made_first else liveliness.mood_keys_reason(ob)
+    reason = liveliness.mood_keys_reason(ob, made_first=keys_made_first)
     col = box.column()
     col.enabled = reason is None
     col.prop(s, "mood")
