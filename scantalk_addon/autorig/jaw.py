@@ -21,6 +21,8 @@ LOWER_NEIGHBOURS = 8
 SMOOTH_ROUNDS = 20
 #: a key moves the jaw when its rigid motion moves a point 1 cm from the hinge by more than this (metres)
 MOVES_M = 1e-5
+#: a piece of the inner shells this much of which the vote moves (or keeps) moves (or stays) whole
+WHOLE_SHARE = 0.7
 
 
 def lower_vertices(net_points: np.ndarray, template: Template, shift: np.ndarray,
@@ -42,7 +44,26 @@ def lower_vertices(net_points: np.ndarray, template: Template, shift: np.ndarray
         a = scipy.sparse.diags(1.0 / np.asarray(a.sum(axis=1)).ravel()) @ a
         for _ in range(SMOOTH_ROUNDS):
             share = a @ share
-    return share > 0.5
+    lower = share > 0.5
+    if triangles is not None and len(triangles):
+        lower = _whole_pieces(lower, triangles, len(net_points))
+    return lower
+
+
+def _whole_pieces(lower: np.ndarray, triangles: np.ndarray, n: int) -> np.ndarray:
+    """A piece of the inner shells (a connected component: one tooth, a row of teeth) that mostly moves or
+    mostly stays moves or stays whole: a tooth is rigid. On a dense mesh the vote's averaging reaches less far,
+    and an upper tooth's tip, which lies against the lower teeth, was voted down with the jaw (c6, 100k: 13-28 %
+    of five upper teeth, whose faces then folded). A piece the vote splits evenly (gums and tongue from the
+    palate to the floor of the mouth) keeps its per-vertex line."""
+    import scipy.sparse.csgraph
+
+    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]]])
+    graph = scipy.sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    _, piece = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    share = np.bincount(piece, weights=lower.astype(np.float64)) / np.bincount(piece)
+    whole = (share <= 1.0 - WHOLE_SHARE) | (share >= WHOLE_SHARE)
+    return np.where(whole[piece], share[piece] >= 0.5, lower)
 
 
 def jaw_keys(template: Template) -> list[int]:
