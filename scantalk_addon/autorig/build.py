@@ -4,11 +4,12 @@ Stages (docs/auto-rig.md): the inner shells (mesh/shells.py) and the head fit pl
 space, as `animate --align auto` does; the template's skin is registered onto the mesh's skin (register.py,
 on a proxy above PROXY_ABOVE vertices); each expression is carried to every vertex (transfer.py); eyeballs
 turn (eyes.py) and lower teeth follow the jaw (jaw.py); the offsets go back to the mesh's own frame and units,
-times the region's weights. Nothing is returned half made: a cancel or a refusal raises before the result.
+times the region's weights, and a key's folded faces are hinged back (unfold.py). Nothing is returned half made: a cancel or a refusal raises before the result.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -29,6 +30,7 @@ from .margins import boundary_segments
 from .register import register
 from .template import load_template
 from .transfer import transfer_matrix
+from .unfold import TemplateGate, Unfold
 
 #: a mesh skin with more vertices than this is registered through a proxy of PROXY_SIZE vertices
 PROXY_ABOVE = 60_000
@@ -194,7 +196,7 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
     idx = np.flatnonzero(carried)
     skin_shell = np.isin(shell_of_vertex[idx], [s for s, k in enumerate(kinds) if k == "skin"])
     facing = np.where(skin_shell[:, None], normals[idx], np.nan)  # strips: no facing check
-    m, dist = transfer_matrix(net[idx], reg.vertices, template.triangles, facing)
+    m, dist, carried_from = transfer_matrix(net[idx], reg.vertices, template.triangles, facing)
     scale_w = np.ones(n_v) if weights is None else weights
     to_mesh = transform.rotation / transform.scale  # network-frame offset d (row) -> mesh frame: d @ R / s
 
@@ -217,6 +219,12 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
     jaw_k = set(jaw.jaw_keys(template))
     eye_groups = eyes.eyeball_groups(net, shell_of_vertex, eyeball_shells) if eyeball_shells else []
 
+    # folded faces are hinged back key by key (unfold.py), where the template's own key does not turn them
+    source = np.full(n_v, -1, dtype=np.int64)
+    source[idx] = carried_from
+    gate = TemplateGate(f, source, template.vertices, template.triangles)
+    unfold = Unfold(v, f, movable=None if weights is None else weights > 0)
+
     names = [n for n in ARKIT_NAMES if n in template.names]
     not_made: dict[str, str] = {}
     if "tongueOut" not in template.names:
@@ -238,8 +246,9 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
             if len(eye_idx):
                 d[eye_idx] = eyes.look_delta(name, net[eye_idx], centre)
         d *= scale_w[:, None]
-        deltas[out_k] = (d @ to_mesh).astype(np.float32)
-        moves_any = moves_any or bool((np.abs(d) > MOVES_M).any())
+        d = unfold(d @ to_mesh, functools.partial(gate.limits, template.deltas[k].astype(np.float64)))
+        deltas[out_k] = d.astype(np.float32)
+        moves_any = moves_any or bool(np.linalg.norm(d, axis=1).max(initial=0.0) * transform.scale > MOVES_M)
         if progress is not None:
             progress(0.75 + 0.25 * (out_k + 1) / len(names), "transfer")
     if weights is not None and not moves_any:

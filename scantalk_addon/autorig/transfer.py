@@ -50,8 +50,9 @@ def _project(points: np.ndarray, v: np.ndarray, tris: np.ndarray) -> tuple[np.nd
 
 def transfer_matrix(points: np.ndarray, registered: np.ndarray, triangles: np.ndarray,
                     normals: np.ndarray | None = None):
-    """(P, N) CSR: each point's barycentric weights on the registered template, faded with distance, and the
-    distances. `normals` (P, 3): the points' normals, for the wrong-sheet check (None: no check)."""
+    """(P, N) CSR: each point's barycentric weights on the registered template, faded with distance; the
+    distances; and the template triangle each point was carried from. `normals` (P, 3): the points' normals,
+    for the wrong-sheet check (None: no check)."""
     d, tri, c = closest(points, registered, triangles)
     corners = triangles[tri]
     w = barycentric(c, registered, corners)
@@ -75,11 +76,12 @@ def transfer_matrix(points: np.ndarray, registered: np.ndarray, triangles: np.nd
             d2 = np.where(facing, d2, d2 + 1.0)  # a facing triangle wins over any that faces away
             best = np.argmin(d2, axis=1)
             rows = np.arange(len(wrong))
-            corners[wrong] = triangles[cand[rows, best]]
+            tri[wrong] = cand[rows, best]
+            corners[wrong] = triangles[tri[wrong]]
             w[wrong] = wc[rows, best]
             chosen = d2[rows, best]
             d[wrong] = np.sqrt(np.where(chosen >= 1.0, chosen - 1.0, chosen))
     fade = np.clip((FADE_FAR_M - d) / (FADE_FAR_M - FADE_NEAR_M), 0.0, 1.0)
     m = interpolation_matrix(corners, w * fade[:, None], len(registered))
     m.eliminate_zeros()
-    return m, d
+    return m, d, tri

@@ -100,7 +100,8 @@ def test_jaw_open_moves_the_gums_and_tongue_only_where_the_kits_own_jaw_open_doe
     true = np.linalg.norm(head["truth"]["jawOpen"][gums], axis=1)
     still, moving = true < 0.01, true > 0.1  # cm: the palate's gums stay, the floor of the mouth follows the jaw
     assert still.mean() > 0.2 and moving.mean() > 0.2
-    assert (made[still] == 0.0).mean() > 0.95
+    # cm: the unfold (autorig/unfold.py) hinges the faces at the line between them a little
+    assert (made[still] < 0.05).mean() > 0.95, np.quantile(made[still], [0.9, 0.95, 0.99])
     assert (made[moving] > 0.1).mean() > 0.95
 
 
@@ -136,3 +137,24 @@ def test_a_cancel_raises_and_returns_no_rig(head: dict, stop_at: str) -> None:
         make_rig(head["vertices"], head["triangles"], should_stop=lambda: stop_at == "at once" or stop_at in stages,
                  progress=lambda x, s: stages.append(s))
     assert "transfer" not in stages
+
+
+def _turn_degrees(v: np.ndarray, f: np.ndarray, d: np.ndarray) -> np.ndarray:
+    def normals(p):
+        n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
+        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    return np.degrees(np.arccos(np.clip((normals(v) * normals(v + d)).sum(axis=1), -1.0, 1.0)))
+
+
+def test_no_key_folds_a_face_over_where_the_kits_own_key_turns_it_less_than_60_degrees(head: dict,
+                                                                                        rig: MadeRig) -> None:
+    v, f = head["vertices"].astype(np.float64), head["triangles"]
+    arkit_to_kit = {"jawOpen": "jawOpen", "mouthClose": "mouthClose", "mouthFunnel": "mouthFunnel",
+                    "mouthPucker": "mouthPucker", "mouthRollLower": "mouthRollLower", "mouthSmileLeft": "mouthSmile_L",
+                    "mouthLeft": "mouthLeft", "jawLeft": "jawLeft", "eyeBlinkLeft": "eyeBlink_L"}
+    folded = {}
+    for arkit, kit in arkit_to_kit.items():
+        made = _turn_degrees(v, f, rig.deltas[rig.names.index(arkit)].astype(np.float64))
+        true = _turn_degrees(v, f, head["truth"][kit].astype(np.float64))
+        folded[arkit] = int(((made > 90.0) & (true < 60.0)).sum())
+    assert sum(folded.values()) == 0, folded

@@ -1,0 +1,218 @@
+"""A key never folds a face over: faces a key turns past their limit are hinged back, the least change.
+
+Why: the transfer copies the template's offsets at each vertex's own closest point. Where the mesh has slivers
+(a remeshed lip line and mouth corner: faces 0.1-1 mm high) a 0.1 mm disagreement between its corners' copies
+turns the sliver over, although ICT's own key turns it 20-60°. Smoothing or filling the offsets flattens the open
+lid and lip edges, and a per-face fix pushes the fold onto the neighbour (docs/auto-rig.md, the table of
+post-passes). So each turned face gets a target that keeps its longest edge where the key put it and swings
+its third corner about that edge, at its height, back toward the rest face's side (a hinge: the long edge,
+what a sliver's neighbours share, stays); the other faces keep their edges as the key made them; the offsets of
+the turned faces' corners and RINGS rings round them are the least-squares compromise (edge vectors; a face
+that stays turned weighs HINGE_WEIGHT times more each round), repeated while any face is past its limit, the
+free part growing by RINGS each round.
+
+Which faces, and how far: `TemplateGate` gives each face its limit from the template's own key: where ICT's
+key turns the skin far itself (the lips rolling in, the lip line closing), the turn is the key's and is left.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import scipy.sparse
+import scipy.sparse.linalg
+
+#: a face a key turns past this (degrees) is folded over; it is hinged back to LIMIT_DEG - SWING_BACK_DEG
+LIMIT_DEG = 90.0
+SWING_BACK_DEG = 15.0
+#: a face is hinged only where the template's own key turns a triangle under it less than this (degrees)
+GATE_DEG = 60.0
+#: rings of vertices round the turned faces' corners that may move too
+RINGS = 2
+HINGE_WEIGHT = 10.0
+MAX_WEIGHT = 1e6
+ROUNDS = 12
+#: a little pull to where the corners are: a free part with no fixed corner (a small shell inside the rings)
+#: has no position from its edges alone
+ANCHOR = 1e-6
+NEVER_DEG = 180.0
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-300)
+
+
+def _normals(p: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
+    a = np.linalg.norm(n, axis=1)
+    return n / np.maximum(a, 1e-300)[:, None], a
+
+
+class Unfold:
+    """The mesh's rest geometry, prepared once for every key (any frame and units: angles and the
+    least-squares fit do not depend on them)."""
+
+    def __init__(self, vertices: np.ndarray, triangles: np.ndarray, movable: np.ndarray | None = None) -> None:
+        """`movable` (V,) bool: the vertices a hinge may move (None: all); outside a region, keys stay zero."""
+        self.v = np.asarray(vertices, np.float64)
+        self.movable = np.ones(len(self.v), dtype=bool) if movable is None else np.asarray(movable, dtype=bool)
+        self.f = np.asarray(triangles, np.int64)
+        self.n0, a0 = _normals(self.v, self.f)
+        self.live = a0 > max(float(np.median(a0)) * 1e-6, 1e-300)  # faces of no area at rest have no normal
+        self.cos_limit = np.cos(np.radians(LIMIT_DEG))
+        n = len(self.v)
+        e = np.concatenate([self.f[:, [0, 1]], self.f[:, [1, 2]], self.f[:, [2, 0]]])
+        adj = scipy.sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+        self.adj = ((adj + adj.T) > 0).astype(np.float64).tocsr()
+        self.vertex_faces = scipy.sparse.coo_matrix(
+            (np.ones(3 * len(self.f)), (self.f.reshape(-1), np.repeat(np.arange(len(self.f)), 3))),
+            shape=(n, len(self.f))).tocsr()
+
+    def _cos(self, d: np.ndarray, faces: np.ndarray) -> np.ndarray:
+        """(len(faces),) cosine of how far the offsets d (V, 3) turn each face (-2: collapsed; 1: no area at
+        rest, so never turned)."""
+        n1, a1 = _normals(self.v + d, self.f[faces])
+        cos = (n1 * self.n0[faces]).sum(axis=1)
+        cos[a1 <= 1e-300] = -2.0
+        cos[~self.live[faces]] = 1.0
+        return cos
+
+    def _targets(self, p: np.ndarray, faces: np.ndarray, hinge: np.ndarray, target_deg: np.ndarray) -> np.ndarray:
+        """(len(faces), 3, 3) target edge vectors (edge k: corner k -> corner k+1) of each face: the deformed
+        edges, and for the hinged ones the third corner swung about the longest edge, at its height, until the
+        face is turned target_deg from its rest normal (or as near as the edge allows)."""
+        tri = self.f[faces]
+        corners = p[tri]  # (m, 3, 3)
+        edges = np.roll(corners, -1, axis=1) - corners
+        h = np.flatnonzero(hinge)
+        if not len(h):
+            return edges
+        c = corners[h]
+        # the longest edge whose opposite corner (the apex, k + 2) may move: corner k -> k + 1
+        length2 = (edges[h] ** 2).sum(axis=2)
+        apex_movable = self.movable[np.roll(tri[h], -2, axis=1)]
+        k = np.argmax(np.where(apex_movable, length2, -1.0), axis=1)
+        rows = np.arange(len(h))
+        a, b, apex = c[rows, k], c[rows, (k + 1) % 3], c[rows, (k + 2) % 3]
+        u = _unit(b - a)
+        foot = a + ((apex - a) * u).sum(axis=1, keepdims=True) * u
+        height = np.linalg.norm(apex - foot, axis=1, keepdims=True)
+        n_rest = self.n0[faces[h]]
+        across = n_rest - (n_rest * u).sum(axis=1, keepdims=True) * u  # the nearest normal a hinge reaches
+        reach = np.linalg.norm(across, axis=1, keepdims=True)
+        ideal = across / np.maximum(reach, 1e-300)
+        now = _unit(np.cross(u, apex - foot))
+        # swing from the ideal toward the present normal by psi, where cos(turn) = cos(psi) * reach
+        cos_psi = np.clip(np.cos(np.radians(target_deg[h]))[:, None] / np.maximum(reach, 1e-300), -1.0, 1.0)
+        psi = np.arccos(cos_psi)
+        toward = _unit(now - (now * ideal).sum(axis=1, keepdims=True) * ideal)
+        normal = np.cos(psi) * ideal + np.sin(psi) * toward
+        new = c.copy()
+        new[rows, (k + 2) % 3] = foot + height * np.cross(normal, u)
+        edges[h] = np.roll(new, -1, axis=1) - new
+        return edges
+
+    def __call__(self, d: np.ndarray, limit_of: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+        """`d` (V, 3) offsets with the faces turned past their limit hinged back (a new array; `d` itself when
+        none is). `limit_of(faces)`: the limits (degrees, at most LIMIT_DEG; NEVER_DEG: never hinged) of the
+        faces turned past LIMIT_DEG, asked only for those; None: LIMIT_DEG everywhere."""
+        cos = np.ones(len(self.f))
+        active = np.flatnonzero((np.abs(d).max(axis=1) > 0)[self.f].any(axis=1))  # faces the key moves
+        cos[active] = self._cos(d, active)
+        cos_limit = np.full(len(self.f), np.nan)  # known where a face has been past LIMIT_DEG
+        target = np.zeros(len(self.f))
+
+        def past(faces: np.ndarray) -> np.ndarray:
+            """The faces (of these) past their limit, the limits of the new ones asked first."""
+            over = faces[cos[faces] < self.cos_limit]
+            new = over[np.isnan(cos_limit[over])]
+            if len(new):
+                limit = np.full(len(new), LIMIT_DEG) if limit_of is None else np.asarray(limit_of(new), np.float64)
+                cos_limit[new] = np.where(limit >= NEVER_DEG, -3.0, np.cos(np.radians(limit)))
+                target[new] = np.maximum(limit - SWING_BACK_DEG, 0.0)
+            return over[cos[over] < cos_limit[over]]
+
+        bad_faces = past(active)
+        if not len(bad_faces):
+            return d
+        given, folded_given = d, len(bad_faces)
+        d = d.copy()
+        bad = np.zeros(len(self.f), dtype=bool)
+        bad[bad_faces] = True
+        moved = np.zeros(len(self.v), dtype=bool)
+        face_weight = np.ones(len(self.f))
+        for _ in range(ROUNDS):
+            if not bad.any():
+                break
+            free = moved.copy()  # what an earlier round moved stays free, and grows: a fold left after a
+            free[self.f[bad].reshape(-1)] = True  # round is spread wider in the next (a band of small faces)
+            for _ in range(RINGS):
+                free |= (self.adj @ free.astype(np.float64)) > 0
+            free &= self.movable
+            moved = free
+            if not free.any():
+                break
+            faces = np.flatnonzero(self.vertex_faces[free].sum(axis=0).A1 > 0)
+            face_weight[bad] = np.minimum(face_weight[bad] * HINGE_WEIGHT, MAX_WEIGHT)  # harder each round
+            d = self._solve(d, free, faces, self._targets(self.v + d, faces, bad[faces], target), face_weight)
+            cos[faces] = self._cos(d, faces)  # only the faces round the free corners changed
+            bad[:] = False
+            bad[past(faces)] = True
+        # never worse than the key as made: where the hinges could not settle (a band of small faces between a
+        # moving and a still part) and left more faces folded than they found, the key stays as it was
+        return d if int(bad.sum()) <= folded_given else given
+
+    def _solve(self, d: np.ndarray, free: np.ndarray, faces: np.ndarray, targets: np.ndarray,
+               face_weight: np.ndarray) -> np.ndarray:
+        """The free corners' positions whose faces' edges are nearest the targets (weighted least squares)."""
+        p = self.v + d
+        tri = self.f[faces]
+        i, j = tri.reshape(-1), np.roll(tri, -1, axis=1).reshape(-1)
+        w = np.repeat(face_weight[faces], 3)
+        fidx = np.flatnonzero(free)
+        index = np.full(len(self.v), -1, dtype=np.int64)
+        index[fidx] = np.arange(len(fidx))
+        rows = np.arange(len(i))
+        # residual per edge: p_j - p_i - t; free corners are unknowns, fixed ones go to the right side
+        rhs = targets.reshape(-1, 3).copy()
+        fixed_i, fixed_j = index[i] < 0, index[j] < 0
+        rhs[fixed_j] -= p[j[fixed_j]]
+        rhs[fixed_i] += p[i[fixed_i]]
+        a = scipy.sparse.csr_matrix(
+            (np.concatenate([np.ones(int((~fixed_j).sum())), -np.ones(int((~fixed_i).sum()))]),
+             (np.concatenate([rows[~fixed_j], rows[~fixed_i]]),
+              np.concatenate([index[j[~fixed_j]], index[i[~fixed_i]]]))), shape=(len(i), len(fidx)))
+        aw = a.T.multiply(w[None, :]).tocsr()
+        normal = (aw @ a).tocsc() + ANCHOR * scipy.sparse.eye(len(fidx), format="csc")
+        solved = scipy.sparse.linalg.splu(normal).solve(np.ascontiguousarray(aw @ rhs + ANCHOR * p[fidx]))
+        out = d.copy()
+        out[fidx] = solved - self.v[fidx]
+        return out
+
+
+class TemplateGate:
+    """Each face's limit for one key, from the template's own key under it (the triangles the transfer carried
+    the face's corners from). Where ICT's key turns every triangle under a face past GATE_DEG (the lips rolling
+    in), the turn is the key's: never hinged. Elsewhere the limit is LIMIT_DEG. Faces with a corner the skin keys do not carry (inner shells) have no template face
+    under them and may always be hinged: where the jaw moves a lower gum and leaves the upper one, the faces
+    between fold (on c2, 36 at weight 1; hinged, 5: docs/auto-rig.md)."""
+
+    def __init__(self, triangles: np.ndarray, source: np.ndarray, template_vertices: np.ndarray,
+                 template_triangles: np.ndarray) -> None:
+        self.tf = np.asarray(template_triangles, np.int64)
+        self.tv = np.asarray(template_vertices, np.float64)
+        self.tn0, _ = _normals(self.tv, self.tf)
+        self.under = source[np.asarray(triangles, np.int64)]  # (F, 3): -1 where a corner is not carried
+        self.skin = (self.under >= 0).all(axis=1)
+        self.cos_gate = np.cos(np.radians(GATE_DEG))
+
+    def limits(self, template_delta: np.ndarray, faces: np.ndarray) -> np.ndarray:
+        """(len(faces),) limits in degrees of these faces for one key's template offsets (N, 3)."""
+        under = self.under[faces]
+        tris = np.unique(under[under >= 0])
+        cos = np.ones(len(self.tf))
+        n1, _ = _normals(self.tv + template_delta, self.tf[tris])
+        cos[tris] = (n1 * self.tn0[tris]).sum(axis=1)
+        calm = (cos[np.maximum(under, 0)] > self.cos_gate).any(axis=1)
+        return np.where(self.skin[faces] & ~calm, NEVER_DEG, LIMIT_DEG)
