@@ -26,8 +26,12 @@ import scipy.sparse.linalg
 #: a face a key turns past this (degrees) is folded over; it is hinged back to LIMIT_DEG - SWING_BACK_DEG
 LIMIT_DEG = 90.0
 SWING_BACK_DEG = 15.0
-#: a face is hinged only where the template's own key turns a triangle under it less than this (degrees)
+#: a face is hinged only where the template's own key turns the triangles under CALM_CORNERS of its corners
+#: less than GATE_DEG (one corner was too few on coarse meshes: a 5k head's face spans several template
+#: triangles, and hinging faces ICT's mouthClose turns far took c4's mouthClose from 4.3 to 14.0 % error; with
+#: two, 5.8 %, still no fold at weight 1)
 GATE_DEG = 60.0
+CALM_CORNERS = 2
 #: rings of vertices round the turned faces' corners that may move too
 RINGS = 2
 HINGE_WEIGHT = 10.0
@@ -193,8 +197,8 @@ class Unfold:
 
 class TemplateGate:
     """Each face's limit for one key, from the template's own key under it (the triangles the transfer carried
-    the face's corners from). Where ICT's key turns every triangle under a face past GATE_DEG (the lips rolling
-    in), the turn is the key's: never hinged. Elsewhere the limit is LIMIT_DEG. Faces with a corner the skin keys do not carry (inner shells) have no template face
+    the face's corners from). Where ICT's key turns the triangles under most of a face's corners past GATE_DEG
+    (the lips rolling in), the turn is the key's: never hinged. Elsewhere the limit is LIMIT_DEG. Faces with a corner the skin keys do not carry (inner shells) have no template face
     under them and may always be hinged: where the jaw moves a lower gum and leaves the upper one, the faces
     between fold (on c2, 36 at weight 1; hinged, 5: docs/auto-rig.md)."""
 
@@ -214,5 +218,5 @@ class TemplateGate:
         cos = np.ones(len(self.tf))
         n1, _ = _normals(self.tv + template_delta, self.tf[tris])
         cos[tris] = (n1 * self.tn0[tris]).sum(axis=1)
-        calm = (cos[np.maximum(under, 0)] > self.cos_gate).any(axis=1)
+        calm = (cos[np.maximum(under, 0)] > self.cos_gate).sum(axis=1) >= CALM_CORNERS
         return np.where(self.skin[faces] & ~calm, NEVER_DEG, LIMIT_DEG)

@@ -85,7 +85,7 @@ def test_a_face_whose_limit_is_never_is_left_folded_and_only_faces_past_the_limi
     assert len(asked) == 1 and np.array_equal(np.sort(asked[0]), folded)
 
 
-def test_the_gate_leaves_faces_the_templates_own_key_turns_far_and_always_hinges_inner_shells() -> None:
+def test_the_gate_leaves_faces_the_templates_own_key_turns_far_under_most_corners_and_hinges_inner_shells() -> None:
     tv, tf = _grid(4)  # the template: 18 triangles
     key = np.zeros_like(tv)
     far = tf[0]
@@ -93,11 +93,11 @@ def test_the_gate_leaves_faces_the_templates_own_key_turns_far_and_always_hinges
     turned = _turns(tv, tf, key) > 60.0
     assert turned[0] and not turned.all()
     calm_triangle = int(np.flatnonzero(~turned)[0])
-    # four mesh faces: over the turned triangle, over a calm one, one corner over each, one corner uncarried
+    # mesh faces: over the turned triangle; over a calm one; one corner over the calm one; two; one uncarried
     source = np.array([0, 0, 0, calm_triangle, calm_triangle, calm_triangle, -1])
-    faces = np.array([[0, 1, 2], [3, 4, 5], [0, 1, 3], [0, 1, 6]])
+    faces = np.array([[0, 1, 2], [3, 4, 5], [0, 1, 3], [0, 3, 4], [0, 1, 6]])
     limits = TemplateGate(faces, source, tv, tf).limits(key, np.arange(len(faces)))
-    assert limits.tolist() == [NEVER_DEG, LIMIT_DEG, LIMIT_DEG, LIMIT_DEG]
+    assert limits.tolist() == [NEVER_DEG, LIMIT_DEG, NEVER_DEG, LIMIT_DEG, LIMIT_DEG]
 
 
 def test_a_vertex_that_may_not_move_is_never_moved() -> None:
