@@ -262,7 +262,7 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         registration_vertices=len(reg_v) if proxy_vertices is None else proxy_vertices, proxy_vertices=proxy_vertices,
         far_vertices=int((dist > 0.015).sum()), eyeballs=len(eye_groups) and sum(1 for g in eye_groups if len(g[0])),
         jaw_shells=len(np.unique(shell_of_vertex[lower_idx])), jaw_vertices=len(lower_idx),
-        fused_eye_vertices=len(cap), timings=stages.timings, total_s=time.perf_counter() - t_start,
+        fused_eye_vertices=len(cap), folded_faces=dict(unfold.stats), timings=stages.timings, total_s=time.perf_counter() - t_start,
         left_out=None if shells is None else shells.describe(),
     )
     return MadeRig(neutral=np.asarray(vertices, dtype=np.float32).copy(), names=tuple(names), deltas=deltas,

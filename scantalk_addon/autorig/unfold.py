@@ -65,6 +65,9 @@ class Unfold:
         self.n0, a0 = _normals(self.v, self.f)
         self.live = a0 > max(float(np.median(a0)) * 1e-6, 1e-300)  # faces of no area at rest have no normal
         self.cos_limit = np.cos(np.radians(LIMIT_DEG))
+        #: over every key so far: faces hinged back, faces left past the limit where the template's own key turns
+        #: them (never hinged), faces the hinges could not settle, keys kept as made (see __call__)
+        self.stats = {"hinged": 0, "left_as_the_template_turns_them": 0, "left_folded": 0, "keys_left_as_made": 0}
         n = len(self.v)
         e = np.concatenate([self.f[:, [0, 1]], self.f[:, [1, 2]], self.f[:, [2, 0]]])
         adj = scipy.sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
@@ -139,6 +142,7 @@ class Unfold:
 
         bad_faces = past(active)
         if not len(bad_faces):
+            self.stats["left_as_the_template_turns_them"] += int((cos_limit < -2.5).sum())
             return d
         given, folded_given = d, len(bad_faces)
         d = d.copy()
@@ -165,7 +169,14 @@ class Unfold:
             bad[past(faces)] = True
         # never worse than the key as made: where the hinges could not settle (a band of small faces between a
         # moving and a still part) and left more faces folded than they found, the key stays as it was
-        return d if int(bad.sum()) <= folded_given else given
+        self.stats["left_as_the_template_turns_them"] += int((cos_limit < -2.5).sum())
+        if int(bad.sum()) > folded_given:
+            self.stats["keys_left_as_made"] += 1
+            self.stats["left_folded"] += folded_given
+            return given
+        self.stats["hinged"] += folded_given - int(bad.sum())
+        self.stats["left_folded"] += int(bad.sum())
+        return d
 
     def _solve(self, d: np.ndarray, free: np.ndarray, faces: np.ndarray, targets: np.ndarray,
                face_weight: np.ndarray) -> np.ndarray:

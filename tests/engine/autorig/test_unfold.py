@@ -108,3 +108,14 @@ def test_a_vertex_that_may_not_move_is_never_moved() -> None:
     out = Unfold(v, f, movable=movable)(d)
     assert np.array_equal(out[centre + 1], d[centre + 1])
     assert _turns(v, f, out).max() < LIMIT_DEG  # the hinge swings a corner that may move
+
+
+def test_the_pass_counts_what_it_hinged_and_what_it_left_as_the_template_turns_it() -> None:
+    v, f = _grid()
+    d, _ = _folding_key(v)
+    u = Unfold(v, f)
+    u(d)
+    u(d, lambda faces: np.full(len(faces), NEVER_DEG))
+    folded = int((_turns(v, f, d) > LIMIT_DEG).sum())
+    assert u.stats == {"hinged": folded, "left_as_the_template_turns_them": folded, "left_folded": 0,
+                       "keys_left_as_made": 0}
