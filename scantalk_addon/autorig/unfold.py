@@ -8,8 +8,8 @@ post-passes). So each turned face gets a target that keeps its longest edge wher
 its third corner about that edge, at its height, back toward the rest face's side (a hinge: the long edge,
 what a sliver's neighbours share, stays); the other faces keep their edges as the key made them; the offsets of
 the turned faces' corners and RINGS rings round them are the least-squares compromise (edge vectors; a face
-that stays turned weighs HINGE_WEIGHT times more each round), repeated while any face is past its limit, the
-free part growing by RINGS each round.
+that stays turned weighs HINGE_WEIGHT times more each round), repeated while any face is past its limit; a
+key the hinges leave with more folds than it had is kept as made.
 
 Which faces, and how far: `TemplateGate` gives each face its limit from the template's own key: where ICT's
 key turns the skin far itself (the lips rolling in, the lip line closing), the turn is the key's and is left.
@@ -32,8 +32,9 @@ SWING_BACK_DEG = 15.0
 #: two, 5.8 %, still no fold at weight 1)
 GATE_DEG = 60.0
 CALM_CORNERS = 2
-#: rings of vertices round the turned faces' corners that may move too
-RINGS = 2
+#: rings of vertices round the turned faces' corners that may move too (2 moved 1,230 lid vertices of c5 for
+#: its right blink, whose error went from 14.5 to 16.1 %; 1: 15.4 %, with as few folds left)
+RINGS = 1
 HINGE_WEIGHT = 10.0
 MAX_WEIGHT = 1e6
 ROUNDS = 12
@@ -153,10 +154,11 @@ class Unfold:
         for _ in range(ROUNDS):
             if not bad.any():
                 break
-            free = moved.copy()  # what an earlier round moved stays free, and grows: a fold left after a
-            free[self.f[bad].reshape(-1)] = True  # round is spread wider in the next (a band of small faces)
+            free = np.zeros(len(self.v), dtype=bool)
+            free[self.f[bad].reshape(-1)] = True
             for _ in range(RINGS):
                 free |= (self.adj @ free.astype(np.float64)) > 0
+            free |= moved  # what an earlier round moved stays free (not grown again: the change stays local)
             free &= self.movable
             moved = free
             if not free.any():
