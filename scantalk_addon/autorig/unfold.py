@@ -80,18 +80,21 @@ class Unfold:
     def _cos(self, d: np.ndarray, faces: np.ndarray) -> np.ndarray:
         """(len(faces),) cosine of how far the offsets d (V, 3) turn each face (-2: collapsed; 1: no area at
         rest, so never turned)."""
-        n1, a1 = _normals(self.v + d, self.f[faces])
-        cos = (n1 * self.n0[faces]).sum(axis=1)
+        tri = self.f[faces]
+        corners = self.v[tri] + d[tri]  # (m, 3, 3): only these faces' corners (a 1M-vertex scan: no full copy)
+        n1 = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        a1 = np.linalg.norm(n1, axis=1)
+        cos = (n1 * self.n0[faces]).sum(axis=1) / np.maximum(a1, 1e-300)
         cos[a1 <= 1e-300] = -2.0
         cos[~self.live[faces]] = 1.0
         return cos
 
-    def _targets(self, p: np.ndarray, faces: np.ndarray, hinge: np.ndarray, target_deg: np.ndarray) -> np.ndarray:
+    def _targets(self, d: np.ndarray, faces: np.ndarray, hinge: np.ndarray, target_deg: np.ndarray) -> np.ndarray:
         """(len(faces), 3, 3) target edge vectors (edge k: corner k -> corner k+1) of each face: the deformed
         edges, and for the hinged ones the third corner swung about the longest edge, at its height, until the
         face is turned target_deg from its rest normal (or as near as the edge allows)."""
         tri = self.f[faces]
-        corners = p[tri]  # (m, 3, 3)
+        corners = self.v[tri] + d[tri]  # (m, 3, 3)
         edges = np.roll(corners, -1, axis=1) - corners
         h = np.flatnonzero(hinge)
         if not len(h):
@@ -147,65 +150,63 @@ class Unfold:
             return d
         given, folded_given = d, len(bad_faces)
         d = d.copy()
-        bad = np.zeros(len(self.f), dtype=bool)
-        bad[bad_faces] = True
-        moved = np.zeros(len(self.v), dtype=bool)
+        bad = bad_faces
+        moved = np.zeros(0, dtype=np.int64)
         face_weight = np.ones(len(self.f))
         for _ in range(ROUNDS):
-            if not bad.any():
+            if not len(bad):
                 break
-            free = np.zeros(len(self.v), dtype=bool)
-            free[self.f[bad].reshape(-1)] = True
+            free = np.unique(self.f[bad])
             for _ in range(RINGS):
-                free |= (self.adj @ free.astype(np.float64)) > 0
-            free |= moved  # what an earlier round moved stays free (not grown again: the change stays local)
-            free &= self.movable
+                free = np.union1d(free, self.adj[free].indices)
+            free = np.union1d(free, moved)  # what an earlier round moved stays free (not grown again)
+            free = free[self.movable[free]]
             moved = free
-            if not free.any():
+            if not len(free):
                 break
-            faces = np.flatnonzero(self.vertex_faces[free].sum(axis=0).A1 > 0)
+            faces = np.unique(self.vertex_faces[free].indices)
             face_weight[bad] = np.minimum(face_weight[bad] * HINGE_WEIGHT, MAX_WEIGHT)  # harder each round
-            d = self._solve(d, free, faces, self._targets(self.v + d, faces, bad[faces], target), face_weight)
+            hinge = np.zeros(len(faces), dtype=bool)
+            at = np.minimum(np.searchsorted(faces, bad), len(faces) - 1)
+            hinge[at[faces[at] == bad]] = True  # (a turned face with no corner free is not among them)
+            self._solve(d, free, faces, self._targets(d, faces, hinge, target), face_weight)
             cos[faces] = self._cos(d, faces)  # only the faces round the free corners changed
-            bad[:] = False
-            bad[past(faces)] = True
+            bad = past(faces)
         # never worse than the key as made: where the hinges could not settle (a band of small faces between a
         # moving and a still part) and left more faces folded than they found, the key stays as it was
         self.stats["left_as_the_template_turns_them"] += int((cos_limit < -2.5).sum())
-        if int(bad.sum()) > folded_given:
+        if len(bad) > folded_given:
             self.stats["keys_left_as_made"] += 1
             self.stats["left_folded"] += folded_given
             return given
-        self.stats["hinged"] += folded_given - int(bad.sum())
-        self.stats["left_folded"] += int(bad.sum())
+        self.stats["hinged"] += folded_given - len(bad)
+        self.stats["left_folded"] += len(bad)
         return d
 
     def _solve(self, d: np.ndarray, free: np.ndarray, faces: np.ndarray, targets: np.ndarray,
-               face_weight: np.ndarray) -> np.ndarray:
-        """The free corners' positions whose faces' edges are nearest the targets (weighted least squares)."""
-        p = self.v + d
+               face_weight: np.ndarray) -> None:
+        """`d` of the free corners (sorted indices) set, in place, so that the faces' edges are nearest the
+        targets (weighted least squares)."""
         tri = self.f[faces]
         i, j = tri.reshape(-1), np.roll(tri, -1, axis=1).reshape(-1)
         w = np.repeat(face_weight[faces], 3)
-        fidx = np.flatnonzero(free)
-        index = np.full(len(self.v), -1, dtype=np.int64)
-        index[fidx] = np.arange(len(fidx))
+        col_i = np.minimum(np.searchsorted(free, i), len(free) - 1)
+        col_j = np.minimum(np.searchsorted(free, j), len(free) - 1)
+        free_i, free_j = free[col_i] == i, free[col_j] == j
         rows = np.arange(len(i))
         # residual per edge: p_j - p_i - t; free corners are unknowns, fixed ones go to the right side
         rhs = targets.reshape(-1, 3).copy()
-        fixed_i, fixed_j = index[i] < 0, index[j] < 0
-        rhs[fixed_j] -= p[j[fixed_j]]
-        rhs[fixed_i] += p[i[fixed_i]]
+        rhs[~free_j] -= self.v[j[~free_j]] + d[j[~free_j]]
+        rhs[~free_i] += self.v[i[~free_i]] + d[i[~free_i]]
         a = scipy.sparse.csr_matrix(
-            (np.concatenate([np.ones(int((~fixed_j).sum())), -np.ones(int((~fixed_i).sum()))]),
-             (np.concatenate([rows[~fixed_j], rows[~fixed_i]]),
-              np.concatenate([index[j[~fixed_j]], index[i[~fixed_i]]]))), shape=(len(i), len(fidx)))
+            (np.concatenate([np.ones(int(free_j.sum())), -np.ones(int(free_i.sum()))]),
+             (np.concatenate([rows[free_j], rows[free_i]]), np.concatenate([col_j[free_j], col_i[free_i]]))),
+            shape=(len(i), len(free)))
         aw = a.T.multiply(w[None, :]).tocsr()
-        normal = (aw @ a).tocsc() + ANCHOR * scipy.sparse.eye(len(fidx), format="csc")
-        solved = scipy.sparse.linalg.splu(normal).solve(np.ascontiguousarray(aw @ rhs + ANCHOR * p[fidx]))
-        out = d.copy()
-        out[fidx] = solved - self.v[fidx]
-        return out
+        normal = (aw @ a).tocsc() + ANCHOR * scipy.sparse.eye(len(free), format="csc")
+        now = self.v[free] + d[free]
+        solved = scipy.sparse.linalg.splu(normal).solve(np.ascontiguousarray(aw @ rhs + ANCHOR * now))
+        d[free] = solved - self.v[free]
 
 
 class TemplateGate:
