@@ -9,7 +9,8 @@ its third corner about that edge, at its height, back toward the rest face's sid
 what a sliver's neighbours share, stays); the other faces keep their edges as the key made them; the offsets of
 the turned faces' corners and RINGS rings round them are the least-squares compromise (edge vectors; a face
 that stays turned weighs HINGE_WEIGHT times more each round), repeated while any face is past its limit; a
-key the hinges leave with more folds than it had is kept as made.
+key the hinges leave with more folds than it had, or that they would change by more than MAX_CHANGE of its
+largest offset, is kept as made.
 
 Which faces, and how far: `TemplateGate` gives each face its limit from the template's own key: where ICT's
 key turns the skin far itself (the lips rolling in, the lip line closing), the turn is the key's and is left.
@@ -38,6 +39,10 @@ RINGS = 1
 HINGE_WEIGHT = 10.0
 MAX_WEIGHT = 1e6
 ROUNDS = 12
+#: a key whose hinges move a vertex by more than this share of the key's largest offset is kept as made: on
+#: coarse scans the rounds' growing weights dragged whole lips (multiface: 1.65x mouthShrugLower's largest
+#: offset, thanos's jawOpen 0.57x, torn in its contact sheet); on the eight characters no key needed over 0.34x
+MAX_CHANGE = 0.5
 #: a little pull to where the corners are: a free part with no fixed corner (a small shell inside the rings)
 #: has no position from its edges alone
 ANCHOR = 1e-6
@@ -173,9 +178,13 @@ class Unfold:
             cos[faces] = self._cos(d, faces)  # only the faces round the free corners changed
             bad = past(faces)
         # never worse than the key as made: where the hinges could not settle (a band of small faces between a
-        # moving and a still part) and left more faces folded than they found, the key stays as it was
+        # moving and a still part) and left more faces folded than they found, or had to move a vertex by more
+        # than MAX_CHANGE of the key's largest offset (no longer a sliver's hinge but a tear), the key stays as
+        # it was
         self.stats["left_as_the_template_turns_them"] += int((cos_limit < -2.5).sum())
-        if len(bad) > folded_given:
+        largest = float(np.linalg.norm(given, axis=1).max())
+        moved_most = float(np.linalg.norm(d[moved] - given[moved], axis=1).max(initial=0.0))
+        if len(bad) > folded_given or moved_most > MAX_CHANGE * largest:
             self.stats["keys_left_as_made"] += 1
             self.stats["left_folded"] += folded_given
             return given

@@ -119,3 +119,14 @@ def test_the_pass_counts_what_it_hinged_and_what_it_left_as_the_template_turns_i
     folded = int((_turns(v, f, d) > LIMIT_DEG).sum())
     assert u.stats == {"hinged": folded, "left_as_the_template_turns_them": folded, "left_folded": 0,
                        "keys_left_as_made": 0}
+
+
+def test_a_key_whose_hinges_would_move_a_vertex_far_is_kept_as_made(monkeypatch) -> None:
+    import scantalk_addon.autorig.unfold as unfold
+
+    v, f = _grid()
+    d, _ = _folding_key(v)
+    monkeypatch.setattr(unfold, "MAX_CHANGE", 0.01)  # the fix above moves a vertex by ~0.3x the key's largest
+    u = Unfold(v, f)
+    assert u(d) is d
+    assert u.stats["keys_left_as_made"] == 1 and u.stats["hinged"] == 0
