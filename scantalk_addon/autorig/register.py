@@ -21,7 +21,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from ..errors import CancelledError
-from ..mesh.geometry import vertex_normals
+from ..mesh.geometry import face_normals, vertex_normals
 from .closest import SurfaceTree, barycentric, closest, interpolation_matrix
 from .margins import MAX_DISTANCE_M as MARGIN_DISTANCE_M
 from .margins import boundary_segments, closest_on_segments, corner_pairs, loops, template_margin_segments
@@ -51,11 +51,6 @@ class Registration:
     vertices: np.ndarray  # (N, 3) the registered template, network space
     similarity: tuple[float, np.ndarray, np.ndarray]  # scale, rotation, translation of step 1
     residual_mm: float  # median distance of the template's face vertices to the mesh after registration
-
-
-def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
 
 
 def _umeyama(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -104,7 +99,7 @@ class _Target:
 
     def __init__(self, v: np.ndarray, f: np.ndarray, outer: np.ndarray | None = None) -> None:
         self.v, self.f = v, f
-        self.face_normals = _face_normals(v, f)
+        self.face_normals = face_normals(v, f)[0]
         self.tree = SurfaceTree(v, f)
         used = np.unique(f)
         if outer is not None:  # the backward pairs come from the outer skin only (the template's outer skin)
@@ -184,7 +179,7 @@ def register(template: Template, v: np.ndarray, f: np.ndarray, boundary: np.ndar
             if BACKWARD_WEIGHT > 0:  # backward: mesh samples onto the current template's outer skin
                 p = target.v[target.samples]
                 d, tri, cb = closest(p, x, otf)
-                tri_n = _face_normals(x, otf)[tri]
+                tri_n = face_normals(x, otf)[0][tri]
                 keep = (d < MAX_DISTANCE_M) & ((tri_n * target.sample_normals).sum(axis=1) > MIN_NORMAL_COS)
                 b = interpolation_matrix(otf[tri[keep]], barycentric(cb[keep], x, otf[tri[keep]]), n)
                 bw = BACKWARD_WEIGHT * len(face) / max(1, keep.sum())  # the two terms weigh alike overall

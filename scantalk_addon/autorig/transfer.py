@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..mesh.geometry import vertex_normals
+from ..mesh.geometry import face_normals, vertex_normals
 from .closest import barycentric, closest, interpolation_matrix
 
 FADE_NEAR_M = 0.006
@@ -25,11 +25,6 @@ FADE_FAR_M = 0.015
 FACING_COS = 0.0
 #: metres per unit of normal difference in the fallback's nearest-vertex search
 NORMAL_WEIGHT_M = 0.01
-
-
-def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
 
 
 def _project(points: np.ndarray, v: np.ndarray, tris: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -57,7 +52,7 @@ def transfer_matrix(points: np.ndarray, registered: np.ndarray, triangles: np.nd
     corners = triangles[tri]
     w = barycentric(c, registered, corners)
     if normals is not None:
-        fn = _face_normals(registered, triangles)
+        fn = face_normals(registered, triangles)[0]
         wrong = np.flatnonzero((fn[tri] * normals).sum(axis=1) < FACING_COS)
         if len(wrong):
             vn = vertex_normals(registered, triangles)

@@ -24,6 +24,8 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
+from ..mesh.geometry import face_normals
+
 #: a face a key turns past this (degrees) is folded over; it is hinged back to LIMIT_DEG - SWING_BACK_DEG
 LIMIT_DEG = 90.0
 SWING_BACK_DEG = 15.0
@@ -53,12 +55,6 @@ def _unit(x: np.ndarray) -> np.ndarray:
     return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-300)
 
 
-def _normals(p: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
-    a = np.linalg.norm(n, axis=1)
-    return n / np.maximum(a, 1e-300)[:, None], a
-
-
 class Unfold:
     """The mesh's rest geometry, prepared once for every key (any frame and units: angles and the
     least-squares fit do not depend on them)."""
@@ -68,7 +64,7 @@ class Unfold:
         self.v = np.asarray(vertices, np.float64)
         self.movable = np.ones(len(self.v), dtype=bool) if movable is None else np.asarray(movable, dtype=bool)
         self.f = np.asarray(triangles, np.int64)
-        self.n0, a0 = _normals(self.v, self.f)
+        self.n0, a0 = face_normals(self.v, self.f)
         self.live = a0 > max(float(np.median(a0)) * 1e-6, 1e-300)  # faces of no area at rest have no normal
         self.cos_limit = np.cos(np.radians(LIMIT_DEG))
         #: over every key so far: faces hinged back, faces left past the limit where the template's own key turns
@@ -229,7 +225,7 @@ class TemplateGate:
                  template_triangles: np.ndarray) -> None:
         self.tf = np.asarray(template_triangles, np.int64)
         self.tv = np.asarray(template_vertices, np.float64)
-        self.tn0, _ = _normals(self.tv, self.tf)
+        self.tn0, _ = face_normals(self.tv, self.tf)
         self.under = source[np.asarray(triangles, np.int64)]  # (F, 3): -1 where a corner is not carried
         self.skin = (self.under >= 0).all(axis=1)
         self.cos_gate = np.cos(np.radians(GATE_DEG))
@@ -239,7 +235,7 @@ class TemplateGate:
         under = self.under[faces]
         tris = np.unique(under[under >= 0])
         cos = np.ones(len(self.tf))
-        n1, _ = _normals(self.tv + template_delta, self.tf[tris])
+        n1, _ = face_normals(self.tv + template_delta, self.tf[tris])
         cos[tris] = (n1 * self.tn0[tris]).sum(axis=1)
         calm = (cos[np.maximum(under, 0)] > self.cos_gate).sum(axis=1) >= CALM_CORNERS
         return np.where(self.skin[faces] & ~calm, NEVER_DEG, LIMIT_DEG)

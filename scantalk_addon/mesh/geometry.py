@@ -123,6 +123,13 @@ def _face_cross(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     return np.cross(v[f[:, 1]] - p0, v[f[:, 2]] - p0)
 
 
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """((F, 3) unit normals (zero for a face of no area), (F,) twice each face's area)."""
+    cr = _face_cross(vertices, faces)
+    doubled = np.linalg.norm(cr, axis=1)
+    return cr / np.maximum(doubled, 1e-30)[:, None], doubled
+
+
 # ----------------------------------------------------------------------------------------------
 # Laplacian and mass
 
