@@ -215,7 +215,8 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         local = np.full(n_v, -1, dtype=np.int64)
         local[hidden_idx] = np.arange(len(hidden_idx))
         inner_faces = local[f[(local[f] >= 0).all(axis=1)]]
-        lower_idx = hidden_idx[jaw.lower_vertices(net[hidden_idx], template, shift, inner_faces)]
+        lower_idx = hidden_idx[jaw.lower_vertices(net[hidden_idx], template, shift, inner_faces,
+                                                  pieces=shell_of_vertex[hidden_idx])]
     jaw_k = set(jaw.jaw_keys(template))
     eye_groups = eyes.eyeball_groups(net, shell_of_vertex, eyeball_shells) if eyeball_shells else []
 

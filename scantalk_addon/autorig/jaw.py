@@ -26,14 +26,15 @@ WHOLE_SHARE = 0.7
 
 
 def lower_vertices(net_points: np.ndarray, template: Template, shift: np.ndarray,
-                   triangles: np.ndarray | None = None) -> np.ndarray:
+                   triangles: np.ndarray | None = None, pieces: np.ndarray | None = None) -> np.ndarray:
     """(N,) bool: the inner-shell points that move with the jaw (module docstring). ICT's own jawOpen moves each
     of its inner points fully or not at all, so the choice is per point, not a blend: the share of a point's
     LOWER_NEIGHBOURS nearest kit points that move, averaged SMOOTH_ROUNDS times over its neighbours along the
     shells' `triangles` (over the N points), over one half. The averaging is what keeps the line between the
     moving and the still part clean where the mesh's inner shells lie a little off the kit's (another identity):
     the nearest kit point alone interleaves them there, and the faces between turn over (c2: 1,354 faces flipped
-    by the jaw keys at weight 1; 36 with the averaging, where a whole shell moved 5)."""
+    by the jaw keys at weight 1; 36 with the averaging, where a whole shell moved 5). `pieces` (N,): the shell
+    each point is on (mesh/shells.py's connected shells), for _whole_pieces."""
     _, nearest = cKDTree(template.inner_points).query(net_points - shift, k=LOWER_NEIGHBOURS)
     share = template.inner_lower[nearest].mean(axis=1)
     if triangles is not None and len(triangles):
@@ -45,22 +46,16 @@ def lower_vertices(net_points: np.ndarray, template: Template, shift: np.ndarray
         for _ in range(SMOOTH_ROUNDS):
             share = a @ share
     lower = share > 0.5
-    if triangles is not None and len(triangles):
-        lower = _whole_pieces(lower, triangles, len(net_points))
-    return lower
+    return lower if pieces is None else _whole_pieces(lower, pieces)
 
 
-def _whole_pieces(lower: np.ndarray, triangles: np.ndarray, n: int) -> np.ndarray:
+def _whole_pieces(lower: np.ndarray, pieces: np.ndarray) -> np.ndarray:
     """A piece of the inner shells (a connected component: one tooth, a row of teeth) that mostly moves or
     mostly stays moves or stays whole: a tooth is rigid. On a dense mesh the vote's averaging reaches less far,
     and an upper tooth's tip, which lies against the lower teeth, was voted down with the jaw (c6, 100k: 13-28 %
     of five upper teeth, whose faces then folded). A piece the vote splits evenly (gums and tongue from the
-    palate to the floor of the mouth) keeps its per-vertex line."""
-    import scipy.sparse.csgraph
-
-    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]]])
-    graph = scipy.sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
-    _, piece = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    palate to the floor of the mouth) keeps its per-vertex line. `pieces` (N,): each point's piece label."""
+    _, piece = np.unique(pieces, return_inverse=True)
     share = np.bincount(piece, weights=lower.astype(np.float64)) / np.bincount(piece)
     whole = (share <= 1.0 - WHOLE_SHARE) | (share >= WHOLE_SHARE)
     return np.where(whole[piece], share[piece] >= 0.5, lower)

@@ -8,22 +8,16 @@ import numpy as np
 from scantalk_addon.autorig.jaw import WHOLE_SHARE, _whole_pieces
 
 
-def _strip(start: int, n: int) -> np.ndarray:
-    """n - 2 triangles joining vertices start .. start + n - 1 into one piece."""
-    i = np.arange(start, start + n - 2)
-    return np.column_stack([i, i + 1, i + 2])
-
-
 def test_a_piece_the_vote_mostly_moves_moves_whole_and_an_evenly_split_one_keeps_its_line() -> None:
     tooth, split = 10, 10
-    triangles = np.concatenate([_strip(0, tooth), _strip(tooth, split)])
+    pieces = np.repeat([3, 8], [tooth, split])  # the shells the points are on (any labels)
     lower = np.zeros(tooth + split, dtype=bool)
     lower[:2] = True  # the tooth's tip voted down with the jaw: 20 % of it
     lower[tooth:tooth + 5] = True  # the gums' lower half
     assert 2 / tooth < 1 - WHOLE_SHARE
-    out = _whole_pieces(lower, triangles, len(lower))
+    out = _whole_pieces(lower, pieces)
     assert not out[:tooth].any()  # the tooth stays whole
     assert np.array_equal(out[tooth:], lower[tooth:])  # the gums keep the vote's line
     mostly = np.zeros_like(lower)
     mostly[1:tooth] = True  # 90 % of the tooth voted down: all of it moves
-    assert _whole_pieces(mostly, triangles, len(lower))[:tooth].all()
+    assert _whole_pieces(mostly, pieces)[:tooth].all()
