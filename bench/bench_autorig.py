@@ -316,8 +316,8 @@ def run_wild(args, kit) -> None:
               + f"; {fl.combos}/{args.combinations} mixes flip {fl.combo_faces} faces")
         folded = getattr(rig, "report", {}).get("folded_faces")
         if folded:  # with no truth, the faces past 90° above include those ICT's own key turns that far
-            print(f"  folds (make_rig's unfold pass, summed over the keys at weight 1): {folded['hinged']} hinged back, "
-                  f"{folded['left_as_the_template_turns_them']} left where the template's own key turns the skin "
+            print("  folds (make_rig's unfold pass, summed over the keys at weight 1): "
+                  f"{folded['hinged']} hinged back, {folded['left_as_the_template_turns_them']} left where the template's own key turns the skin "
                   f"under them past 60°, {folded['left_folded']} left folded ({folded['keys_left_as_made']} keys "
                   "kept as made)")
         print(f"  lips: {lips_rest:.1f} mm apart at rest, {lips_open:.1f} mm with jawOpen "

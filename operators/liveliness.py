@@ -139,7 +139,9 @@ def missing_reason(ob: bpy.types.Object, part: str, given: Mapping[str, Any] | N
                    made_first: bool = False) -> str | None:
     """Why blinks, gaze or brows cannot act on `ob` (the panel's and poll's message), or None. `made_first`: the
     click makes the ARKit keys before it animates, and the made keys carry every part."""
-    if made_first or available(ob)[part] or (part == "gaze" and (_eye_names(ob, given) or _eye_bone_names(ob, given)[1])):
+    if made_first or available(ob)[part]:
+        return None
+    if part == "gaze" and (_eye_names(ob, given) or _eye_bone_names(ob, given)[1]):
         return None
     keys = {"blinks": "eyeBlink keys for both eyes (eyeBlinkLeft/Right, eyeBlink_L/_R, ...)",
             "gaze": "eyeLook keys (eyeLookInLeft, eyeLookUp_L, ...)",
@@ -227,8 +229,8 @@ def gather(ob: bpy.types.Object, given: Mapping[str, Any], output: str, frame_st
         live.eyes = eyes
         live.eye_bones = tuple(_bone(eye_armature, b, "Eye Armature") for b in eye_bones)
     mood = mood_request(ob, frame_start)
-    mood_reason = mood_keys_reason(ob, made_first=bool(made_keys))
-    if mood is not None and mood_reason is not None:
+    mood_reason = None if mood is None else mood_keys_reason(ob, made_first=bool(made_keys))
+    if mood_reason is not None:
         live.notes.append(f"mood skipped: {mood_reason}")
     elif mood is not None and output == "MESH_CACHE":
         live.notes.append("mood skipped: the Mesh Cache output overwrites the shape keys it drives; use Shape Keys, "

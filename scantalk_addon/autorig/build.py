@@ -4,7 +4,8 @@ Stages (docs/auto-rig.md): the inner shells (mesh/shells.py) and the head fit pl
 space, as `animate --align auto` does; the template's skin is registered onto the mesh's skin (register.py,
 on a proxy above PROXY_ABOVE vertices); each expression is carried to every vertex (transfer.py); eyeballs
 turn (eyes.py) and lower teeth follow the jaw (jaw.py); the offsets go back to the mesh's own frame and units,
-times the region's weights, and a key's folded faces are hinged back (unfold.py). Nothing is returned half made: a cancel or a refusal raises before the result.
+times the region's weights, and a key's folded faces are hinged back (unfold.py). Nothing is returned half
+made: a cancel or a refusal raises before the result.
 """
 
 from __future__ import annotations
@@ -237,7 +238,8 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         stages.check()
         k = template.names.index(name)
         d = np.zeros((n_v, 3))
-        d[idx] = m @ template.deltas[k].astype(np.float64)
+        template_offsets = template.deltas[k].astype(np.float64)
+        d[idx] = m @ template_offsets
         if fill is not None:
             fill(d)
         if k in jaw_k and len(lower_idx):
@@ -247,7 +249,7 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
             if len(eye_idx):
                 d[eye_idx] = eyes.look_delta(name, net[eye_idx], centre)
         d *= scale_w[:, None]
-        d = unfold(d @ to_mesh, functools.partial(gate.limits, template.deltas[k].astype(np.float64)))
+        d = unfold(d @ to_mesh, functools.partial(gate.limits, template_offsets))
         deltas[out_k] = d.astype(np.float32)
         moves_any = moves_any or bool(np.linalg.norm(d, axis=1).max(initial=0.0) * transform.scale > MOVES_M)
         if progress is not None:
@@ -263,7 +265,8 @@ def make_rig(vertices: np.ndarray, triangles: np.ndarray, *, align: str | Simila
         registration_vertices=len(reg_v) if proxy_vertices is None else proxy_vertices, proxy_vertices=proxy_vertices,
         far_vertices=int((dist > 0.015).sum()), eyeballs=len(eye_groups) and sum(1 for g in eye_groups if len(g[0])),
         jaw_shells=len(np.unique(shell_of_vertex[lower_idx])), jaw_vertices=len(lower_idx),
-        fused_eye_vertices=len(cap), folded_faces=dict(unfold.stats), timings=stages.timings, total_s=time.perf_counter() - t_start,
+        fused_eye_vertices=len(cap), folded_faces=dict(unfold.stats), timings=stages.timings,
+        total_s=time.perf_counter() - t_start,
         left_out=None if shells is None else shells.describe(),
     )
     return MadeRig(neutral=np.asarray(vertices, dtype=np.float32).copy(), names=tuple(names), deltas=deltas,

@@ -217,9 +217,10 @@ class Unfold:
 class TemplateGate:
     """Each face's limit for one key, from the template's own key under it (the triangles the transfer carried
     the face's corners from). Where ICT's key turns the triangles under most of a face's corners past GATE_DEG
-    (the lips rolling in), the turn is the key's: never hinged. Elsewhere the limit is LIMIT_DEG. Faces with a corner the skin keys do not carry (inner shells) have no template face
-    under them and may always be hinged: where the jaw moves a lower gum and leaves the upper one, the faces
-    between fold (on c2, 36 at weight 1; hinged, 5: docs/auto-rig.md)."""
+    (the lips rolling in), the turn is the key's: never hinged. Elsewhere the limit is LIMIT_DEG. Faces with a
+    corner the skin keys do not carry (inner shells) have no template face under them and may always be hinged:
+    where the jaw moves a lower gum and leaves the upper one, the faces between fold (on c2, 36 at weight 1;
+    hinged, 2: docs/auto-rig.md)."""
 
     def __init__(self, triangles: np.ndarray, source: np.ndarray, template_vertices: np.ndarray,
                  template_triangles: np.ndarray) -> None:
