@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ict_runs import ICT_PROXY
+
 REPO = Path(__file__).resolve().parents[3]
 
 
@@ -89,7 +91,7 @@ def test_animate_rig_lays_blinks_and_gaze_over_the_solve_and_fills_the_live_link
     audio = cut_wav(oracle_dir / "speech_b_16k.wav", 2.5, out=tmp_path / "speech.wav")
     rig = str(testdata_dir / "ict_facekit" / "ict_face_arkit.npz")
     common = ["--rig", rig, "--audio", audio, "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"),
-              "--align", "auto", "--blinks", "--blink-interval", "1.2", "--gaze", "--head-motion", "--seed", "2"]
+              "--align", "auto", "--blinks", "--blink-interval", "1.2", "--gaze", "--head-motion", "--seed", "2", *ICT_PROXY]
     proc = animate_cli([*common, "--output", str(tmp_path / "out.csv")])
     assert proc.returncode == 0, proc.stderr
     assert "shells: left out" in proc.stderr and "liveliness:" in proc.stderr

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from ict_runs import ICT_PROXY
+
 REPO = Path(__file__).resolve().parents[3]
 
 
@@ -60,7 +62,7 @@ def test_animate_rig_raises_the_brows_and_turns_the_glbs_head_with_the_nods(test
     proc = subprocess.run([sys.executable, "-m", "scantalk_addon", "animate", "--rig",
                            str(testdata_dir / "ict_facekit" / "ict_face_arkit.npz"), "--audio", str(audio),
                            "--checkpoint", str(oracle_dir / "scantalk_random.pth.tar"), "--align", "auto", "--brows",
-                           "--head-motion", "--nods", "--seed", "1", "--output", str(out)],
+                           "--head-motion", "--nods", "--seed", "1", *ICT_PROXY, "--output", str(out)],
                           cwd=REPO, capture_output=True, text=True, timeout=900, env=env)
     assert proc.returncode == 0, proc.stderr
     assert "brow raises" in proc.stderr and "nods" in proc.stderr

@@ -12,6 +12,8 @@ import pytest
 
 from scantalk_addon.live.moods import signature
 
+from ict_runs import ICT_PROXY
+
 
 def _moods_file(tmp_path: Path, content) -> str:
     path = tmp_path / "moods.json"
@@ -68,7 +70,7 @@ def test_animate_rig_carries_the_timed_moods_in_the_json_and_live_link_csv(testd
     moods = _moods_file(tmp_path, [{"time": 1.0, "mood": "sad", "intensity": 1.0}])
     common = ["--rig", str(testdata_dir / "ict_facekit" / "ict_face_arkit.npz"), "--audio", audio, "--checkpoint",
               str(oracle_dir / "scantalk_random.pth.tar"), "--align", "auto", "--mood", "happy:0.8", "--moods", moods,
-              "--mood-transition", "0.4"]
+              "--mood-transition", "0.4", *ICT_PROXY]
     proc = animate_cli([*common, "--output", str(tmp_path / "out.csv")])
     assert proc.returncode == 0, proc.stderr
     with open(tmp_path / "out.csv", newline="") as fh:
@@ -97,7 +99,7 @@ def test_animate_rig_carries_the_mood_in_the_glbs_morph_weights_and_in_no_other_
 
     audio = cut_wav(oracle_dir / "speech_b_16k.wav", 1.0, out=tmp_path / "speech.wav")
     common = ["--rig", str(testdata_dir / "ict_facekit" / "ict_face_arkit.npz"), "--audio", audio, "--checkpoint",
-              str(oracle_dir / "scantalk_random.pth.tar"), "--align", "auto"]
+              str(oracle_dir / "scantalk_random.pth.tar"), "--align", "auto", *ICT_PROXY]
     weights, names = {}, None
     for label, extra in (("plain", []), ("happy", ["--mood", "happy:1"])):
         out = tmp_path / f"{label}.glb"
