@@ -178,6 +178,12 @@ class Blender:
         tmp = self.work / "tmp"
         tmp.mkdir(parents=True, exist_ok=True)
         env["TMPDIR"] = str(tmp)
+        # Bytecode kept, in the session's own folder: Blender extracts the extension's wheels without .pyc,
+        # and with PYTHONDONTWRITEBYTECODE (tools/test.sh) every worker compiled torch from source again
+        # (import torch 11 s instead of 3.6 s, dozens of workers per line). An artist's Blender writes the
+        # .pyc on the first run just the same; the prefix writes nothing into the repository or the venvs.
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = str(self.work / "pycache")
         return env
 
     def run(self, scenario: str, timeout: float = 900, **params) -> dict:
