@@ -22,24 +22,9 @@ pick() {  # pick VERSION CANDIDATE...: the first interpreter that is Python VERS
     done
     return 1
 }
-step() {  # step NAME COMMAND...: run, print its duration
-    local t0=$SECONDS; "${@:2}"; echo "setup: $1 took $((SECONDS - t0)) s"
-}
-together() {  # together NAME COMMAND... [-- NAME COMMAND...]...: run the steps at once; print each one's log and duration
-    local logs; logs=$(mktemp -d)
-    local names=() pids=() cmd=()
-    run_one() { local name=$1; shift; step "$name" "$@" >"$logs/${#names[@]}.log" 2>&1 & pids+=($!); names+=("$name"); }
-    for arg in "$@" --; do
-        if [ "$arg" = -- ]; then run_one "${cmd[@]}"; cmd=(); else cmd+=("$arg"); fi
-    done
-    local failed=0
-    for i in "${!pids[@]}"; do
-        wait "${pids[$i]}" || { echo "setup: ${names[$i]} FAILED:" >&2; failed=1; }
-        cat "$logs/$i.log"
-    done
-    rm -rf "$logs"
-    [ "$failed" = 0 ] || exit 2
-}
+STEP_LABEL=setup
+# shellcheck source=tools/steps.sh
+source tools/steps.sh
 venv() {  # venv DIR PYTHON REQUIREMENTS...
     local dir=$1 py=$2; shift 2
     [ -x "$dir/bin/python" ] || "$py" -m venv "$dir"

@@ -10,29 +10,36 @@
 #      5.0.1 is the primary line (every test); 4.2, 4.5 and 5.2 are secondary (--blender-line-role=secondary:
 #      the tests marked primary_line, engine behaviour reached through Blender whose Blender side other tests
 #      cover on every line, are deselected there, not skipped). Which tests and why: docs/blender.md, Tests.
+#      The lines run in two lanes side by side (5.0.1 then 4.5; 4.2 then 5.2): a line's tests run one Blender
+#      (or one worker) at a time, about one core, and the lines share nothing but the built zips.
 # Prints the seconds each stage took.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export PYTHONDONTWRITEBYTECODE=1
 
-stage() {  # stage NAME COMMAND...
-    local t0=$SECONDS; "${@:2}"; echo "test.sh: $1 took $((SECONDS - t0)) s"
-}
+STEP_LABEL=test.sh
+# shellcheck source=tools/steps.sh
+source tools/steps.sh
 # --rootdir=tests and the `--opt=value` spelling: pytest takes any existing path among its
 # arguments (even an option's value) into its rootdir search, and a rootdir at the repository
 # root would make it import the add-on's __init__.py as a test package.
 PYTEST=(.venv/bin/python -m pytest -q -p no:cacheprovider --rootdir=tests)
 
-stage lint .venv/bin/ruff check .
+step lint .venv/bin/ruff check .
 # The engine tests on two pytest-xdist workers: most of a test's seconds are a process starting, torch
 # importing or a worker waiting, so two at once finish in ~0.55x the time even on 2 cores (the tests share
 # no paths, ports or files; each has its own tmp_path and cache dir).
-stage engine "${PYTEST[@]}" -n 2 tests/engine
-stage build .venv/bin/python tools/build_extension.py
-stage "blender 5.0.1" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv/bin/python" --blender-line-role=primary
-stage "blender 4.2" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv-bpy42/bin/python" \
-    --blender-line-role=secondary
-stage "blender 4.5" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv-bpy45/bin/python" \
-    --blender-line-role=secondary
-stage "blender 5.2" "${PYTEST[@]}" tests/blender --bpy-python="$PWD/.venv-bpy52/bin/python" \
-    --engine-python="$PWD/.venv/bin/python" --blender-line-role=secondary
+step engine "${PYTEST[@]}" -n 2 tests/engine
+step build .venv/bin/python tools/build_extension.py
+blender_line() {  # blender_line VENV ROLE [PYTEST ARGS...]: the integration tests in one Blender line
+    "${PYTEST[@]}" tests/blender --bpy-python="$PWD/$1/bin/python" --blender-line-role="$2" "${@:3}"
+}
+lane_a() {
+    step "blender 5.0.1" blender_line .venv primary
+    step "blender 4.5" blender_line .venv-bpy45 secondary
+}
+lane_b() {
+    step "blender 4.2" blender_line .venv-bpy42 secondary
+    step "blender 5.2" blender_line .venv-bpy52 secondary --engine-python="$PWD/.venv/bin/python"
+}
+together "blender 5.0.1, 4.5" lane_a -- "blender 4.2, 5.2" lane_b
