@@ -34,7 +34,7 @@ venv() {  # venv DIR PYTHON REQUIREMENTS...
 
 PY311=$(pick 3.11 "${PYTHON:-}" python3.11 python3) || {
     echo "error: Python 3.11 is required (bpy 4.2-5.0 are built for it); set PYTHON=/path/to/python3.11" >&2; exit 2; }
-step ".venv" venv .venv "$PY311" requirements.txt requirements-test.txt requirements-batch.txt
+MAIN_VENV=(".venv" venv .venv "$PY311" requirements.txt requirements-test.txt requirements-batch.txt)
 
 gltf_validator() {  # the version pinned in tools/node/package-lock.json, for tests/engine/test_gltf.py
     command -v npm >/dev/null 2>&1 || {
@@ -56,17 +56,17 @@ case "${1:-}" in
     --blender-lines|--bpy42)
         PY313=$(pick 3.13 "${PYTHON313:-}" python3.13 "${PYENV_ROOT:-$HOME/.pyenv}/versions/3.13.0/bin/python3.13") || {
             echo "error: Python 3.13 is required for bpy 5.2 (.venv-bpy52); set PYTHON313=/path/to/python3.13" >&2; exit 2; }
-        # The three Blender lines and the test-only tools (the main job needs neither npm nor root) are
+        # .venv, the three Blender lines and the test-only tools (the main job needs neither npm nor root) are
         # independent downloads and unpacks, mostly waiting on the disk and the network: run them side by
         # side, each logged to its own file, and fail if any fails.
-        together \
+        together "${MAIN_VENV[@]}" -- \
             ".venv-bpy42" venv .venv-bpy42 "$PY311" requirements-bpy42.txt -- \
             ".venv-bpy45" venv .venv-bpy45 "$PY311" requirements-bpy45.txt -- \
             ".venv-bpy52" venv .venv-bpy52 "$PY313" requirements-bpy52.txt -- \
             "gltf-validator" gltf_validator -- \
             "ffprobe" ffprobe_tool
         ;;
-    "") ;;
+    "") step "${MAIN_VENV[@]}" ;;
     *) echo "error: unknown option $1 (use --blender-lines)" >&2; exit 2 ;;
 esac
 echo "setup done: $(.venv/bin/python -c 'import torch, bpy; print("torch", torch.__version__, "| bpy", bpy.app.version_string)')"
