@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from ..align.alignment import Similarity, closed_mouth_lip_line, resolve_alignment
 from ..errors import AlignmentError, CancelledError, RegionError
-from ..mesh.geometry import vertex_normals
+from ..mesh.geometry import face_cross, vertex_normals
 from ..mesh.meshio import validate_mesh
 from ..mesh.proxy import build_proxy
 from ..mesh.region import region_weights
@@ -85,7 +85,7 @@ class _Stages:
 
 def _inside_out(net: np.ndarray, f: np.ndarray) -> bool:
     """True when the skin's faces are wound so that their normals point into the head (area-weighted)."""
-    cross = np.cross(net[f[:, 1]] - net[f[:, 0]], net[f[:, 2]] - net[f[:, 0]])
+    cross = face_cross(net, f)
     centre = net[np.unique(f)].mean(axis=0)
     return float((cross * (net[f].mean(axis=1) - centre)).sum()) < 0.0
 

@@ -117,7 +117,7 @@ def _prepare(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.nd
     return v, np.ascontiguousarray(f)
 
 
-def _face_cross(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+def face_cross(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     """(F, 3) cross(p1 − p0, p2 − p0): twice the area times the unit normal."""
     p0 = v[f[:, 0]]
     return np.cross(v[f[:, 1]] - p0, v[f[:, 2]] - p0)
@@ -125,7 +125,7 @@ def _face_cross(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """((F, 3) unit normals (zero for a face of no area), (F,) twice each face's area)."""
-    cr = _face_cross(vertices, faces)
+    cr = face_cross(vertices, faces)
     doubled = np.linalg.norm(cr, axis=1)
     return cr / np.maximum(doubled, 1e-30)[:, None], doubled
 
@@ -170,7 +170,7 @@ def vertex_mass(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    area = 0.5 * np.linalg.norm(_face_cross(v, f), axis=1)
+    area = 0.5 * np.linalg.norm(face_cross(v, f), axis=1)
     mass = np.bincount(f.ravel(), weights=np.repeat(area / 3.0, 3), minlength=v.shape[0])
     return mass + MASS_EPS * np.mean(mass)
 
@@ -304,7 +304,7 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     n_v = v.shape[0]
-    cr = _face_cross(v, f)
+    cr = face_cross(v, f)
     fn = cr / (np.linalg.norm(cr, axis=1, keepdims=True) + NORMAL_DIVIDE_EPS)
     idx = f.ravel()
 

@@ -41,6 +41,7 @@ import scipy.sparse
 from scipy.sparse import csgraph
 
 from ..errors import MeshError
+from .geometry import face_cross
 from .opcache import _canonical, _write
 from ..paths import operator_cache_dir
 
@@ -210,7 +211,7 @@ def _build(vertices: np.ndarray, triangles: np.ndarray, target: int) -> Proxy:
     length += 1e-9 * max(float(length.mean()), 1e-12)  # coincident vertices are still neighbours
     graph = scipy.sparse.csr_matrix((length, (rows, cols)), shape=(n, n))
     _, component = csgraph.connected_components(graph, directed=False)
-    cross = np.cross(x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]])  # 2 × area × unit normal, per face
+    cross = face_cross(x, f)  # 2 × area × unit normal, per face
     area = 0.5 * float(np.sqrt(np.sum(cross**2, axis=1)).sum())
     normal = np.stack([np.bincount(f.reshape(-1), np.repeat(cross[:, k], 3), minlength=n) for k in range(3)], axis=1)
     del cross

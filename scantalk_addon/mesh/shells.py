@@ -45,6 +45,7 @@ from scipy import ndimage
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from ..errors import MeshError
+from .geometry import face_cross
 
 #: view directions (a Fibonacci sphere) and depth-buffer pixels across the head's bounding sphere
 N_VIEWS = 64
@@ -167,7 +168,7 @@ def seen_counts(vertices: np.ndarray, triangles: np.ndarray, n_views: int = N_VI
     radius = float(np.linalg.norm(v - centre, axis=1).max()) or 1.0
     pixel = 2.0 * radius / resolution
     points, owner = _surface_samples(v - centre, f, 0.5 * pixel)
-    normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    normals = face_cross(v, f)
     front = np.zeros(len(f), dtype=np.int64)
     back = np.zeros(len(f), dtype=np.int64)
     for d in _view_directions(n_views):
@@ -209,7 +210,7 @@ def _other_shell_areas(v: np.ndarray, f: np.ndarray) -> tuple[float, list[float]
     """(the skin's area, the areas of the shells beside it that are not eyeballs), without the visibility pass."""
     face_label = _labels(f, len(v))
     shells = np.unique(face_label)
-    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    area = 0.5 * np.linalg.norm(face_cross(v, f), axis=1)
     shell_area = {s: float(area[face_label == s].sum()) for s in shells}
     skin = max(shell_area, key=shell_area.__getitem__)
     others = [shell_area[s] for s in shells if s != skin and not (
@@ -258,7 +259,7 @@ def find_shells(vertices: np.ndarray, triangles: np.ndarray) -> Shells:
         shell_of_vertex = shell_of_vertex - 1
     n_shells = int(shell_of_vertex.max()) + 1
     face_shell = shell_of_vertex[f[:, 0]]
-    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    area = 0.5 * np.linalg.norm(face_cross(v, f), axis=1)
     shell_area = np.bincount(face_shell, weights=area, minlength=n_shells)
     diagonal = float(np.linalg.norm(v[used].max(axis=0) - v[used].min(axis=0))) or 1.0
     # boundary edges (used by one face) per shell: their length measures how open and how thin a shell is
